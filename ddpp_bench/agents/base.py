@@ -1,0 +1,237 @@
+"""The agent interface the training loop uses, and the pieces every agent shares.
+
+Call order the training loop follows (every agent gets every call; each family ignores the
+ones it does not use)::
+
+    a = agent.act(obs, explore=True)               # per env step, a batch of B envs
+    agent.observe(obs, a, r, next_obs, terminated, truncated)
+    agent.on_step_end()                            # DQN family: one gradient step
+    agent.on_episode_end(num_episodes)             # DDPP family: num_episodes·N sub-problems
+    agent.on_iteration_end()                       # DDPP family: advance the local-memory window
+"""
+
+from __future__ import annotations
+
+import abc
+import copy
+import dataclasses
+import math
+from dataclasses import dataclass
+from typing import Callable, ClassVar, Literal
+
+import torch
+import torch.nn.functional as F
+from torch import nn
+
+from .memory import ReplayMemory, Transitions
+
+
+LossKind = Literal["mse", "huber"]
+
+
+class DivergenceError(RuntimeError):
+    """The loss, the network outputs or the parameters are no longer finite."""
+
+
+def require(config, name: str, ok: bool, requirement: str) -> None:
+    """Raise ValueError naming the field when a config value is invalid."""
+    if not ok:
+        raise ValueError(f"{type(config).__name__}.{name}={getattr(config, name)!r}: must be {requirement}")
+
+
+@dataclass
+class AgentConfig:
+    """Fields every agent has: discount, minibatch, loss, memory size and the RMSprop optimiser.
+
+    The paper names RMSprop and Keras (DDPP.md §2, §5) but gives no setting; the optimiser
+    defaults are Keras's RMSprop (rho = 0.9, eps added outside the square root, not centred)
+    with Nature DQN's learning rate, and are the same for every algorithm so that the
+    comparison is fair.
+    """
+
+    gamma: float = 0.95
+    """Discount γ ∈ [0, 1). Not in the paper: 30-step truncated episodes, so a horizon of
+    1/(1−γ) = 20 steps covers a whole reach while keeping |values| ≈ 20·|r| small."""
+    batch_size: int = 32
+    """Minibatch size per gradient step (Nature DQN's 32; not given by the paper)."""
+    loss: LossKind = "mse"
+    """Regression loss on (y − prediction): "mse" squared error, "huber" Huber with δ = 1."""
+    lr: float = 2.5e-4
+    """RMSprop learning rate (Nature DQN's)."""
+    rms_alpha: float = 0.9
+    """RMSprop smoothing constant of the squared-gradient average (Keras's rho)."""
+    rms_eps: float = 1e-7
+    """RMSprop ε, added to the root of the squared-gradient average (Keras's epsilon)."""
+    rms_centered: bool = False
+    """Centred RMSprop (normalise by the gradient's variance instead of its second moment)."""
+    memory_capacity: int = 10_000
+    """Preallocated memory slots. Above any run's total samples (paper: ≈2100 reaching, 2400
+    cloth), so the DQN family's global memory holds every sample; pages cost nothing until used."""
+
+    def __post_init__(self) -> None:
+        require(self, "gamma", 0.0 <= self.gamma < 1.0, "in [0, 1)")
+        require(self, "batch_size", self.batch_size >= 1, ">= 1")
+        require(self, "loss", self.loss in ("mse", "huber"), "'mse' or 'huber'")
+        require(self, "lr", self.lr > 0.0, "> 0")
+        require(self, "rms_alpha", 0.0 <= self.rms_alpha < 1.0, "in [0, 1)")
+        require(self, "rms_eps", self.rms_eps > 0.0, "> 0")
+        require(self, "memory_capacity", self.memory_capacity >= 1, ">= 1")
+
+
+def make_optimizer(params, config: AgentConfig) -> torch.optim.Optimizer:
+    return torch.optim.RMSprop(params, lr=config.lr, alpha=config.rms_alpha, eps=config.rms_eps,
+                               centered=config.rms_centered)
+
+
+def regression_loss(pred: torch.Tensor, target: torch.Tensor, kind: str) -> torch.Tensor:
+    return F.mse_loss(pred, target) if kind == "mse" else F.huber_loss(pred, target, delta=1.0)
+
+
+def fit_minibatch(net: nn.Module, optimizer: torch.optim.Optimizer, memory: ReplayMemory,
+                  targets: Callable[[Transitions], torch.Tensor], batch_size: int, loss: str,
+                  generator: torch.Generator, cache_targets: bool = True) -> float:
+    """One gradient step on loss(y_j, f(s_j, a_j; θ)) over a minibatch drawn from ``memory``.
+
+    ``targets`` computes y from a batch of transitions (with θ⁻); with ``cache_targets`` the
+    memory reuses each sample's y until the next target sync (valid whenever y depends on θ⁻
+    and the transition only). Returns the loss before the step.
+    """
+    slots = memory.sample(batch_size, generator)
+    batch = memory.gather(slots)
+    y = memory.targets(slots, targets) if cache_targets else targets(batch)
+    pred = net(batch.obs).gather(1, batch.actions[:, None]).squeeze(1)
+    value = regression_loss(pred, y, loss)
+    optimizer.zero_grad(set_to_none=True)
+    value.backward()
+    optimizer.step()
+    return value.item()
+
+
+def sync_target(net: nn.Module, target_net: nn.Module, memory: ReplayMemory) -> None:
+    """θ⁻ = θ; the memory's cached teaching signals are stale from here on."""
+    target_net.load_state_dict(net.state_dict())
+    memory.invalidate_targets()
+
+
+class Agent(abc.ABC):
+    """Base of every agent: networks θ and θ⁻, RMSprop, a memory, counters and an own RNG.
+
+    Subclasses set ``config_cls`` (and ``dueling``) and implement the network, the memory, the
+    teaching signal and ``act``; the per-step / per-episode / per-iteration hooks are no-ops
+    unless overridden.
+    """
+
+    config_cls: ClassVar[type[AgentConfig]] = AgentConfig
+    dueling: ClassVar[bool] = False
+    counters: ClassVar[tuple[str, ...]] = ("env_steps", "gradient_steps", "target_syncs", "last_loss")
+
+    def __init__(self, obs_shape: tuple[int, int, int], num_actions: int, config: AgentConfig | None = None,
+                 device: torch.device | str = "cpu", seed: int = 0):
+        config = self.config_cls() if config is None else config
+        if type(config) is not self.config_cls:
+            raise TypeError(f"{type(self).__name__} needs a {self.config_cls.__name__}, got {type(config).__name__}")
+        self.config = config
+        self.obs_shape, self.num_actions = tuple(obs_shape), num_actions
+        self.device = torch.device(device)
+        self.generator = torch.Generator().manual_seed(seed)  # all action / minibatch randomness
+        with torch.random.fork_rng(devices=[]):  # init from `seed` without touching the global RNG
+            torch.manual_seed(seed)
+            net = self.build_network()
+        self.net = net.to(self.device)
+        self.target_net = copy.deepcopy(self.net).requires_grad_(False)
+        self.optimizer = make_optimizer(self.net.parameters(), config)
+        self.memory = self.build_memory()
+        for name in self.counters:  # env_steps counts transitions observed
+            setattr(self, name, 0)
+        self.last_loss = math.nan
+        self._last_output: torch.Tensor | None = None  # network output of the last act()
+
+    # --- what each algorithm defines ----------------------------------------------------
+    @abc.abstractmethod
+    def build_network(self) -> nn.Module: ...
+
+    @abc.abstractmethod
+    def build_memory(self) -> ReplayMemory: ...
+
+    @abc.abstractmethod
+    def teaching_signal(self, batch: Transitions) -> torch.Tensor:
+        """y for each transition of ``batch`` (B,), computed with θ⁻."""
+
+    @abc.abstractmethod
+    def act(self, obs: torch.Tensor, explore: bool) -> torch.Tensor:
+        """uint8 (B, C, H, W) -> int64 (B,) actions on the CPU."""
+
+    # --- hooks --------------------------------------------------------------------------
+    def observe(self, obs, actions, rewards, next_obs, terminated, truncated) -> None:
+        """Store a batch of B transitions. ``truncated`` is not stored: a time-limit end
+        bootstraps like any other step; only ``terminated`` drops the γ·(next value) term."""
+        self.memory.add(obs, torch.as_tensor(actions), torch.as_tensor(rewards), next_obs,
+                        torch.as_tensor(terminated))
+        self.env_steps += obs.shape[0]
+
+    def on_step_end(self) -> None:
+        """After each observed transition batch (DQN family)."""
+
+    def on_episode_end(self, num_episodes: int = 1) -> None:
+        """After ``num_episodes`` episodes finished together (DDPP family)."""
+
+    def on_iteration_end(self) -> None:
+        """After each iteration of M episodes (DDPP family)."""
+
+    # --- shared machinery ---------------------------------------------------------------
+    def values(self, obs: torch.Tensor) -> torch.Tensor:
+        """Network output (Q or P) for a batch of observations, without gradient."""
+        with torch.no_grad():
+            out = self.net(obs.to(self.device))
+        self._last_output = out
+        return out
+
+    def fit_minibatch(self, cache_targets: bool = True) -> float:
+        loss = fit_minibatch(self.net, self.optimizer, self.memory, self.teaching_signal,
+                             self.config.batch_size, self.config.loss, self.generator, cache_targets)
+        self.gradient_steps += 1
+        self.last_loss = loss
+        return loss
+
+    def sync_target(self) -> None:
+        sync_target(self.net, self.target_net, self.memory)
+        self.target_syncs += 1
+
+    def stats(self) -> dict[str, float]:
+        return {"env_steps": float(self.env_steps), "gradient_steps": float(self.gradient_steps),
+                "target_syncs": float(self.target_syncs), "last_loss": float(self.last_loss),
+                "subproblem_cap_hits": 0.0, "memory_size": float(len(self.memory))}
+
+    def check_finite(self) -> None:
+        if self.gradient_steps and not math.isfinite(self.last_loss):
+            raise DivergenceError(f"loss is {self.last_loss} after {self.gradient_steps} gradient steps")
+        if self._last_output is not None and not torch.isfinite(self._last_output).all():
+            raise DivergenceError("network outputs are not finite")
+        for name, module in (("net", self.net), ("target_net", self.target_net)):
+            for pname, p in module.named_parameters():
+                if not torch.isfinite(p).all():
+                    raise DivergenceError(f"{name}.{pname} has non-finite values")
+
+    def state_dict(self) -> dict:
+        """Everything a resumed run needs to continue bit-identically (tensors may alias the
+        agent's own: ``torch.save`` it or deep-copy it before training on)."""
+        return {
+            "config": dataclasses.asdict(self.config),
+            "net": self.net.state_dict(),
+            "target_net": self.target_net.state_dict(),
+            "optimizer": self.optimizer.state_dict(),
+            "memory": self.memory.state_dict(),
+            "counters": {name: getattr(self, name) for name in self.counters},
+            "generator": self.generator.get_state(),
+        }
+
+    def load_state_dict(self, state: dict) -> None:
+        if state["config"] != dataclasses.asdict(self.config):
+            raise ValueError(f"checkpoint config {state['config']} != agent config {dataclasses.asdict(self.config)}")
+        self.net.load_state_dict(state["net"])
+        self.target_net.load_state_dict(state["target_net"])
+        self.optimizer.load_state_dict(state["optimizer"])
+        self.memory.load_state_dict(state["memory"])
+        for name, value in state["counters"].items():
+            setattr(self, name, value)
+        self.generator.set_state(state["generator"])

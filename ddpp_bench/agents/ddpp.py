@@ -1,0 +1,180 @@
+"""Deep Dynamic Policy Programming (Tsurumine et al. 2017, Algorithm 1; DDPP.md §1–2).
+
+One DPP step = one sub-problem: regress P(·;θ) on the teaching signal of Eq. 12, computed
+with the target preferences θ⁻, until a bias-corrected moving average of the loss is below
+``threshold`` (at least ``min_steps``, at most ``max_steps`` gradient steps), then θ⁻ = θ.
+θ⁻ is synced after EACH sub-problem, so that N sub-problems are N distinct DPP steps (with a
+single sync after all N they would all fit the same target; DDPP.md §2 leaves this open).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from typing import Callable, Literal, NamedTuple
+
+import torch
+from torch import nn
+
+from .base import Agent, AgentConfig, fit_minibatch, require, sync_target
+from .memory import LocalMemory, ReplayMemory, Transitions
+from .networks import build_network
+from .policies import greedy, sample_softmax
+
+Operator = Literal["lse", "boltzmann"]
+
+
+@dataclass
+class DDPPConfig(AgentConfig):
+    """DDPP and Duel DDPP (the registry picks the head). The paper gives E = 3 only; every
+    other number here is a choice (DDPP.md §2), sized so that a 2100-sample run needs at most
+    70 episodes · N · max_steps = 14 000 gradient steps, minutes on two CPU cores."""
+
+    eta: float = 1.0
+    """Inverse temperature η > 0 of the KL penalty and of the policy softmax (Eq. 9). Each DPP
+    step moves P(s,a) by about the advantage (≈ 0.01–0.05 between reaching actions), so after
+    ~140 steps η = 1 gives policy ratios of e^(η·140·0.03) ≈ 70 between good and bad actions,
+    while the first iterations still explore almost uniformly."""
+    operator: Operator = "lse"
+    """Soft-max operator in Eq. 12: "lse" L_η (log-sum-exp, as DDPP's equations write it) or
+    "boltzmann" M_η = Σ_a π(a|s)·P(s,a) (as sampling-based DPP uses)."""
+    num_subproblems: int = 2
+    """N: sub-problems (= DPP steps) per finished episode."""
+    threshold: float = 1e-3
+    """A sub-problem ends when the bias-corrected loss average is below this (loss units:
+    squared preference error; values are ≈ 20·|r| ≈ 1–6 here, so an rms error of ≈ 0.03)."""
+    ratio: float = 0.9
+    """Decay of the loss average (avg = ratio·avg + (1−ratio)·loss), in [0, 1); ≈ the last 10
+    steps. The stopping test uses avg/(1 − ratio^k) after k steps, so the zero start cannot end
+    a sub-problem early."""
+    min_steps: int = 10
+    """Gradient steps every sub-problem takes before the threshold is tested."""
+    max_steps: int = 100
+    """Cap on a sub-problem's gradient steps; hitting it is counted (``subproblem_cap_hits``)."""
+    memory_iterations: int = 3
+    """E: the local memory holds the current and the previous E−1 iterations (paper: E = 3)."""
+
+    def __post_init__(self) -> None:
+        super().__post_init__()
+        require(self, "eta", self.eta > 0.0, "> 0")
+        require(self, "operator", self.operator in ("lse", "boltzmann"), "'lse' or 'boltzmann'")
+        require(self, "num_subproblems", self.num_subproblems >= 1, ">= 1")
+        require(self, "threshold", self.threshold > 0.0, "> 0")
+        require(self, "ratio", 0.0 <= self.ratio < 1.0, "in [0, 1)")
+        require(self, "min_steps", self.min_steps >= 1, ">= 1")
+        require(self, "max_steps", self.max_steps >= self.min_steps, f">= min_steps ({self.min_steps})")
+        require(self, "memory_iterations", self.memory_iterations >= 1, ">= 1")
+
+
+def soft_max_operator(prefs: torch.Tensor, eta: float, operator: Operator) -> torch.Tensor:
+    """L_η P(s) = (1/η)·log Σ_a exp(η·P(s,a))  or  M_η P(s) = Σ_a π(a|s)·P(s,a)  (DDPP.md §1)."""
+    if operator == "lse":
+        return torch.logsumexp(eta * prefs, dim=-1) / eta
+    return (torch.softmax(eta * prefs, dim=-1) * prefs).sum(dim=-1)
+
+
+def dpp_teaching_signal(prefs: torch.Tensor, next_prefs: torch.Tensor, batch: Transitions,
+                        gamma: float, eta: float, operator: Operator) -> torch.Tensor:
+    """Eq. 12: y = P(s,a;θ⁻) − L_η P(s;θ⁻) + r + γ·L_η P(s';θ⁻), the γ term dropped only at a
+    true terminal state (a time-limit truncation bootstraps). ``prefs``/``next_prefs`` are
+    P(s;θ⁻) and P(s';θ⁻), shape (B, m)."""
+    p_sa = prefs.gather(1, batch.actions[:, None]).squeeze(1)
+    bootstrap = gamma * (~batch.terminated).float() * soft_max_operator(next_prefs, eta, operator)
+    return p_sa - soft_max_operator(prefs, eta, operator) + batch.rewards + bootstrap
+
+
+def dpp_targets(target_net: nn.Module, batch: Transitions, config: DDPPConfig) -> torch.Tensor:
+    """Eq. 12 for a batch, with one forward pass of θ⁻ over [s; s']."""
+    with torch.no_grad():
+        prefs, next_prefs = target_net(torch.cat([batch.obs, batch.next_obs])).chunk(2)
+    return dpp_teaching_signal(prefs, next_prefs, batch, config.gamma, config.eta, config.operator)
+
+
+class SubproblemResult(NamedTuple):
+    steps: int  # gradient steps taken
+    converged: bool  # False: stopped by max_steps (a cap hit)
+    average: float  # bias-corrected loss average at the end
+    last_loss: float
+
+
+def run_until_converged(step: Callable[[], float], threshold: float, ratio: float,
+                        min_steps: int, max_steps: int) -> SubproblemResult:
+    """Algorithm 1's inner ``repeat … until average < threshold`` loop, bounded by max_steps.
+
+    average_k = ratio·average_{k−1} + (1−ratio)·loss_k from average_0 = 0; the test uses the
+    bias-corrected average_k/(1 − ratio^k) (Adam-style), which is an unbiased mean of the
+    recent losses from the first step on, and only after ``min_steps`` steps.
+    """
+    average, corrected, loss = 0.0, float("inf"), float("nan")
+    for k in range(1, max_steps + 1):
+        loss = step()
+        average = ratio * average + (1.0 - ratio) * loss
+        corrected = average / (1.0 - ratio ** k)
+        if k >= min_steps and corrected < threshold:
+            return SubproblemResult(k, True, corrected, loss)
+    return SubproblemResult(max_steps, False, corrected, loss)
+
+
+def dpp_step(net: nn.Module, target_net: nn.Module, optimizer: torch.optim.Optimizer, memory: ReplayMemory,
+             config: DDPPConfig, generator: torch.Generator) -> SubproblemResult:
+    """One DPP step by function approximation: one sub-problem of Algorithm 1, then θ⁻ = θ.
+
+    Works with any preference module mapping observations to (B, m) (the tests pass a tabular
+    one). The teaching signals come from θ⁻, fixed during the sub-problem, so each sample's y
+    (Eq. 12) is computed once and cached in the memory; the loss is Eq. 13.
+    """
+    result = run_until_converged(
+        lambda: fit_minibatch(net, optimizer, memory, lambda batch: dpp_targets(target_net, batch, config),
+                              config.batch_size, config.loss, generator),
+        config.threshold, config.ratio, config.min_steps, config.max_steps)
+    sync_target(net, target_net, memory)  # θ⁻ = θ after each sub-problem
+    return result
+
+
+class DDPPAgent(Agent):
+    """DDPP: softmax policy over η·P (Eq. 9), local memory of E iterations, N DPP steps per episode."""
+
+    config_cls = DDPPConfig
+    config: DDPPConfig
+    counters = Agent.counters + ("subproblems", "subproblem_cap_hits", "subproblem_steps", "last_subproblem_steps")
+
+    def build_network(self) -> nn.Module:
+        return build_network(self.obs_shape, self.num_actions, "dueling_dpp" if self.dueling else "plain",
+                             self.config.eta)
+
+    def build_memory(self) -> LocalMemory:
+        return LocalMemory(self.config.memory_capacity, self.obs_shape, self.config.memory_iterations, self.device)
+
+    def teaching_signal(self, batch: Transitions) -> torch.Tensor:
+        return dpp_targets(self.target_net, batch, self.config)
+
+    def act(self, obs: torch.Tensor, explore: bool) -> torch.Tensor:
+        """explore: a ~ softmax(η·P(s,·)) (Eq. 9); otherwise the greedy argmax_a P(s,a)."""
+        prefs = self.values(obs)
+        return sample_softmax(prefs, self.config.eta, self.generator) if explore else greedy(prefs)
+
+    def on_episode_end(self, num_episodes: int = 1) -> None:
+        for _ in range(num_episodes * self.config.num_subproblems):
+            result = dpp_step(self.net, self.target_net, self.optimizer, self.memory, self.config, self.generator)
+            self.gradient_steps += result.steps
+            self.last_loss = result.last_loss
+            self.target_syncs += 1
+            self.subproblems += 1
+            self.subproblem_cap_hits += not result.converged
+            self.subproblem_steps += result.steps
+            self.last_subproblem_steps = result.steps
+
+    def on_iteration_end(self) -> None:
+        self.memory.end_iteration()
+
+    def stats(self) -> dict[str, float]:
+        return {**super().stats(), "subproblems": float(self.subproblems),
+                "subproblem_cap_hits": float(self.subproblem_cap_hits),
+                "last_subproblem_steps": float(self.last_subproblem_steps),
+                "mean_subproblem_steps": self.subproblem_steps / max(1, self.subproblems),
+                "memory_iterations_held": float(len(self.memory.segments))}
+
+
+class DuelDDPPAgent(DDPPAgent):
+    """DDPP with the dueling head P = V + (1/η)·log_softmax(η·Â), so that L_η P(s) = V(s) (Eq. 15)."""
+
+    dueling = True

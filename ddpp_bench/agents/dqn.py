@@ -1,0 +1,115 @@
+"""DQN (Mnih et al. 2015) and Duel DQN (Wang et al. 2016), DDPP.md §4.
+
+Global replay memory of every sample, ε-greedy with a linear schedule, one gradient step per
+observed transition batch after ``learning_starts``, θ⁻ = θ every ``target_update_interval``
+gradient steps.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import torch
+from torch import nn
+
+from .base import Agent, AgentConfig, LossKind, require
+from .memory import ReplayMemory, Transitions
+from .networks import build_network
+from .policies import epsilon_greedy, greedy, linear_schedule
+
+
+@dataclass
+class ReplayConfig(AgentConfig):
+    """The DQN family's schedule. Nature DQN's numbers are for 50 M frames; these are scaled to
+    a budget of ≈ 2100 samples (14 iterations · 150) and so ≈ 2000 gradient steps."""
+
+    loss: LossKind = "huber"
+    """Nature DQN clips the TD error, i.e. the Huber loss ("mse" or "huber")."""
+    learning_starts: int = 150
+    """Transitions observed before the first gradient step (one iteration, 5 episodes)."""
+    target_update_interval: int = 100
+    """C: gradient steps between θ⁻ = θ syncs (≈ 20 syncs in a 2100-sample run)."""
+    epsilon_start: float = 1.0
+    """ε at the first transition (Nature DQN)."""
+    epsilon_end: float = 0.1
+    """ε after ``exploration_steps`` transitions and from then on (Nature DQN)."""
+    exploration_steps: int = 1000
+    """Transitions over which ε decays linearly (about half the budget; Nature: 1 M of 50 M)."""
+
+    def __post_init__(self) -> None:
+        super().__post_init__()
+        require(self, "learning_starts", self.learning_starts >= 1, ">= 1")
+        require(self, "target_update_interval", self.target_update_interval >= 1, ">= 1")
+        require(self, "epsilon_start", 0.0 <= self.epsilon_start <= 1.0, "in [0, 1]")
+        require(self, "epsilon_end", 0.0 <= self.epsilon_end <= 1.0, "in [0, 1]")
+        require(self, "exploration_steps", self.exploration_steps >= 1, ">= 1")
+
+
+@dataclass
+class DQNConfig(ReplayConfig):
+    """DQN and Duel DQN (the registry picks the head)."""
+
+    double_dqn: bool = False
+    """Double DQN target (van Hasselt et al. 2016): a' chosen by θ, valued by θ⁻. Off: Nature DQN."""
+
+
+def dqn_target(next_q_target: torch.Tensor, batch: Transitions, gamma: float,
+               next_q_online: torch.Tensor | None = None) -> torch.Tensor:
+    """y = r + γ·max_a' Q(s',a';θ⁻) (Nature DQN), or r + γ·Q(s', argmax_a' Q(s',a';θ); θ⁻) when
+    ``next_q_online`` is given (double DQN); the γ term is dropped only at a true terminal."""
+    if next_q_online is None:
+        next_value = next_q_target.max(dim=1).values
+    else:
+        next_value = next_q_target.gather(1, next_q_online.argmax(dim=1, keepdim=True)).squeeze(1)
+    return batch.rewards + gamma * (~batch.terminated).float() * next_value
+
+
+class DQNAgent(Agent):
+    config_cls = DQNConfig
+    config: ReplayConfig
+
+    def build_network(self) -> nn.Module:
+        return build_network(self.obs_shape, self.num_actions, "dueling_q" if self.dueling else "plain")
+
+    def build_memory(self) -> ReplayMemory:
+        return ReplayMemory(self.config.memory_capacity, self.obs_shape, self.device, overwrite=True)
+
+    @property
+    def cache_targets(self) -> bool:
+        """Targets depend on θ⁻ only (cacheable until the next sync), except double DQN's."""
+        return not self.config.double_dqn
+
+    def teaching_signal(self, batch: Transitions) -> torch.Tensor:
+        with torch.no_grad():
+            next_q = self.target_net(batch.next_obs)
+            next_online = self.net(batch.next_obs) if self.config.double_dqn else None
+        return dqn_target(next_q, batch, self.config.gamma, next_online)
+
+    @property
+    def epsilon(self) -> float:
+        c = self.config
+        return linear_schedule(c.epsilon_start, c.epsilon_end, c.exploration_steps, self.env_steps)
+
+    def explore(self, q: torch.Tensor) -> torch.Tensor:
+        return epsilon_greedy(q, self.epsilon, self.generator)
+
+    def act(self, obs: torch.Tensor, explore: bool) -> torch.Tensor:
+        """explore: ε-greedy with the current ε; otherwise greedy."""
+        q = self.values(obs)
+        return self.explore(q) if explore else greedy(q)
+
+    def on_step_end(self) -> None:
+        if self.env_steps < self.config.learning_starts:
+            return
+        self.fit_minibatch(self.cache_targets)
+        if self.gradient_steps % self.config.target_update_interval == 0:
+            self.sync_target()
+
+    def stats(self) -> dict[str, float]:
+        return {**super().stats(), "epsilon": self.epsilon}
+
+
+class DuelDQNAgent(DQNAgent):
+    """DQN with the dueling head Q = V + A − mean_a A."""
+
+    dueling = True

@@ -1,0 +1,82 @@
+"""Networks shared by every agent (DDPP.md §3): the Nature CNN body and its three heads.
+
+All networks map uint8 images (B, C, H, W) to one value per action (B, m): Q-values for the
+DQN family, action preferences P(s, ·) for the DDPP family. Scaling to [0, 1] happens inside.
+"""
+
+from __future__ import annotations
+
+from typing import Literal
+
+import torch
+from torch import nn
+
+
+class NatureCNN(nn.Module):
+    """Mnih et al. (2015) body: 32×8×8/4, 64×4×4/2, 64×3×3/1, all ReLU, then flatten."""
+
+    def __init__(self, obs_shape: tuple[int, int, int]):
+        super().__init__()
+        channels = obs_shape[0]
+        self.convs = nn.Sequential(
+            nn.Conv2d(channels, 32, kernel_size=8, stride=4), nn.ReLU(),
+            nn.Conv2d(32, 64, kernel_size=4, stride=2), nn.ReLU(),
+            nn.Conv2d(64, 64, kernel_size=3, stride=1), nn.ReLU(),
+            nn.Flatten(),
+        )
+        with torch.no_grad():  # 3136 for 84×84; computed so that other sizes fail loudly here
+            self.out_features = self.convs(torch.zeros(1, *obs_shape)).shape[1]
+
+    def forward(self, obs: torch.Tensor) -> torch.Tensor:
+        return self.convs(obs.float() / 255.0)
+
+
+class PlainHead(nn.Module):
+    """Fully connected 512 ReLU units, then m linear outputs."""
+
+    def __init__(self, in_features: int, num_actions: int):
+        super().__init__()
+        self.fc = nn.Sequential(nn.Linear(in_features, 512), nn.ReLU(), nn.Linear(512, num_actions))
+
+    def forward(self, features: torch.Tensor) -> torch.Tensor:
+        return self.fc(features)
+
+
+class DuelingHead(nn.Module):
+    """Two streams of 256 ReLU units: a value V(s) and an advantage Â(s, ·).
+
+    ``aggregate="mean"`` (Duel DQN, Wang et al. 2016): Q = V + Â − mean_a Â.
+
+    ``aggregate="log_softmax"`` (Duel DDPP): P = V + (1/η)·log_softmax(η·Â). The advantage
+    stream thus stands for (1/η)·log π(a|s) of Eq. 15, P(s,a) = V(s) + (1/η)·log π(a|s), and
+    L_η P(s) = (1/η)·log Σ_a exp(η·P(s,a)) = V(s) exactly, because Σ_a π(a|s) = 1.
+    """
+
+    def __init__(self, in_features: int, num_actions: int,
+                 aggregate: Literal["mean", "log_softmax"], eta: float = 1.0):
+        super().__init__()
+        self.value = nn.Sequential(nn.Linear(in_features, 256), nn.ReLU(), nn.Linear(256, 1))
+        self.advantage = nn.Sequential(nn.Linear(in_features, 256), nn.ReLU(), nn.Linear(256, num_actions))
+        self.aggregate = aggregate
+        self.eta = eta
+
+    def forward(self, features: torch.Tensor) -> torch.Tensor:
+        value, adv = self.value(features), self.advantage(features)
+        if self.aggregate == "mean":
+            return value + adv - adv.mean(dim=1, keepdim=True)
+        return value + torch.log_softmax(self.eta * adv, dim=1) / self.eta  # Eq. 15
+
+
+def build_network(obs_shape: tuple[int, int, int], num_actions: int,
+                  head: Literal["plain", "dueling_q", "dueling_dpp"], eta: float = 1.0) -> nn.Module:
+    """Nature CNN body with the requested head; ``eta`` is used by the Duel DDPP head only."""
+    body = NatureCNN(obs_shape)
+    if head == "plain":
+        top: nn.Module = PlainHead(body.out_features, num_actions)
+    elif head == "dueling_q":
+        top = DuelingHead(body.out_features, num_actions, "mean")
+    elif head == "dueling_dpp":
+        top = DuelingHead(body.out_features, num_actions, "log_softmax", eta)
+    else:
+        raise ValueError(f"unknown head {head!r}; valid: plain, dueling_q, dueling_dpp")
+    return nn.Sequential(body, top)
