@@ -1,0 +1,1 @@
+"""Benchmarks: ``python -m ddpp_bench.bench env|learner`` (see each module)."""

@@ -1,0 +1,25 @@
+"""``python -m ddpp_bench.bench {env,learner} [--help]``."""
+
+from __future__ import annotations
+
+from typing import Annotated, Union
+
+import tyro
+
+from ddpp_bench.bench.env import EnvBenchConfig
+from ddpp_bench.bench.env import main as env_main
+
+
+def cli() -> None:
+    from ddpp_bench.bench.learner import LearnerBenchConfig
+    from ddpp_bench.bench.learner import main as learner_main
+
+    cfg = tyro.cli(Union[
+        Annotated[EnvBenchConfig, tyro.conf.subcommand("env", description="env steps/s against a ManiSkill anchor")],
+        Annotated[LearnerBenchConfig, tyro.conf.subcommand("learner", description="agent update steps/s against a raw forward+backward")],
+    ])
+    (env_main if isinstance(cfg, EnvBenchConfig) else learner_main)(cfg)
+
+
+if __name__ == "__main__":
+    cli()

@@ -1,0 +1,131 @@
+"""Environment throughput: env.step per second with the camera on, against a ManiSkill anchor.
+
+``python -m ddpp_bench.bench env --task PlanarReach6-v0 [--num-envs 1 16 64]`` measures the
+task through ``make_env`` (the agent-facing path: render + image conversion included) and, in
+the same run, ManiSkill's own anchor task (``PushCube-v1`` on CPU, ``PickCube-v1`` on GPU, both
+with an RGB camera at the task's 84x84) with random actions. Reports medians over repeats and
+the ratio task/anchor; writes ``runs/bench/env_<task>_<device>.csv``. Timings on a shared CPU
+are noisy: compare the ratio, not the absolute numbers.
+"""
+
+from __future__ import annotations
+
+import statistics
+import time
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import gymnasium as gym
+import torch
+
+from ddpp_bench.envs import check_task, make_env, resolve_backend
+from ddpp_bench.io import atomic_write_csv, device_name, git_commit
+
+FIELDS = ["task", "num_envs", "sim_backend", "device", "repeats", "steps_per_repeat",
+          "median_steps_per_s", "min_steps_per_s", "max_steps_per_s", "median_ms_per_step",
+          "anchor_task", "anchor_median_steps_per_s", "ratio_to_anchor", "gpu_mem_mb", "commit"]
+
+
+@dataclass
+class EnvBenchConfig:
+    task: str = "PlanarReach6-v0"
+    """ddpp-bench task to measure."""
+    num_envs: list[int] = field(default_factory=lambda: [1])
+    """Env counts to measure (several CPU envs run in worker processes; GPU envs in one process)."""
+    sim_backend: str = "auto"
+    """auto, cpu or gpu."""
+    repeats: int = 5
+    """Timed repeats per setting; the median is reported."""
+    steps: int = 200
+    """env.step calls per repeat (after a warm-up of steps // 10)."""
+    anchor: str | None = None
+    """ManiSkill anchor task (default: PushCube-v1 on CPU, PickCube-v1 on GPU; 'none' to skip)."""
+    seed: int = 0
+    out_dir: Path = Path("runs/bench")
+
+
+def _time_steps(step_fn, steps: int, repeats: int, sync) -> list[float]:
+    for _ in range(max(1, steps // 10)):
+        step_fn()
+    rates = []
+    for _ in range(repeats):
+        sync()
+        start = time.perf_counter()
+        for _ in range(steps):
+            step_fn()
+        sync()
+        rates.append(steps / (time.perf_counter() - start))
+    return rates
+
+
+def _bench_task(cfg: EnvBenchConfig, num_envs: int, backend: str, sync) -> list[float]:
+    env = make_env(cfg.task, num_envs=num_envs, seed=cfg.seed, sim_backend=backend)
+    env.reset()
+    generator = torch.Generator().manual_seed(cfg.seed)
+    state = {"t": 0}
+
+    def step():
+        env.step(torch.randint(env.num_actions, (num_envs,), generator=generator))
+        state["t"] += 1
+        if state["t"] % 30 == 0:  # the paper's episode length
+            env.reset()
+
+    try:
+        return [r * num_envs for r in _time_steps(step, cfg.steps, cfg.repeats, sync)]
+    finally:
+        env.close()
+
+
+def _bench_anchor(anchor: str, num_envs: int, backend: str, cfg: EnvBenchConfig, sync) -> list[float]:
+    import mani_skill.envs  # noqa: F401  (registers ManiSkill's own tasks)
+
+    kwargs = dict(obs_mode="rgb", sim_backend=backend, render_backend="gpu" if backend == "gpu" else "cpu",
+                  sensor_configs=dict(width=84, height=84))
+    if backend == "cpu" and num_envs > 1:
+        from mani_skill.utils.wrappers import CPUGymWrapper
+
+        env = gym.vector.AsyncVectorEnv(
+            [lambda: CPUGymWrapper(gym.make(anchor, num_envs=1, **kwargs)) for _ in range(num_envs)],
+            context="spawn")
+    else:
+        env = gym.make(anchor, num_envs=num_envs, **kwargs)
+    env.reset(seed=cfg.seed)
+    env.action_space.seed(cfg.seed)
+    try:
+        rates = _time_steps(lambda: env.step(env.action_space.sample()), cfg.steps, cfg.repeats, sync)
+        return [r * num_envs for r in rates]
+    finally:
+        env.close()
+
+
+def main(cfg: EnvBenchConfig) -> list[dict]:
+    check_task(cfg.task)
+    torch.set_num_threads(1)
+    backend = resolve_backend(cfg.sim_backend)
+    use_cuda = backend == "gpu"
+    sync = torch.cuda.synchronize if use_cuda else (lambda: None)
+    anchor = cfg.anchor or ("PickCube-v1" if use_cuda else "PushCube-v1")
+    rows = []
+    for n in cfg.num_envs:
+        if use_cuda:
+            torch.cuda.reset_peak_memory_stats()
+        rates = _bench_task(cfg, n, backend, sync)
+        gpu_mem = torch.cuda.max_memory_allocated() / 2**20 if use_cuda else 0.0
+        anchor_rates = [] if anchor == "none" else _bench_anchor(anchor, n, backend, cfg, sync)
+        median = statistics.median(rates)
+        anchor_median = statistics.median(anchor_rates) if anchor_rates else float("nan")
+        row = dict(
+            task=cfg.task, num_envs=n, sim_backend=backend, device=device_name("cuda" if use_cuda else "cpu"),
+            repeats=cfg.repeats, steps_per_repeat=cfg.steps, median_steps_per_s=round(median, 1),
+            min_steps_per_s=round(min(rates), 1), max_steps_per_s=round(max(rates), 1),
+            median_ms_per_step=round(1000 * n / median, 3), anchor_task=anchor,
+            anchor_median_steps_per_s=round(anchor_median, 1),
+            ratio_to_anchor=round(median / anchor_median, 2) if anchor_rates else "",
+            gpu_mem_mb=round(gpu_mem, 1), commit=git_commit())
+        rows.append(row)
+        print(f"{cfg.task} x{n} [{backend}]: {median:.0f} steps/s ({row['median_ms_per_step']} ms/step per env); "
+              f"{anchor}: {anchor_median:.0f} steps/s; ratio {row['ratio_to_anchor']}")
+    out = cfg.out_dir / f"env_{cfg.task}_{'gpu' if use_cuda else 'cpu'}.csv"
+    atomic_write_csv(out, rows, FIELDS)
+    print(f"wrote {out}")
+    return rows

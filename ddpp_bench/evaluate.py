@@ -1,0 +1,73 @@
+"""Greedy evaluation of a trained run, optionally with videos.
+
+``python -m ddpp_bench.evaluate --run runs/PlanarReach6-v0/duel_ddpp/seed_0 --episodes 5 [--video]``
+
+Loads the run's config.json and checkpoint, plays ``episodes`` greedy episodes (env seeds
+disjoint from training's), prints the returns and writes ``eval.csv`` in the run folder;
+``--video`` records the episodes with ManiSkill's RecordEpisode (the task's 512x512 human-view
+camera) under ``<run>/videos/``.
+"""
+
+from __future__ import annotations
+
+import statistics
+from dataclasses import dataclass
+from pathlib import Path
+
+import torch
+import tyro
+
+from ddpp_bench.agents import make_agent
+from ddpp_bench.envs import TASK_SPECS, make_env
+from ddpp_bench.io import atomic_write_csv
+from ddpp_bench.run import RunFolder, evaluate_greedy, load_run_config, resolve_device
+
+EVAL_SEED = 2_000_000  # disjoint from the training and per-iteration evaluation seeds
+
+
+@dataclass
+class EvalConfig:
+    run: Path
+    """Run folder (holds config.json and checkpoint.pt)."""
+    episodes: int = 5
+    """Greedy episodes to play."""
+    video: bool = False
+    """Record the episodes as mp4 under <run>/videos/ (single env, CPU or GPU backend)."""
+    sim_backend: str = "auto"
+
+
+def evaluate(cfg: EvalConfig) -> list[float]:
+    if cfg.episodes < 1:
+        raise SystemExit(f"--episodes must be >= 1, got {cfg.episodes}")
+    run_cfg = load_run_config(cfg.run)
+    run_cfg.resume, run_cfg.out_root = True, Path(cfg.run).parent.parent.parent
+    torch.set_num_threads(run_cfg.torch_threads)
+    device = resolve_device(run_cfg.device)
+    video_dir = Path(cfg.run) / "videos" if cfg.video else None
+    env = make_env(run_cfg.task, num_envs=1, seed=run_cfg.seed, sim_backend=cfg.sim_backend, video_dir=video_dir)
+    try:
+        agent = make_agent(run_cfg.algo, env.obs_shape, env.num_actions, run_cfg.agent_config(), device, run_cfg.seed)
+        iteration, _, _ = RunFolder(run_cfg).load(agent)
+        if iteration == 0:
+            raise SystemExit(f"{cfg.run} has no checkpoint to evaluate")
+        returns, finals = evaluate_greedy(env, agent, run_cfg, EVAL_SEED, cfg.episodes)
+    finally:
+        env.close()
+    metrics = TASK_SPECS[run_cfg.task].episode_metrics
+    rows = [dict(episode=i, greedy_return=round(r, 6)) for i, r in enumerate(returns)]
+    atomic_write_csv(Path(cfg.run) / "eval.csv", rows, ["episode", "greedy_return"])
+    std = statistics.pstdev(returns)
+    print(f"{run_cfg.task} {run_cfg.algo} seed {run_cfg.seed} after {iteration} iterations: greedy return "
+          f"{statistics.mean(returns):.3f} ± {std:.3f} over {len(returns)} episodes; "
+          + ", ".join(f"final {m} {finals[m]:.4f}" for m in metrics))
+    if video_dir is not None:
+        print(f"videos in {video_dir}/")
+    return returns
+
+
+def main() -> None:
+    evaluate(tyro.cli(EvalConfig))
+
+
+if __name__ == "__main__":
+    main()

@@ -1,0 +1,137 @@
+"""Reference returns per task: a random policy and, for the reaching tasks, a planner.
+
+``python -m ddpp_bench.reference --tasks PlanarReach6-v0 PlanarReach15-v0``
+
+- random: uniform random actions for ``random_episodes`` episodes in the task itself (camera
+  off: rewards do not depend on it); mean and std of the episode return.
+- planner (deterministic reaching tasks only): beam search over the exact kinematics
+  (``planar_fk``, which the tests check against the simulated arm). Partial sequences are
+  ranked by the return they would get if the arm stopped where it is (return so far minus the
+  current distance times the steps left: always achievable, with the 0-increment action);
+  the ``beam_width`` best are kept, duplicates of the same joint state merged. Its result is a
+  lower bound on the optimal return.
+
+Writes ``runs/reference_returns.csv`` (task, policy, episodes, return_mean, return_std, ...),
+replacing the rows of the tasks computed and keeping the others. The leaderboard's normalized
+score is (R - R_random) / (R_planner - R_random).
+"""
+
+from __future__ import annotations
+
+import statistics
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import gymnasium as gym
+import torch
+import tyro
+
+from ddpp_bench.envs import check_task
+from ddpp_bench.io import atomic_write_csv, read_csv
+from ddpp_bench.tasks.planar_reach import EPISODE_STEPS, INCREMENTS, TARGET_XY, planar_fk
+
+FIELDS = ["task", "policy", "episodes", "return_mean", "return_std", "settings"]
+
+
+@dataclass
+class ReferenceConfig:
+    tasks: list[str] = field(default_factory=lambda: ["PlanarReach6-v0", "PlanarReach15-v0"])
+    random_episodes: int = 1000
+    """Episodes of the random policy (at least 1000 for the reaching tasks' table)."""
+    beam_width: int = 20000
+    """Partial action sequences kept per step by the planner."""
+    seed: int = 0
+    out: Path = Path("runs/reference_returns.csv")
+
+
+def random_returns(task: str, episodes: int, seed: int) -> list[float]:
+    env = gym.make(task, obs_mode="none", sim_backend="cpu", render_backend="none")
+    generator = torch.Generator().manual_seed(seed)
+    returns = []
+    try:
+        for ep in range(episodes):
+            env.reset(seed=seed + ep)
+            total, done = 0.0, False
+            while not done:
+                action = torch.randint(env.unwrapped.num_actions, (1,), generator=generator)
+                _, reward, terminated, truncated, _ = env.step(action)
+                total += float(reward)
+                done = bool(terminated) or bool(truncated)
+            returns.append(total)
+    finally:
+        env.close()
+    return returns
+
+
+def beam_search_reach(n_links: int, beam_width: int, steps: int = EPISODE_STEPS, stop_weight: float = 1.0) -> tuple[float, list[int]]:
+    """Best return found, and its action sequence, for the n-link reaching task."""
+    increments = torch.tensor(INCREMENTS, dtype=torch.float64)
+    target = torch.tensor(TARGET_XY, dtype=torch.float64)
+    num_actions = len(INCREMENTS) * n_links
+    deltas = torch.zeros(num_actions, n_links, dtype=torch.float64)
+    actions = torch.arange(num_actions)
+    deltas[actions, actions // len(INCREMENTS)] = increments[actions % len(INCREMENTS)]
+    qpos = torch.zeros(1, n_links, dtype=torch.float64)
+    returns = torch.zeros(1, dtype=torch.float64)
+    history = torch.zeros(1, 0, dtype=torch.long)
+    # Joint states are integer multiples of 0.0175 rad: hash them to merge duplicates.
+    hash_weights = torch.randint(1, 2**40, (n_links,), generator=torch.Generator().manual_seed(0))
+    for t in range(steps):
+        cand_q = (qpos[:, None, :] + deltas[None]).reshape(-1, n_links)
+        dist = (planar_fk(cand_q) - target).abs().sum(-1)
+        cand_r = returns.repeat_interleave(num_actions) - dist
+        score = cand_r - stop_weight * dist * (steps - t - 1)  # 1: the return if the arm stopped here
+        order = torch.argsort(score, descending=True)
+        keys = (torch.round(cand_q[order] / 0.0175).long() * hash_weights).sum(-1)
+        keep = order[_first_occurrences(keys)][:beam_width]
+        qpos, returns = cand_q[keep], cand_r[keep]
+        history = torch.cat([history[keep // num_actions], (keep % num_actions)[:, None]], dim=1)
+    best = int(torch.argmax(returns))
+    return float(returns[best]), history[best].tolist()
+
+
+def _first_occurrences(keys: torch.Tensor) -> torch.Tensor:
+    """Sorted indices of the first occurrence of each distinct value of ``keys``."""
+    _, inverse = torch.unique(keys, return_inverse=True)
+    first = torch.full((int(inverse.max()) + 1,), len(keys), dtype=torch.long)
+    first.scatter_reduce_(0, inverse, torch.arange(len(keys)), "amin")
+    return torch.sort(first).values
+
+
+def compute(cfg: ReferenceConfig) -> list[dict]:
+    for task in cfg.tasks:
+        check_task(task)
+    if cfg.random_episodes < 1 or cfg.beam_width < 1:
+        raise SystemExit("random_episodes and beam_width must be >= 1")
+    new_rows = []
+    for task in cfg.tasks:
+        rets = random_returns(task, cfg.random_episodes, cfg.seed)
+        new_rows.append(dict(task=task, policy="random", episodes=len(rets),
+                             return_mean=round(statistics.mean(rets), 4),
+                             return_std=round(statistics.pstdev(rets), 4), settings=f"seed={cfg.seed}"))
+        print(f"{task}: random {new_rows[-1]['return_mean']} ± {new_rows[-1]['return_std']} ({len(rets)} episodes)")
+        if task.startswith("PlanarReach"):
+            n_links = gym.make(task, obs_mode="none", sim_backend="cpu", render_backend="none").unwrapped.n_links
+            best, plan = beam_search_reach(n_links, cfg.beam_width)
+            new_rows.append(dict(task=task, policy="planner", episodes=1, return_mean=round(best, 4),
+                                 return_std=0.0, settings=f"beam_width={cfg.beam_width}; plan={' '.join(map(str, plan))}"))
+            print(f"{task}: planner (beam {cfg.beam_width}) {best:.4f}")
+    kept = [r for r in (read_csv(cfg.out) if cfg.out.exists() else []) if r["task"] not in cfg.tasks]
+    atomic_write_csv(cfg.out, kept + new_rows, FIELDS)
+    print(f"wrote {cfg.out}")
+    return new_rows
+
+
+def load_reference(path: Path = Path("runs/reference_returns.csv")) -> dict[tuple[str, str], float]:
+    """{(task, policy): return_mean} from the reference table ({} if it does not exist)."""
+    if not Path(path).exists():
+        return {}
+    return {(r["task"], r["policy"]): float(r["return_mean"]) for r in read_csv(path)}
+
+
+def main() -> None:
+    compute(tyro.cli(ReferenceConfig))
+
+
+if __name__ == "__main__":
+    main()

@@ -1,0 +1,282 @@
+"""Train one agent on one task with the paper's schedule.
+
+``python -m ddpp_bench.run --task PlanarReach6-v0 --algo duel_ddpp --seed 0``
+
+Schedule (DDPP.md §2, §5): ``iterations`` x M = 5 episodes x T = 30 steps; after every
+iteration, greedy evaluation episodes. Writes ``<out-root>/<task>/<algo>/seed_<k>/``:
+``config.json``, ``metrics.csv`` (one row per iteration) and ``checkpoint.pt`` (after every
+iteration, atomically). ``--resume`` continues from the checkpoint and reproduces the
+uninterrupted run's metrics exactly on CPU: every episode's env seed is a function of
+(seed, iteration, episode), and the agent's state includes all its RNG state.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import json
+import math
+import time
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import torch
+import tyro
+from tqdm import tqdm
+
+from ddpp_bench.agents import AGENTS, DDPPConfig, DQNConfig, MDQNConfig, config_type, make_agent
+from ddpp_bench.agents.base import DivergenceError
+from ddpp_bench.envs import TASK_SPECS, check_task, make_env
+from ddpp_bench.io import (atomic_torch_save, atomic_write_csv, atomic_write_json, device_name,
+                           git_commit, package_versions, read_csv)
+
+CHECKPOINT_FORMAT = 1
+EVAL_SEED_OFFSET = 1_000_000  # evaluation episodes never reuse a training episode's env seed
+# Which RunConfig field holds each algorithm's hyperparameters (the CLI groups --ddpp.*, ...).
+CONFIG_FIELDS = {DDPPConfig: "ddpp", DQNConfig: "dqn", MDQNConfig: "mdqn"}
+
+
+@dataclass
+class RunConfig:
+    task: str = "PlanarReach6-v0"
+    """Task id (PlanarReach6-v0, PlanarReach15-v0, FlipCloth-v0, ...)."""
+    algo: str = "duel_ddpp"
+    """Agent: ddpp, duel_ddpp, dqn, duel_dqn or mdqn."""
+    seed: int = 0
+    """Seed of the agent (init, exploration, minibatches) and of the env's episodes."""
+    iterations: int | None = None
+    """Iterations to run; default: the paper's (14 for reaching, 16 for the cloth task)."""
+    episodes_per_iteration: int = 5
+    """M, episodes per iteration (paper: 5)."""
+    steps_per_episode: int = 30
+    """T, steps per episode (paper: 30; the tasks truncate there)."""
+    eval_episodes: int | None = None
+    """Greedy evaluation episodes after each iteration; default 1 for deterministic tasks
+    (one episode says everything), 3 for the others."""
+    num_envs: int = 1
+    """Envs collecting in parallel (1 = sequential, as in the paper). Must divide M; with k envs,
+    an iteration is M/k rounds of k simultaneous episodes and agents update per round."""
+    sim_backend: str = "auto"
+    """Simulation backend: auto (GPU where CUDA is present), cpu or gpu."""
+    device: str = "auto"
+    """Torch device of the agent: auto, cpu or cuda."""
+    torch_threads: int = 1
+    """torch CPU threads. 1 by default: lavapipe's render threads share the cores."""
+    out_root: Path = Path("runs")
+    """Runs are written to <out-root>/<task>/<algo>/seed_<seed>/."""
+    resume: bool = False
+    """Continue from the run folder's checkpoint (required when the folder already has one)."""
+    video: bool = False
+    """After training, record a greedy episode with ManiSkill's RecordEpisode under videos/."""
+    ddpp: DDPPConfig = field(default_factory=DDPPConfig)
+    """Hyperparameters of ddpp and duel_ddpp."""
+    dqn: DQNConfig = field(default_factory=DQNConfig)
+    """Hyperparameters of dqn and duel_dqn."""
+    mdqn: MDQNConfig = field(default_factory=MDQNConfig)
+    """Hyperparameters of mdqn."""
+
+    def __post_init__(self):
+        check_task(self.task)
+        if self.algo not in AGENTS:
+            raise ValueError(f"unknown algo '{self.algo}'; valid: {', '.join(AGENTS)}")
+        spec = TASK_SPECS[self.task]
+        if self.iterations is None:
+            self.iterations = spec.iterations
+        if self.eval_episodes is None:
+            self.eval_episodes = 1 if spec.deterministic else 3
+        for name in ("iterations", "episodes_per_iteration", "steps_per_episode", "num_envs", "torch_threads"):
+            if getattr(self, name) < 1:
+                raise ValueError(f"{name} must be >= 1, got {getattr(self, name)}")
+        if self.eval_episodes < 0:
+            raise ValueError(f"eval_episodes must be >= 0, got {self.eval_episodes}")
+        if self.episodes_per_iteration % self.num_envs:
+            raise ValueError(f"num_envs={self.num_envs} must divide episodes_per_iteration="
+                             f"{self.episodes_per_iteration}")
+
+    @property
+    def run_dir(self) -> Path:
+        return self.out_root / self.task / self.algo / f"seed_{self.seed}"
+
+    def agent_config(self):
+        return getattr(self, CONFIG_FIELDS[config_type(self.algo)])
+
+    def identity(self) -> dict:
+        """Settings that must match for a checkpoint to be resumed into this run."""
+        keys = ("task", "algo", "seed", "episodes_per_iteration", "steps_per_episode", "num_envs")
+        return {k: getattr(self, k) for k in keys} | {"agent": dataclasses.asdict(self.agent_config())}
+
+
+def metric_fields(task: str) -> list[str]:
+    return (["iteration", "samples", "train_return_mean", "train_return_std", "greedy_return"]
+            + [f"greedy_final_{m}" for m in TASK_SPECS[task].episode_metrics]
+            + ["gradient_steps", "subproblem_cap_hits", "wall_seconds"])
+
+
+def resolve_device(device: str) -> torch.device:
+    if device == "auto":
+        return torch.device("cuda" if torch.cuda.is_available() else "cpu")
+    if device not in ("cpu", "cuda"):
+        raise ValueError(f"unknown device '{device}'; valid: auto, cpu, cuda")
+    return torch.device(device)
+
+
+def run_episodes(env, agent, seed: int, steps: int, explore: bool) -> tuple[torch.Tensor, dict]:
+    """One round of ``env.num_envs`` simultaneous episodes; returns (returns, final info).
+    With ``explore`` the transitions go to the agent and its per-step hooks run."""
+    obs, _ = env.reset(seed=seed)
+    returns = torch.zeros(env.num_envs)
+    info: dict = {}
+    for _ in range(steps):
+        actions = agent.act(obs, explore=explore)
+        next_obs, reward, terminated, truncated, info = env.step(actions)
+        reward = reward.float().cpu()
+        returns += reward
+        if explore:
+            agent.observe(obs, actions, reward, next_obs, terminated.cpu(), truncated.cpu())
+            agent.on_step_end()
+        obs = next_obs
+    return returns, info
+
+
+def evaluate_greedy(env, agent, cfg: RunConfig, base_seed: int, episodes: int) -> tuple[list[float], dict]:
+    """Greedy returns of ``episodes`` episodes and the mean final value of each task metric."""
+    returns, finals = [], {m: [] for m in TASK_SPECS[cfg.task].episode_metrics}
+    for k in range(math.ceil(episodes / env.num_envs)):
+        r, info = run_episodes(env, agent, base_seed + k * env.num_envs, cfg.steps_per_episode, explore=False)
+        returns += r.tolist()
+        for m in finals:
+            finals[m] += info[m].float().cpu().reshape(-1).tolist()
+    returns, finals = returns[:episodes], {m: v[:episodes] for m, v in finals.items()}
+    return returns, {m: sum(v) / len(v) for m, v in finals.items()}
+
+
+class RunFolder:
+    """The files of one run: config.json, metrics.csv and checkpoint.pt, all written atomically."""
+
+    def __init__(self, cfg: RunConfig):
+        self.cfg, self.dir = cfg, cfg.run_dir
+        self.checkpoint = self.dir / "checkpoint.pt"
+        self.metrics = self.dir / "metrics.csv"
+
+    def load(self, agent) -> tuple[int, list[dict], float]:
+        """(iterations done, metric rows, wall seconds) from the checkpoint, or a fresh start."""
+        if not self.checkpoint.exists():
+            if self.metrics.exists() and not self.cfg.resume:
+                raise SystemExit(f"{self.dir} already holds a run; pass --resume to continue it, "
+                                 "or choose another --out-root/--seed")
+            return 0, [], 0.0
+        if not self.cfg.resume:
+            raise SystemExit(f"{self.dir} already holds a checkpoint; pass --resume to continue it, "
+                             "or choose another --out-root/--seed")
+        try:
+            state = torch.load(self.checkpoint, map_location=agent.device, weights_only=False)
+            assert isinstance(state, dict) and state.get("format") == CHECKPOINT_FORMAT
+        except Exception as err:
+            raise SystemExit(f"checkpoint {self.checkpoint} is corrupt or not a ddpp-bench checkpoint "
+                             f"({type(err).__name__}: {err}); remove the run folder to start over") from None
+        if state["identity"] != self.cfg.identity():
+            diff = sorted(k for k in self.cfg.identity() if state["identity"].get(k) != self.cfg.identity()[k])
+            raise SystemExit(f"checkpoint {self.checkpoint} was made with other settings ({', '.join(diff)} "
+                             "differ); resume with the run's own settings, or start a new run folder")
+        agent.load_state_dict(state["agent"])
+        return state["iteration"], state["metrics"], state["wall_seconds"]
+
+    def write_config(self, device: torch.device):
+        record = dataclasses.asdict(self.cfg) | {
+            "agent_config": dataclasses.asdict(self.cfg.agent_config()),
+            "versions": package_versions(), "commit": git_commit(),
+            "device": device_name(device), "torch_device": str(device),
+        }
+        atomic_write_json(self.dir / "config.json", record)
+
+    def save(self, agent, iteration: int, rows: list[dict], wall: float):
+        # Checkpoint first, then metrics: a crash in between leaves a checkpoint that
+        # already holds the rows, and --resume rewrites metrics.csv from it.
+        atomic_torch_save(self.checkpoint, dict(
+            format=CHECKPOINT_FORMAT, identity=self.cfg.identity(), iteration=iteration,
+            metrics=rows, wall_seconds=wall, agent=agent.state_dict()))
+        atomic_write_csv(self.metrics, rows, metric_fields(self.cfg.task))
+
+
+def train(cfg: RunConfig, progress: bool = True) -> list[dict]:
+    """Run (or resume) training; returns the metric rows."""
+    torch.set_num_threads(cfg.torch_threads)
+    device = resolve_device(cfg.device)
+    env = make_env(cfg.task, num_envs=cfg.num_envs, seed=cfg.seed, sim_backend=cfg.sim_backend)
+    try:
+        agent = make_agent(cfg.algo, env.obs_shape, env.num_actions, cfg.agent_config(), device, cfg.seed)
+        folder = RunFolder(cfg)
+        start, rows, wall = folder.load(agent)
+        folder.write_config(device)
+        if start >= cfg.iterations:
+            print(f"{folder.dir}: already finished ({start} iterations)")
+            return rows
+        M, T, k = cfg.episodes_per_iteration, cfg.steps_per_episode, cfg.num_envs
+        seed_base = cfg.seed * 100_003
+        bar = tqdm(range(start, cfg.iterations), initial=start, total=cfg.iterations,
+                   desc=f"{cfg.task} {cfg.algo} s{cfg.seed}", disable=not progress)
+        for it in bar:
+            t0 = time.perf_counter()
+            train_returns = []
+            for rnd in range(M // k):
+                r, _ = run_episodes(env, agent, seed_base + it * M + rnd * k, T, explore=True)
+                train_returns += r.tolist()
+                agent.on_episode_end(k)
+                _check(agent, folder, it)
+            agent.on_iteration_end()
+            greedy, finals = evaluate_greedy(env, agent, cfg, seed_base + EVAL_SEED_OFFSET + it * cfg.eval_episodes,
+                                             cfg.eval_episodes)
+            _check(agent, folder, it)
+            wall += time.perf_counter() - t0
+            stats = agent.stats()
+            tr = torch.tensor(train_returns)
+            row = dict(iteration=it + 1, samples=(it + 1) * M * T,
+                       train_return_mean=round(tr.mean().item(), 6),
+                       train_return_std=round(tr.std(unbiased=False).item(), 6),
+                       greedy_return=round(sum(greedy) / len(greedy), 6) if greedy else "",
+                       gradient_steps=int(stats["gradient_steps"]),
+                       subproblem_cap_hits=int(stats.get("subproblem_cap_hits", 0)),
+                       wall_seconds=round(wall, 2))
+            row |= {f"greedy_final_{m}": round(v, 6) for m, v in finals.items()}
+            rows.append(row)
+            folder.save(agent, it + 1, rows, wall)
+            bar.set_postfix(samples=row["samples"], ret=f"{row['train_return_mean']:.2f}",
+                            greedy=f"{row['greedy_return']:.2f}" if greedy else "-",
+                            grad=row["gradient_steps"])
+        bar.close()
+    finally:
+        env.close()
+    if cfg.video:
+        from ddpp_bench.evaluate import EvalConfig, evaluate
+
+        evaluate(EvalConfig(run=cfg.run_dir, episodes=1, video=True))
+    return rows
+
+
+def _check(agent, folder: RunFolder, iteration: int):
+    try:
+        agent.check_finite()
+    except DivergenceError as err:
+        raise SystemExit(f"diverged in iteration {iteration + 1}: {err}. The last good checkpoint and "
+                         f"metrics (iteration {iteration}) are kept in {folder.dir}") from None
+
+
+def load_run_config(run_dir: Path) -> RunConfig:
+    """The RunConfig a run folder's config.json records."""
+    path = Path(run_dir) / "config.json"
+    if not path.exists():
+        raise SystemExit(f"{run_dir} is not a run folder (no config.json)")
+    record = json.loads(path.read_text())
+    fields = {f.name for f in dataclasses.fields(RunConfig)}
+    kwargs = {k: v for k, v in record.items() if k in fields}
+    for cls, name in CONFIG_FIELDS.items():
+        kwargs[name] = cls(**kwargs[name])
+    kwargs["out_root"] = Path(kwargs["out_root"])
+    return RunConfig(**kwargs)
+
+
+def main() -> None:
+    train(tyro.cli(RunConfig))
+
+
+if __name__ == "__main__":
+    main()

@@ -1,0 +1,71 @@
+"""Pieces shared by the ddpp-bench tasks: discrete-action validation and image conversion."""
+
+from __future__ import annotations
+
+import gymnasium as gym
+import numpy as np
+import torch
+from gymnasium import spaces
+
+from mani_skill.envs.sapien_env import BaseEnv
+
+
+def validate_discrete_actions(actions, num_actions: int, num_envs: int, device) -> torch.Tensor:
+    """Return ``actions`` as an int64 tensor of shape (num_envs,), or raise a ValueError that says
+    what was expected. Accepts python ints (num_envs == 1), numpy arrays and torch tensors."""
+    expected = f"an integer tensor of shape ({num_envs},) with values in [0, {num_actions})"
+    if isinstance(actions, (bool, np.bool_)):
+        raise ValueError(f"bad action {actions!r}: expected {expected}")
+    if isinstance(actions, (int, np.integer)):
+        actions = torch.tensor([int(actions)])
+    elif isinstance(actions, np.ndarray):
+        actions = torch.from_numpy(actions)
+    elif not isinstance(actions, torch.Tensor):
+        raise ValueError(f"bad action of type {type(actions).__name__}: expected {expected}")
+    if actions.dtype.is_floating_point or actions.dtype.is_complex or actions.dtype == torch.bool:
+        raise ValueError(f"bad action dtype {actions.dtype}: expected {expected}")
+    if actions.ndim == 0 and num_envs == 1:
+        actions = actions.reshape(1)
+    if tuple(actions.shape) != (num_envs,):
+        raise ValueError(f"bad action shape {tuple(actions.shape)}: expected {expected}")
+    if len(actions) and (int(actions.min()) < 0 or int(actions.max()) >= num_actions):
+        raise ValueError(
+            f"action out of range (min {int(actions.min())}, max {int(actions.max())}): expected {expected}"
+        )
+    return actions.to(device=device, dtype=torch.int64)
+
+
+def rgb_to_gray(rgb: torch.Tensor) -> torch.Tensor:
+    """ITU-R 601 luma of uint8 images (..., 3, H, W) -> uint8 (..., 1, H, W)."""
+    weights = torch.tensor([0.299, 0.587, 0.114], device=rgb.device).view(3, 1, 1)
+    gray = (rgb.float() * weights).sum(dim=-3, keepdim=True)
+    return gray.round_().clamp_(0, 255).to(torch.uint8)
+
+
+class DiscreteTaskEnv(BaseEnv):
+    """Base of the ddpp-bench tasks: a ``Discrete(num_actions)`` action space (``MultiDiscrete``
+    over envs), episodes that never terminate (the paper's are truncated after T steps; success
+    goes to ``info`` only), and gymnasium-style seeding of ``np_random`` on ``reset(seed=...)``.
+    Subclasses set ``self.num_actions`` before calling ``super().__init__``."""
+
+    num_actions: int
+    image_size = 84
+
+    def __init__(self, *args, **kwargs):
+        super().__init__(*args, **kwargs)
+        self.single_action_space = spaces.Discrete(self.num_actions)
+        self._orig_single_action_space = self.single_action_space
+        self.action_space = (
+            self.single_action_space
+            if self.num_envs == 1
+            else spaces.MultiDiscrete([self.num_actions] * self.num_envs)
+        )
+
+    def reset(self, seed=None, options=None):
+        # ManiSkill seeds its own batched RNGs; gymnasium's checker also expects np_random seeded.
+        gym.Env.reset(self, seed=seed if isinstance(seed, (int, np.integer)) else None)
+        return super().reset(seed=seed, options=options)
+
+    def step(self, action):
+        obs, reward, _, truncated, info = super().step(action)
+        return obs, reward, torch.zeros_like(truncated), truncated, info

@@ -1,0 +1,212 @@
+"""The n-DOF planar reaching task of Tsurumine et al. (IROS 2017), Sec. IV-A / Figs. 4-6."""
+
+from __future__ import annotations
+
+import math
+from typing import Any
+
+import numpy as np
+import sapien
+import torch
+from mani_skill.sensors.camera import CameraConfig
+from mani_skill.utils import sapien_utils
+from mani_skill.utils.building import actors
+from mani_skill.utils.registration import register_env
+from mani_skill.utils.structs import Pose
+from mani_skill.utils.structs.types import SimConfig
+
+from ddpp_bench.tasks.common import DiscreteTaskEnv, validate_discrete_actions
+
+# Joint increments of the paper, in rad; action a moves joint a // 5 by INCREMENTS[a % 5].
+INCREMENTS = (-0.0875, -0.0175, 0.0, 0.0175, 0.0875)
+TARGET_XY = (0.6830, 0.0)
+EPISODE_STEPS = 30
+
+
+def planar_fk(qpos: torch.Tensor) -> torch.Tensor:
+    """Analytic tip position (B, 2) of a planar chain of n equal links of 1/n m, base at (0, 0)."""
+    n = qpos.shape[-1]
+    cumulative = torch.cumsum(qpos, dim=-1)
+    link = 1.0 / n
+    return torch.stack([torch.cos(cumulative).sum(-1), torch.sin(cumulative).sum(-1)], dim=-1) * link
+
+
+@register_env("PlanarReach-v0", max_episode_steps=EPISODE_STEPS)
+class PlanarReachEnv(DiscreteTaskEnv):
+    """
+    **Task Description:**
+    A planar serial arm of ``n_links`` revolute joints (axes along world +z, first joint at the
+    origin, every link 1/n m, total reach 1 m) must bring its tip to the target (0.6830, 0).
+    Each step moves one joint by one of the increments [-0.0875, -0.0175, 0, 0.0175, 0.0875] rad:
+    ``Discrete(5 n)``, action ``a`` moves joint ``a // 5`` by increment ``a % 5``. Increments are
+    exact kinematic writes (no PD lag, no physics step). The observation is an 84x84 RGB image
+    from a camera straight above that sees the whole reachable disc; agents use its grayscale.
+
+    **Randomizations:**
+    - none: every episode starts with all joint angles 0 (the arm straight along +x), as in the paper.
+
+    **Success Conditions:**
+    - ``l1_dist = |X_t - X| + |Y_t - Y| < success_threshold`` (default 0.05 m) for the tip
+      position (X, Y). Success is reported in ``info`` only: an episode never terminates, it is
+      truncated after 30 steps.
+
+    **Reward:** ``-l1_dist`` after the action (``reward_mode="dense"``, the default);
+    ``"sparse"`` gives ``success`` as 0/1.
+    """
+
+    SUPPORTED_ROBOTS = ["none"]
+    SUPPORTED_REWARD_MODES = ("dense", "sparse", "none")
+
+    link_width = 0.05  # m; 2 px at 84x84 over the 2.1 m field of view, visible even at n = 15
+    link_height = 0.01
+    success_threshold = 0.05  # m of L1 distance
+    obs_channels = 1  # agents see the grayscale image (the paper's 84x84x1 input)
+
+    def __init__(self, *args, n_links: int = 6, robot_uids="none", **kwargs):
+        if not isinstance(n_links, (int, np.integer)) or n_links < 1:
+            raise ValueError(f"n_links must be a positive integer, got {n_links!r}")
+        self.n_links = int(n_links)
+        self.link_length = 1.0 / self.n_links
+        self.num_actions = len(INCREMENTS) * self.n_links
+        super().__init__(*args, robot_uids=robot_uids, **kwargs)
+
+    # ------------------------------------------------------------------ configuration
+    @property
+    def _default_sim_config(self):
+        return SimConfig(sim_freq=100, control_freq=100)
+
+    @property
+    def _default_sensor_configs(self):
+        # Straight down from 3 m; "up" in the image is world +x. Field of view 2.1 m square.
+        height = 3.0
+        pose = sapien_utils.look_at(eye=[0, 0, height], target=[0, 0, 0], up=[1, 0, 0])
+        fov = 2 * math.atan(1.05 / height)
+        return [CameraConfig("top_camera", pose, self.image_size, self.image_size, fov, 0.01, 10)]
+
+    @property
+    def _default_human_render_camera_configs(self):
+        pose = sapien_utils.look_at(eye=[0, -1.6, 2.2], target=[0.1, 0, 0], up=[0, 0, 1])
+        return CameraConfig("render_camera", pose, 512, 512, 1.0, 0.01, 10)
+
+    @property
+    def control_mode(self) -> str:
+        # No ManiSkill controller: actions are exact joint increments (RecordEpisode reads this).
+        return "discrete_joint_increment"
+
+    def _load_lighting(self, options: dict):
+        self.scene.set_ambient_light([0.6, 0.6, 0.6])
+        self.scene.add_directional_light([0, 0, -1], [0.8, 0.8, 0.8])
+
+    # ------------------------------------------------------------------ scene
+    def _load_scene(self, options: dict):
+        builder = self.scene.create_articulation_builder()
+        builder.initial_pose = sapien.Pose()
+        base = builder.create_link_builder()
+        base.set_name("base")
+        base.add_cylinder_visual(
+            pose=sapien.Pose(q=[0.7071068, 0, 0.7071068, 0]),  # cylinder axis x -> z
+            radius=0.04,
+            half_length=0.005,
+            material=sapien.render.RenderMaterial(base_color=[0.5, 0.5, 0.5, 1]),
+        )
+        link_material = sapien.render.RenderMaterial(base_color=[1, 1, 1, 1])
+        z_axis_joint = [0.7071068, 0, -0.7071068, 0]  # rotates the joint's x axis onto world +z
+        half = [self.link_length / 2, self.link_width / 2, self.link_height / 2]
+        mass = 0.1
+        inertia = [mass * (self.link_width**2 + self.link_height**2) / 12,
+                   mass * (self.link_length**2 + self.link_height**2) / 12,
+                   mass * (self.link_length**2 + self.link_width**2) / 12]
+        parent, offset = base, 0.0
+        for i in range(self.n_links):
+            link = builder.create_link_builder(parent)
+            link.set_name(f"link_{i}")
+            link.set_joint_name(f"joint_{i}")
+            link.set_joint_properties(
+                "revolute",
+                limits=[[-np.inf, np.inf]],
+                pose_in_parent=sapien.Pose([offset, 0, 0], z_axis_joint),
+                pose_in_child=sapien.Pose([0, 0, 0], z_axis_joint),
+                friction=0.0,
+                damping=0.0,
+            )
+            link.add_box_visual(pose=sapien.Pose([self.link_length / 2, 0, 0]), half_size=half,
+                                material=link_material)
+            link.set_mass_and_inertia(mass, sapien.Pose([self.link_length / 2, 0, 0]), inertia)
+            parent, offset = link, self.link_length
+        self.arm = builder.build(name="planar_arm", fix_root_link=True)
+        self.tip_link = self.arm.links_map[f"link_{self.n_links - 1}"]
+
+        self.target = actors.build_sphere(
+            self.scene, radius=0.03, color=[1, 0, 0, 1], name="target",
+            body_type="kinematic", add_collision=False,
+            initial_pose=sapien.Pose([TARGET_XY[0], TARGET_XY[1], 0]),
+        )
+        # The agent sees the arm only, as in the paper; videos show the target.
+        self._hidden_objects.append(self.target)
+        self._target_xy = torch.tensor(TARGET_XY, device=self.device)
+        self._increments = torch.tensor(INCREMENTS, device=self.device)
+
+    def _initialize_episode(self, env_idx: torch.Tensor, options: dict):
+        with torch.device(self.device):
+            qpos = self.arm.get_qpos().clone()
+            qpos[env_idx] = 0.0
+            self.arm.set_qpos(qpos)
+            self.arm.set_qvel(torch.zeros_like(qpos))
+
+    # ------------------------------------------------------------------ stepping
+    def _step_action(self, action):
+        actions = validate_discrete_actions(action, self.num_actions, self.num_envs, self.device)
+        qpos = self.arm.get_qpos().clone()
+        rows = torch.arange(self.num_envs, device=self.device)
+        qpos[rows, actions // len(INCREMENTS)] += self._increments[actions % len(INCREMENTS)]
+        self.arm.set_qpos(qpos)
+        if self.gpu_sim_enabled:
+            # Push the batched write to PhysX and recompute link poses, then read them back.
+            self.scene.px.gpu_apply_articulation_qpos()
+            self.scene.px.gpu_update_articulation_kinematics()
+            self.scene._gpu_fetch_all()
+        return actions
+
+    # ------------------------------------------------------------------ task signals
+    def tip_position(self) -> torch.Tensor:
+        """End-effector (tip) position (B, 2), read from the simulated last link's pose."""
+        pose = self.tip_link.pose
+        tip_local = torch.tensor([[self.link_length, 0.0, 0.0]], device=self.device)
+        return (pose * Pose.create_from_pq(p=tip_local.expand(pose.p.shape[0], 3))).p[:, :2]
+
+    def evaluate(self) -> dict[str, Any]:
+        ee_pos = self.tip_position()
+        l1_dist = (ee_pos - self._target_xy).abs().sum(-1)
+        return dict(ee_pos=ee_pos, l1_dist=l1_dist, success=l1_dist < self.success_threshold)
+
+    def compute_dense_reward(self, obs: Any, action: torch.Tensor, info: dict):
+        return -info["l1_dist"]
+
+    def compute_sparse_reward(self, obs: Any, action: torch.Tensor, info: dict):
+        return info["success"].float()
+
+    # ------------------------------------------------------------------ observations / state
+    def _get_obs_agent(self):
+        return dict()  # no ManiSkill agent; the joint state is in "extra"
+
+    def _get_obs_extra(self, info: dict):
+        return dict(qpos=self.arm.get_qpos(), ee_pos=info["ee_pos"])
+
+    def get_state_dict(self):
+        return self.scene.get_sim_state()
+
+
+@register_env("PlanarReach6-v0", max_episode_steps=EPISODE_STEPS)
+class PlanarReach6Env(PlanarReachEnv):
+    """The paper's 6-DOF reaching arm (30 actions). See :class:`PlanarReachEnv`."""
+
+    def __init__(self, *args, **kwargs):
+        super().__init__(*args, n_links=6, **kwargs)
+
+
+@register_env("PlanarReach15-v0", max_episode_steps=EPISODE_STEPS)
+class PlanarReach15Env(PlanarReachEnv):
+    """The paper's 15-DOF reaching arm (75 actions). See :class:`PlanarReachEnv`."""
+
+    def __init__(self, *args, **kwargs):
+        super().__init__(*args, n_links=15, **kwargs)

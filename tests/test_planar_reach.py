@@ -1,0 +1,184 @@
+"""PlanarReach tasks: kinematics, reward, image, determinism, API conformance."""
+
+import socket
+
+import gymnasium as gym
+import numpy as np
+import pytest
+import torch
+
+from ddpp_bench.envs import _CPUWorkerEnv, make_env
+from ddpp_bench.tasks.planar_reach import INCREMENTS, TARGET_XY, planar_fk
+
+
+def analytic_tip(q: np.ndarray) -> np.ndarray:
+    """Tip of the chain computed link by link with numpy (independent of planar_fk)."""
+    n, x, y, angle = len(q), 0.0, 0.0, 0.0
+    for qi in q:
+        angle += qi
+        x += np.cos(angle) / n
+        y += np.sin(angle) / n
+    return np.array([x, y])
+
+
+@pytest.fixture(scope="module", params=[6, 15])
+def env(request):
+    e = make_env(f"PlanarReach{request.param}-v0", seed=0, sim_backend="cpu")
+    yield e
+    e.close()
+
+
+def test_spaces_and_start_state(env):
+    n = env.num_actions // 5
+    assert env.num_actions == 5 * n and env.obs_shape == (1, 84, 84)
+    obs, info = env.reset()
+    assert obs.dtype == torch.uint8 and obs.shape == (1, 1, 84, 84)
+    torch.testing.assert_close(info["ee_pos"], torch.tensor([[1.0, 0.0]]))
+    assert torch.all(env.unwrapped.arm.get_qpos() == 0)
+
+
+def test_forward_kinematics_and_reward_after_random_actions(env):
+    n = env.num_actions // 5
+    rng = np.random.default_rng(0)
+    env.reset()
+    q = np.zeros(n)
+    for t in range(30):
+        a = int(rng.integers(env.num_actions))
+        q[a // 5] += INCREMENTS[a % 5]
+        _, reward, terminated, truncated, info = env.step(torch.tensor([a]))
+        tip = analytic_tip(q)
+        np.testing.assert_allclose(info["ee_pos"][0].numpy(), tip, atol=1e-5)
+        l1 = abs(TARGET_XY[0] - tip[0]) + abs(TARGET_XY[1] - tip[1])
+        assert reward.item() == pytest.approx(-l1, abs=1e-5)
+        assert info["l1_dist"].item() == pytest.approx(l1, abs=1e-5)
+        assert not terminated.item()
+        assert truncated.item() == (t == 29)  # time-limit truncation after 30 steps
+    np.testing.assert_allclose(env.unwrapped.arm.get_qpos()[0].numpy(), q, atol=1e-6)
+    np.testing.assert_allclose(planar_fk(torch.tensor(q)[None]).numpy()[0], analytic_tip(q), atol=1e-9)
+
+
+def test_zero_increment_changes_nothing(env):
+    env.reset()
+    obs, *_ = env.step(torch.tensor([0]))  # bend joint 0 first so the arm is not trivial
+    qpos = env.unwrapped.arm.get_qpos().clone()
+    for joint in range(env.num_actions // 5):
+        obs2, *_ = env.step(torch.tensor([5 * joint + 2]))  # increment index 2 is 0 rad
+        assert torch.equal(env.unwrapped.arm.get_qpos(), qpos)
+        assert torch.equal(obs2, obs)
+
+
+def arm_mask(obs: torch.Tensor) -> np.ndarray:
+    return obs[0, 0].numpy() > 100  # the white arm on a black background
+
+
+def test_image_shows_the_arm(env):
+    n = env.num_actions // 5
+    obs, _ = env.reset()
+    pixels = arm_mask(obs).sum()
+    # 1 m of arm at 40 px/m and 2 px width, plus the base disc: about 80-130 px.
+    assert 60 <= pixels <= 200, pixels
+    # Straight along +x, which is image "up": the arm lies in a narrow vertical band.
+    rows, cols = np.nonzero(arm_mask(obs))
+    assert cols.max() - cols.min() <= 6 and rows.max() - rows.min() >= 35
+
+    # Moving the last joint changes pixels only near the last link's tip end (top of the image).
+    for _ in range(6):
+        moved, *_ = env.step(torch.tensor([5 * (n - 1) + 4]))
+    diff = np.nonzero(arm_mask(moved) != arm_mask(obs))
+    assert len(diff[0]) > 0
+    tip_row = rows.min()
+    link_px = 40 / n + 3
+    assert diff[0].max() <= tip_row + link_px + 2, (diff[0].max(), tip_row)
+
+    # Moving the first joint swings the whole arm.
+    env.reset()
+    for _ in range(6):
+        swung, *_ = env.step(torch.tensor([4]))
+    assert (arm_mask(swung) != arm_mask(obs)).sum() > 40
+
+
+def test_determinism_same_seed_same_images():
+    runs = []
+    for _ in range(2):
+        e = make_env("PlanarReach6-v0", seed=3, sim_backend="cpu")
+        rng = np.random.default_rng(7)
+        frames = [e.reset()[0]]
+        for _ in range(10):
+            frames.append(e.step(torch.tensor([int(rng.integers(30))]))[0])
+        e.close()
+        runs.append(torch.stack(frames))
+    assert torch.equal(runs[0], runs[1])
+
+
+@pytest.mark.parametrize("bad, match", [
+    (torch.tensor([30]), "out of range"),
+    (torch.tensor([-1]), "out of range"),
+    (torch.tensor([1.0]), "dtype"),
+    (torch.tensor([[1]]), "shape"),
+    (torch.tensor([1, 2]), "shape"),
+    ("3", "type"),
+])
+def test_bad_actions_raise_clear_errors(bad, match):
+    e = make_env("PlanarReach6-v0", sim_backend="cpu")
+    e.reset()
+    with pytest.raises(ValueError, match=match) as err:
+        e.step(bad)
+    assert "[0, 30)" in str(err.value)
+    e.close()
+
+
+def test_unknown_task_and_backend():
+    with pytest.raises(ValueError, match="valid: PlanarReach6-v0"):
+        make_env("PlanarReach7-v1")
+    with pytest.raises(ValueError, match="sim_backend"):
+        make_env("PlanarReach6-v0", sim_backend="tpu")
+
+
+def test_parametrised_form_and_gym_make():
+    import ddpp_bench.tasks  # noqa: F401
+
+    e = gym.make("PlanarReach-v0", n_links=4, obs_mode="rgb", sim_backend="cpu", render_backend="cpu")
+    assert e.unwrapped.single_action_space == gym.spaces.Discrete(20)
+    obs, info = e.reset(seed=0)
+    assert obs["sensor_data"]["top_camera"]["rgb"].shape == (1, 84, 84, 3)
+    e.close()
+    with pytest.raises(ValueError, match="n_links"):
+        gym.make("PlanarReach-v0", n_links=0, sim_backend="cpu")
+
+
+def test_gymnasium_env_checker():
+    from gymnasium.utils.env_checker import check_env
+
+    e = _CPUWorkerEnv("PlanarReach6-v0", {})
+    check_env(e, skip_render_check=True, skip_close_check=True)  # close: re-make via spec unsupported by ManiSkill wrappers
+    e.close()
+
+
+def test_no_network_needed_at_import_or_make(monkeypatch):
+    def refuse(*args, **kwargs):
+        raise AssertionError("network access attempted")
+
+    monkeypatch.setattr(socket.socket, "connect", refuse)
+    monkeypatch.setattr(socket, "create_connection", refuse)
+    e = make_env("PlanarReach15-v0", sim_backend="cpu")
+    e.reset()
+    e.step(torch.tensor([0]))
+    e.close()
+
+
+def test_cpu_vector_env_matches_single_envs():
+    actions = [torch.tensor([4, 9]), torch.tensor([13, 0]), torch.tensor([2, 28])]
+    vec = make_env("PlanarReach6-v0", num_envs=2, seed=0, sim_backend="cpu")
+    obs_v, _ = vec.reset()
+    for a in actions:
+        obs_v, r_v, _, _, info_v = vec.step(a)
+    vec.close()
+    for i in range(2):
+        single = make_env("PlanarReach6-v0", seed=0, sim_backend="cpu")
+        single.reset()
+        for a in actions:
+            obs_s, r_s, _, _, info_s = single.step(a[i:i + 1])
+        single.close()
+        assert torch.equal(obs_v[i], obs_s[0])
+        assert r_v[i].item() == pytest.approx(r_s.item(), abs=1e-6)
+        torch.testing.assert_close(info_v["ee_pos"][i], info_s["ee_pos"][0])
