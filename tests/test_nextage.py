@@ -112,6 +112,35 @@ def test_fk_home(kin, side):
     assert tip[2, 3].item() == pytest.approx(-0.131, abs=2e-3)  # ~0.84 m above the floor
 
 
+@pytest.mark.parametrize("mount", ["CAMERA_HEAD_R_mount", "CAMERA_HEAD_L_mount"])
+def test_head_pitch_looks_at_the_work_area(mount):
+    """HEAD_JOINT1 > 0 pitches the head down; at HEAD_PITCH_TABLE the camera's optical axis
+    (+x of the mount) hits the table top near the middle of the x 0.25..0.55 work area, and
+    the four corners (0.25|0.55, +-0.25) lie inside the square HEAD_CAMERA_FOV view."""
+    import pytorch_kinematics as pk
+
+    from ddpp_bench.robots.nextage import HEAD_CAMERA_FOV, HEAD_PITCH_TABLE
+
+    chain = pk.build_serial_chain_from_urdf(NEXTAGE_URDF.read_bytes(), mount, "WAIST").to(dtype=torch.float64)
+    assert chain.get_joint_parameter_names() == ["CHEST_JOINT0", "HEAD_JOINT0", "HEAD_JOINT1"]
+    level, pitched = chain.forward_kinematics(
+        torch.tensor([[0.0, 0.0, 0.0], [0.0, 0.0, HEAD_PITCH_TABLE]], dtype=torch.float64)
+    ).get_matrix()
+    # vendor pose at zero head: (0.060, -+0.070, 0.6645) in WAIST, looking 15 deg down
+    assert level[:3, 3].tolist() == pytest.approx([0.059959, 0.069754 * (1 if "_L_" in mount else -1), 0.6645], abs=1e-4)
+    assert math.degrees(math.asin(-level[2, 0])) == pytest.approx(15.0, abs=0.2)
+    assert -pitched[2, 0] > -level[2, 0] + 0.5  # pitched down
+    p, d = pitched[:3, 3], pitched[:3, 0]
+    hit = p + (TABLE_TOP - p[2]) / d[2] * d
+    assert hit[0].item() == pytest.approx(0.40, abs=0.03) and abs(hit[1].item()) < 0.02
+    half = math.tan(HEAD_CAMERA_FOV / 2)
+    for x in (0.25, 0.55):
+        for y in (-0.25, 0.25):
+            v = torch.tensor([x, y, TABLE_TOP], dtype=torch.float64) - p
+            local = pitched[:3, :3].T @ v  # camera axes: x forward, y left, z up
+            assert abs(local[1] / local[0]) < half and abs(local[2] / local[0]) < half, (x, y)
+
+
 def test_fast_chain_matches_pytorch_kinematics(kin):
     g = torch.Generator().manual_seed(0)
     for side, arm in (("left", "LARM"), ("right", "RARM")):
@@ -178,14 +207,15 @@ def test_ik_reach_boundary(kin, side):
 @pytest.mark.parametrize("side", ["left", "right"])
 def test_ik_other_side(kin, side):
     """Across the midline, 1 cm above the table, the arm reaches (0.40, -+0.10) and
-    (0.30, -+0.20) but neither (0.45, -+0.10) nor (0.40, -+0.20) (see the module docstring of
-    ddpp_bench.robots.kinematics for the measured region)."""
+    (0.30, -+0.20) but neither (0.45, -+0.10) nor (0.40, -+0.20) (the measured region is in
+    the docstring of ddpp_bench.robots.kinematics)."""
     s = -SIDE_SIGN[side]
     h = TABLE_TOP + 0.01
     pts = torch.tensor([[0.40, 0.10 * s, h], [0.30, 0.20 * s, h], [0.45, 0.10 * s, h], [0.40, 0.20 * s, h]],
                        dtype=torch.float64)
     ok, _, _, _ = _check_ik(kin, side, pts)
     assert ok.tolist() == [True, True, False, False]
+    assert kin.reachable(pts, side).tolist() == [True, True, False, False]
 
 
 def test_ik_yaw_and_determinism(kin):
@@ -356,3 +386,12 @@ def test_agent_controllers_and_camera(probe_env):
     mid = img[30:55, 30:55].reshape(-1, 3).mean(0)
     assert mid[0] > mid[2] + 20, mid
     assert agent.head_camera_link.name == Nextage.HEAD_CAMERA_MOUNT
+    # the simulator's camera mount pose equals the URDF chain's (observe keyframe, root at 0.97)
+    import pytorch_kinematics as pk
+
+    chain = pk.build_serial_chain_from_urdf(NEXTAGE_URDF.read_bytes(), Nextage.HEAD_CAMERA_MOUNT, "WAIST")
+    m = chain.forward_kinematics(torch.tensor([[0.0, 0.0, Nextage.HEAD_PITCH_TABLE]])).get_matrix()[0]
+    agent.robot.set_qpos(torch.as_tensor(Nextage.keyframes["observe"].qpos)[None])
+    pose = agent.head_camera_link.pose.to_transformation_matrix()[0]
+    assert torch.allclose(pose[:3, 3], m[:3, 3] + torch.tensor([0.0, 0.0, 0.97]), atol=1e-4)
+    assert torch.allclose(pose[:3, :3], m[:3, :3], atol=1e-4)

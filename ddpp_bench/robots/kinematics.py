@@ -27,6 +27,21 @@ step), and J5 is then set analytically to give the requested hand *yaw*: the hea
 tool frame's +y axis (the direction across the two chuck fingers) measured about world +z
 from world +y. ``yaw=None`` keeps the home-pose heading (0: fingers across world y for both
 arms), so the hand does not twist from one pick to the next.
+
+Measured tool-down reach (this solver = multi-start search, joint limits only, no collision
+checks; left arm, the right arm mirrors y; table top at WAIST z -0.195). Largest reachable x
+(m) of the tool tip at height h above the table top, for each y:
+
+    y (left arm)   -0.25 -0.20 -0.15 -0.10 -0.05  0.00  0.05  0.10  0.15  0.20  0.25
+    h = +0.01       0.27  0.33  0.38  0.41  0.44  0.46  0.47  0.48  0.48  0.47  0.47
+    h = +0.05       0.32  0.37  0.41  0.44  0.47  0.49  0.50  0.50  0.51  0.50  0.50
+    h = +0.10       0.36  0.41  0.45  0.48  0.50  0.51  0.53  0.53  0.53  0.53  0.52
+    h = +0.15       0.39  0.44  0.47  0.50  0.52  0.54  0.55  0.55  0.56  0.55  0.55
+
+The reachable x range is contiguous from x ~0.10 (kinematically; the pedestal front is at
+x 0.10-0.11) up to these values, so every point with 0.20 <= x <= 0.45, 0 <= y*side <= 0.25
+and h in [0.01, 0.15] is reachable by the arm on its side (and x = 0.50 only from h ~ +0.05
+up). Use :meth:`NextageKinematics.reachable` to check a grid.
 """
 
 from __future__ import annotations
@@ -402,6 +417,13 @@ class NextageKinematics:
         beyond = q5 > hi5
         nearer_lo = (q5 - hi5) > (lo5 + two_pi - q5)
         return torch.where(beyond & nearer_lo, lo5.expand_as(q5), torch.where(beyond, hi5.expand_as(q5), q5))
+
+    def reachable(self, target_pos: TensorLike, side: str, tol: float = 5e-3, axis_tol: float = 0.01,
+                  chest: TensorLike = 0.0) -> torch.Tensor:
+        """(B,) bool: does :meth:`ik` (tool down, default seed) put the tip within ``tol`` m of
+        the target with the tool within ``axis_tol`` rad of straight down, inside the limits."""
+        _, pos_err, axis_err = self.ik(target_pos, side, chest=chest, return_error=True)
+        return (pos_err < tol) & (axis_err < axis_tol)
 
     def hand_yaw(self, qpos_arm: TensorLike, side: str, chest: TensorLike = 0.0) -> torch.Tensor:
         """Heading (B,) of the tool frame's +y axis about world z (the ``yaw`` of :meth:`ik`)."""
