@@ -1,0 +1,676 @@
+"""Batched position-based-dynamics (PBD) cloth on torch tensors.
+
+One square handkerchief per environment, an ``R x R`` particle grid (``N = R*R``), all envs in
+one ``[B, N, 3]`` tensor.  Device-agnostic: every operation is a torch op on tensors created on
+``Cloth.device``, so the same code runs on CPU and CUDA tensors (ManiSkill's GPU backend).
+
+Grid layout.  Particle ``(i, j)`` (row ``i``, column ``j``) has flat index ``i*R + j``.  At
+``reset`` with ``yaw = 0`` the column index grows along world +x and the row index along +y,
+so triangles ``(a, b, d)``, ``(a, d, c)`` of each cell ``a=(i,j) b=(i,j+1) c=(i+1,j)
+d=(i+1,j+1)`` face +z: the green side (top) is the side the triangle normals point to.
+
+Physics per substep (``dt``, default 1/120 s):
+
+1. velocity damping ``v *= exp(-damping*dt)``, gravity, prediction ``x += v dt``;
+2. pinned (grasped) particles are moved onto the kinematic gripper (inverse mass 0);
+3. ``iterations`` Jacobi sweeps over *all* distance constraints at once: structural
+   (stretch, grid neighbours), shear (cell diagonals) and bend (skip-one neighbours).  One
+   gather computes every constraint's correction; a second gather through a fixed
+   per-particle constraint table sums them (no scatter, so it is deterministic on CUDA too);
+   the sum is divided by the particle's total constraint stiffness and over-relaxed
+   (``relaxation``), i.e. stiffness-weighted Jacobi averaging;
+4. self-collision: each particle is kept ``thickness`` away from the *disks* (radius
+   ``collision_radius * spacing``, normal = the neighbour's vertex normal) of its
+   ``collision_neighbors`` nearest non-neighbouring particles (grid distance >
+   ``exclude_grid_distance``); the side is the one the pair was on at the start of the
+   substep, so layers cannot tunnel through the gaps between particles.  The candidate lists
+   are rebuilt every ``collision_rebuild_every`` substeps (dense ``[B, N, N]`` distances +
+   top-k);
+5. table plane ``z >= table_height + thickness/2`` with Coulomb friction in position form
+   (static: the tangential move of the substep is undone when it is below
+   ``static_friction * penetration``; kinetic: it is shortened by ``kinetic_friction *
+   penetration``);
+6. ``v = (x - x_prev) / dt``.
+
+Everything is batched, with no Python loop over particles or constraints; the per-substep
+work is about 70 small tensor ops, independent of ``B``.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field, replace
+from typing import Callable, Optional, Sequence, Union
+
+import torch
+
+EnvIdx = Union[None, int, Sequence[int], torch.Tensor]
+
+
+@dataclass
+class ClothConfig:
+    """Parameters of the cloth and of the pick-and-place primitive (SI units)."""
+
+    resolution: int = 16
+    """Particles per side (R >= 2; the benchmark uses >= 16)."""
+    side: float = 0.28
+    """Side length of the square cloth at rest [m]."""
+    thickness: float = 0.005
+    """Cloth thickness [m]: particle centres sit thickness/2 above the table and folded
+    layers are held this far apart."""
+    mass: float = 0.02
+    """Total mass [kg].  All particles have equal mass, so in PBD it only documents the
+    cloth; dynamics do not depend on it (the pinned particle has infinite mass)."""
+    stretch_stiffness: float = 1.0
+    shear_stiffness: float = 0.5
+    bend_stiffness: float = 0.05
+    """Relative stiffness (0..1] of the three constraint families (Jacobi weights)."""
+    relaxation: float = 1.6
+    """Jacobi over-relaxation factor (1 = plain averaging; < 2 for stability)."""
+    iterations: int = 4
+    """Jacobi sweeps of the structural constraints per substep."""
+    soft_iterations: int = 1
+    """How many of those sweeps also do the soft (shear + bend) constraints first."""
+    dt: float = 1.0 / 120.0
+    """Substep [s].  1/120 s with >= 3 iterations holds a fold; 1/60 s did not."""
+    gravity: float = 9.81
+    damping: float = 3.0
+    """Velocity damping rate [1/s] (air drag of a light handkerchief)."""
+    friction_mode: str = "velocity"
+    """"velocity": table friction brakes the sliding velocity (Coulomb, mu*g deceleration)
+    and never undoes constraint corrections; "position": it also undoes the substep's
+    tangential motion (static) which can freeze a stretched cloth."""
+    static_friction: float = 0.9
+    kinetic_friction: float = 0.6
+    table_height: float = 0.0
+    """World z of the table top."""
+    long_range_attachment: bool = True
+    """Unilateral "long range attachment" constraints (Kim et al. 2012) to the grasped
+    particle: no particle may get farther from it than their rest distance, so the cloth
+    hanging from the gripper does not stretch globally (one fully parallel op per
+    iteration; Jacobi alone propagates a pull by one edge per iteration)."""
+    lra_slack: float = 0.15
+    """Allowed relative excess over the rest distance before an attachment pulls."""
+    self_collision: bool = True
+    collision_radius: float = 0.8
+    """Radius of a particle's collision disk, as a fraction of the grid spacing (> 0.71 so
+    that a particle above the middle of a cell of another layer is still held)."""
+    collision_neighbors: int = 8
+    collision_rebuild_every: int = 4
+    exclude_grid_distance: int = 2
+    """Pairs within this Chebyshev grid distance never collide (they share constraints)."""
+    sleep_speed: float = 0.0
+    """Particles slower than this [m/s] at the end of a substep are stopped (0 = off)."""
+    # --- pick-and-place primitive -------------------------------------------------------
+    lift: float = 0.12
+    """Height above the table the gripper carries the grasped particle at [m]."""
+    release_height: float = 0.02
+    """Height above the table (of the grasped particle) where it is released [m]."""
+    transport_dt: Optional[float] = None
+    """Substep used while lifting and moving (None = ``dt``): a longer substep makes the
+    same number of substeps a slower, more quasi-static transport.  Lowering and settling
+    always use ``dt``."""
+    lift_substeps: int = 12
+    move_substeps: int = 30
+    lower_substeps: int = 14
+    settle_substeps: int = 40
+    approach_points: int = 4
+    """Gripper way points reported (callback only, no physics) while descending to the
+    pick point, and while retreating during the settle."""
+    compile: bool = False
+    """torch.compile the substep (opt-in: ~30-60 s first-call cost on a 2-core CPU)."""
+
+    @property
+    def spacing(self) -> float:
+        return self.side / (self.resolution - 1)
+
+    @property
+    def rest_z(self) -> float:
+        """World z of a particle resting on the table."""
+        return self.table_height + 0.5 * self.thickness
+
+
+@dataclass
+class PickPlaceResult:
+    """What ``Cloth.pick_and_place`` did, per env."""
+
+    grasped: torch.Tensor
+    """``(B,)`` bool: the env grasped a particle."""
+    particle: torch.Tensor
+    """``(B,)`` long: index of the grasped particle (nearest the pick point), -1 if none."""
+    waypoints: torch.Tensor
+    """``(B, 6, 3)`` gripper key points: above pick, pick, lifted, above place, release,
+    retreat (above place)."""
+    path: Optional[torch.Tensor] = None
+    """``(T, B, 3)`` gripper position at every reported step (when ``record_path``)."""
+    phases: list = field(default_factory=list)
+    """Phase name of each row of ``path``."""
+
+
+def _grid_edges(R: int, di: int, dj: int) -> torch.Tensor:
+    """All pairs ((i, j), (i+di, j+dj)) inside an R x R grid, as flat indices (E, 2)."""
+    i = torch.arange(R)
+    j = torch.arange(R)
+    ii, jj = torch.meshgrid(i, j, indexing="ij")
+    ii2, jj2 = ii + di, jj + dj
+    ok = (ii2 >= 0) & (ii2 < R) & (jj2 >= 0) & (jj2 < R)
+    a = (ii * R + jj)[ok]
+    b = (ii2 * R + jj2)[ok]
+    return torch.stack([a, b], dim=1)
+
+
+def _smoothstep(t: float) -> float:
+    return 0.5 - 0.5 * math.cos(math.pi * t)
+
+
+class _Group:
+    """One Jacobi group of distance constraints (+ a dummy constraint of weight 0 used as
+    padding), with precomputed global gather indices for ``B`` envs."""
+
+    def __init__(self, fams, local, B, N, relaxation, dev):
+        i64 = torch.long
+        edges = torch.cat([e for e, _ in fams] + [torch.zeros(1, 2, dtype=i64)])
+        k = torch.cat([torch.full((len(e),), float(st)) for e, st in fams] + [torch.zeros(1)])
+        self.C = C = len(edges)
+        self.edges = edges.to(dev)
+        self.rest = (local[edges[:, 1]] - local[edges[:, 0]]).norm(dim=-1).to(dev)
+        self.k = k.to(dev)
+        env_off = torch.arange(B) * N
+        # global gather index of the constraint ends: [B, 2, C] -> flat
+        self.edge_g = (edges.t().reshape(1, 2, C) + env_off.view(B, 1, 1)).reshape(-1).to(dev)
+        # per-particle table of the constraint ends touching it (slot-major [D, N]), padded
+        # with the dummy; entry = position in the [B, 2, C] end-correction tensor
+        ends = [[] for _ in range(N)]
+        for e in range(C - 1):
+            ends[int(edges[e, 0])].append(e)
+            ends[int(edges[e, 1])].append(C + e)
+        self.D = D = max(1, max(len(x) for x in ends))
+        table = torch.full((D, N), C - 1, dtype=i64)
+        cnt = torch.zeros(N)
+        for n, lst in enumerate(ends):
+            if lst:
+                table[: len(lst), n] = torch.tensor(lst, dtype=i64)
+            cnt[n] = len(lst)
+        self.end_table_g = (table.view(1, D, N) + (torch.arange(B) * 2 * C).view(B, 1, 1)
+                            ).reshape(-1).to(dev)
+        # Jacobi averaging with over-relaxation: relaxation / (constraints at the particle)
+        self.inv_cnt = (relaxation / cnt.clamp_min(1.0)).view(1, 1, N).to(dev)
+
+    def end_weights(self, w: torch.Tensor) -> torch.Tensor:
+        """``(1, B, 2, C)`` signed weights ``k w_a/(w_a+w_b)``, ``-k w_b/(w_a+w_b)``."""
+        e = self.edges
+        wa, wb = w[:, e[:, 0]], w[:, e[:, 1]]
+        s = (wa + wb).clamp_min(1e-12)
+        return torch.stack([self.k * wa / s, -self.k * wb / s], dim=1).unsqueeze(0)
+
+
+class Cloth:
+    """A batch of ``num_envs`` PBD handkerchiefs.
+
+    State (tensors on ``device``, float32), stored coordinate-major ``(3, B, N)`` so that
+    every reduction over x/y/z is a cheap row add and every gather is one ``index_select``;
+    the public views are
+
+    * ``pos`` ``(B, N, 3)`` particle world positions (a view: writes go to the state),
+    * ``vel`` ``(B, N, 3)`` velocities,
+    * ``grasped`` ``(B,)`` long, the pinned particle (-1 = nothing held),
+    * ``gripper`` ``(B, 3)`` kinematic gripper position.
+    """
+
+    def __init__(self, config: Optional[ClothConfig] = None, num_envs: int = 1, device="cpu"):
+        cfg = config or ClothConfig()
+        if cfg.resolution < 2:
+            raise ValueError("resolution must be >= 2")
+        self.cfg = cfg
+        self.B = B = int(num_envs)
+        self.R = R = cfg.resolution
+        self.N = N = R * R
+        self.device = dev = torch.device(device)
+        f32, i64 = torch.float32, torch.long
+        h = cfg.spacing
+        env_off = torch.arange(B) * N  # global particle offset of each env
+
+        # ---- rest grid (local, centred, z = 0) ----
+        ii, jj = torch.meshgrid(torch.arange(R), torch.arange(R), indexing="ij")
+        local = torch.stack(
+            [(jj.float() - (R - 1) / 2) * h, (ii.float() - (R - 1) / 2) * h, torch.zeros(R, R)],
+            dim=-1,
+        ).reshape(N, 3)
+        self._local = local.to(dev)
+
+        # ---- distance constraints, in two Jacobi groups: soft (shear + bend), then
+        # structural (stretch), so that the stiff stretch constraints have the last word ----
+        fam_soft = [
+            (_grid_edges(R, 1, 1), cfg.shear_stiffness),
+            (_grid_edges(R, 1, -1), cfg.shear_stiffness),
+            (_grid_edges(R, 0, 2), cfg.bend_stiffness),
+            (_grid_edges(R, 2, 0), cfg.bend_stiffness),
+        ]
+        fam_struct = [
+            (_grid_edges(R, 0, 1), cfg.stretch_stiffness),
+            (_grid_edges(R, 1, 0), cfg.stretch_stiffness),
+        ]
+        self._groups = [_Group(fam_soft, local, B, N, cfg.relaxation, dev),
+                        _Group(fam_struct, local, B, N, cfg.relaxation, dev)]
+        self._struct_edges = torch.cat([e for e, _ in fam_struct]).to(dev)
+        self._struct_rest = self._groups[1].rest[:-1]
+        self.n_structural = len(self._struct_edges)
+
+        # ---- neighbours for vertex normals (clamped at the border): +x, -x, +y, -y ----
+        def flat(a, b):
+            return (a.clamp(0, R - 1) * R + b.clamp(0, R - 1)).reshape(-1)
+
+        nrm = torch.stack([flat(ii, jj + 1), flat(ii, jj - 1), flat(ii + 1, jj), flat(ii - 1, jj)])
+        self._nrm_g = (nrm.view(1, 4, N) + env_off.view(B, 1, 1)).reshape(-1).to(dev)
+
+        # ---- self-collision: candidate search ----
+        gi, gj = ii.reshape(-1), jj.reshape(-1)
+        cheb = torch.maximum((gi[:, None] - gi[None]).abs(), (gj[:, None] - gj[None]).abs())
+        self._K = K = max(1, min(cfg.collision_neighbors, R))
+        self._levels = float(2 ** 24 // N - 1)  # exact float32 keys: level * N + j < 2^24
+        self._search_r2 = (3.0 * h) ** 2
+        self._inv_q = self._levels / self._search_r2
+        self._penalty = torch.where(cheb <= cfg.exclude_grid_distance, 1e3, 0.0).to(dev)
+        self._jcode = torch.arange(N, dtype=f32).view(1, N, 1).to(dev)
+        self._env_off_k = env_off.view(B, 1, 1).to(dev)
+
+        # ---- triangles ----
+        a = (ii[:-1, :-1] * R + jj[:-1, :-1]).reshape(-1)
+        self._tri = torch.stack(
+            [torch.stack([a, a + 1, a + R + 1], 1), torch.stack([a, a + R + 1, a + R], 1)], 1
+        ).reshape(-1, 3)
+
+        # ---- state ----
+        self._x = torch.zeros(3, B, N, device=dev, dtype=f32)
+        self._v = torch.zeros(3, B, N, device=dev, dtype=f32)
+        self.grasped = torch.full((B,), -1, dtype=i64, device=dev)
+        self.gripper = torch.zeros(B, 3, device=dev, dtype=f32)
+        self._pin = torch.zeros(1, B, N, dtype=torch.bool, device=dev)
+        self._nbr = (torch.zeros(B, K, N, dtype=i64, device=dev) + self._env_off_k).reshape(-1)
+        self._nbr_valid = torch.zeros(B, K, N, dtype=torch.bool, device=dev)
+        self._steps_since_rebuild = 10**9
+        self._gvec = torch.tensor([0.0, 0.0, cfg.gravity], device=dev).view(3, 1, 1)
+        self._refresh_pin()
+        self._substep_fn = self._substep_impl
+        self._rebuild_fn = self._rebuild_impl
+        if cfg.compile:
+            self._substep_fn = torch.compile(self._substep_impl, dynamic=False)
+            self._rebuild_fn = torch.compile(self._rebuild_impl, dynamic=False)
+        self.reset()
+
+    # ------------------------------------------------------------------ views ----
+    @property
+    def pos(self) -> torch.Tensor:
+        """``(B, N, 3)`` particle positions (a view of the internal ``(3, B, N)`` state)."""
+        return self._x.permute(1, 2, 0)
+
+    @pos.setter
+    def pos(self, value: torch.Tensor):
+        self._x.copy_(torch.as_tensor(value, dtype=torch.float32, device=self.device)
+                      .reshape(self.B, self.N, 3).permute(2, 0, 1))
+        self._steps_since_rebuild = 10**9
+
+    @property
+    def vel(self) -> torch.Tensor:
+        """``(B, N, 3)`` particle velocities (view)."""
+        return self._v.permute(1, 2, 0)
+
+    @vel.setter
+    def vel(self, value: torch.Tensor):
+        self._v.copy_(torch.as_tensor(value, dtype=torch.float32, device=self.device)
+                      .reshape(self.B, self.N, 3).permute(2, 0, 1))
+
+    # ------------------------------------------------------------------ helpers ----
+    def _env_mask(self, env_idx: EnvIdx) -> torch.Tensor:
+        if env_idx is None:
+            return torch.ones(self.B, dtype=torch.bool, device=self.device)
+        t = torch.as_tensor(env_idx, device=self.device)
+        if t.dtype == torch.bool:
+            return t.reshape(self.B).clone()
+        m = torch.zeros(self.B, dtype=torch.bool, device=self.device)
+        m[t.reshape(-1).long()] = True
+        return m
+
+    def _refresh_pin(self):
+        B, N = self.B, self.N
+        pin = torch.zeros(B, N, dtype=torch.bool, device=self.device)
+        g = self.grasped
+        has = g >= 0
+        pin[torch.arange(B, device=self.device)[has], g[has]] = True
+        self._pin = pin.view(1, B, N)
+        w = (~pin).float()
+        # per group [1, B, 2, C]: end 0 of a constraint moves along +corr, end 1 along -corr
+        self._end_w = tuple(grp.end_weights(w) for grp in self._groups)
+        # long range attachments: rest distance of every particle to the grasped one
+        lra = (self._local.unsqueeze(0) - self._local[g.clamp_min(0)].unsqueeze(1)).norm(dim=-1)
+        lra = lra * (1.0 + self.cfg.lra_slack)
+        self._lra = torch.where(has[:, None], lra, torch.full_like(lra, 1e6)).view(1, B, N)
+
+    def vertex_normals(self) -> torch.Tensor:
+        """Unit per-vertex normals ``(B, N, 3)`` (central differences on the grid); they
+        point to the green side."""
+        return self._normals(self._x).permute(1, 2, 0)
+
+    def _normals(self, x: torch.Tensor) -> torch.Tensor:
+        B, N = self.B, self.N
+        g = torch.index_select(x.reshape(3, B * N), 1, self._nrm_g).view(3, B, 4, N)
+        n = torch.linalg.cross(g[:, :, 0] - g[:, :, 1], g[:, :, 2] - g[:, :, 3], dim=0)
+        return n * torch.rsqrt((n * n).sum(0, keepdim=True) + 1e-20)
+
+    def triangles(self) -> torch.Tensor:
+        """``(F, 3)`` long vertex indices, ``F = 2 (R-1)^2``, counter-clockwise seen from
+        the green side (CPU tensor)."""
+        return self._tri.clone()
+
+    def corner_indices(self) -> torch.Tensor:
+        """``(4,)`` long: particles at grid (0,0), (0,R-1), (R-1,0), (R-1,R-1).  With yaw 0
+        they are the (-x,-y), (+x,-y), (-x,+y), (+x,+y) corners."""
+        R = self.R
+        return torch.tensor([0, R - 1, R * (R - 1), R * R - 1], device=self.device)
+
+    def bounding_box_xy(self) -> torch.Tensor:
+        """``(B, 4)``: ``xmin, ymin, xmax, ymax`` of the particles, widened by half a grid
+        spacing (the cloth's extent on the table seen from above)."""
+        xy = self._x[:2]
+        m = 0.5 * self.cfg.spacing
+        return torch.cat([xy.amin(2).t() - m, xy.amax(2).t() + m], dim=1)
+
+    def edge_lengths(self) -> torch.Tensor:
+        """``(B, E)`` current lengths of the structural (grid-neighbour) edges."""
+        e = self._struct_edges
+        p = self.pos
+        return (p[:, e[:, 1]] - p[:, e[:, 0]]).norm(dim=-1)
+
+    def structural_stretch(self) -> torch.Tensor:
+        """``(B,)`` max relative elongation ``(l - l0) / l0`` over structural edges."""
+        l0 = self._struct_rest
+        return ((self.edge_lengths() - l0) / l0).amax(dim=1)
+
+    def nearest_particle(self, xy: torch.Tensor, prefer_top: bool = True) -> torch.Tensor:
+        """``(B,)`` index of the particle nearest (in xy) to ``xy`` ``(B, 2)``.  With
+        ``prefer_top``, among particles within half a spacing of the nearest distance the
+        highest one is taken (a gripper coming from above grasps the top layer)."""
+        xy = torch.as_tensor(xy, dtype=torch.float32, device=self.device).reshape(self.B, 2)
+        p = self.pos
+        d = (p[..., :2] - xy[:, None]).norm(dim=-1)  # [B, N]
+        if not prefer_top:
+            return d.argmin(dim=1)
+        near = d <= d.amin(dim=1, keepdim=True) + 0.5 * self.cfg.spacing
+        z = torch.where(near, p[..., 2], torch.full_like(d, -1e9))
+        return z.argmax(dim=1)
+
+    # ------------------------------------------------------------------- state ----
+    def reset(self, env_idx: EnvIdx = None, center_xy=None, yaw=None):
+        """Lay the cloth flat, green side up, at rest on the table in the selected envs.
+
+        ``env_idx``: None (all), indices or a ``(B,)`` bool mask.  ``center_xy``: ``(2,)`` or
+        ``(n, 2)`` (n = number of selected envs) world centre, default (0, 0).  ``yaw``:
+        scalar or ``(n,)`` rotation about +z [rad], default 0.  Releases any grasp there.
+        """
+        m = self._env_mask(env_idx)
+        n = int(m.sum())
+        if n == 0:
+            return
+        dev = self.device
+        c = torch.zeros(n, 2, device=dev) if center_xy is None else torch.as_tensor(
+            center_xy, dtype=torch.float32, device=dev).reshape(-1, 2).expand(n, 2)
+        y = torch.zeros(n, device=dev) if yaw is None else torch.as_tensor(
+            yaw, dtype=torch.float32, device=dev).reshape(-1).expand(n)
+        cs, sn = torch.cos(y)[:, None], torch.sin(y)[:, None]
+        lx, ly = self._local[:, 0], self._local[:, 1]
+        px = c[:, :1] + cs * lx - sn * ly
+        py = c[:, 1:] + sn * lx + cs * ly
+        pz = torch.full_like(px, self.cfg.rest_z)
+        self._x[:, m] = torch.stack([px, py, pz])
+        self._v[:, m] = 0.0
+        self.gripper[m] = torch.cat([c, torch.full((n, 1), self.cfg.rest_z + self.cfg.lift,
+                                                   device=dev)], 1)
+        self.release(m)
+        self._steps_since_rebuild = 10**9
+
+    def grasp(self, env_mask: EnvIdx, particle_idx: torch.Tensor):
+        """Pin ``particle_idx`` ``(B,)`` (long) to the gripper in the envs of ``env_mask``
+        (None = all).  The gripper is placed on the particle."""
+        m = self._env_mask(env_mask)
+        idx = torch.as_tensor(particle_idx, device=self.device).long().reshape(self.B)
+        self.grasped = torch.where(m, idx, self.grasped)
+        ar = torch.arange(self.B, device=self.device)
+        held = self.pos[ar, idx.clamp_min(0)]
+        self.gripper = torch.where(m[:, None], held, self.gripper)
+        self._refresh_pin()
+
+    def release(self, env_mask: EnvIdx = None):
+        """Let go of the grasped particle in the selected envs (None = all)."""
+        m = self._env_mask(env_mask)
+        self.grasped = torch.where(m, torch.full_like(self.grasped, -1), self.grasped)
+        self._refresh_pin()
+
+    def state_dict(self) -> dict:
+        """Copies of ``pos``, ``vel`` ``(B, N, 3)``, ``grasped`` and ``gripper``."""
+        return {"pos": self.pos.clone(), "vel": self.vel.clone(),
+                "grasped": self.grasped.clone(), "gripper": self.gripper.clone()}
+
+    def load_state_dict(self, s: dict):
+        self.pos = s["pos"]
+        self.vel = s["vel"]
+        self.gripper = s["gripper"].clone().to(self.device)
+        self.grasped = s["grasped"].clone().to(self.device)
+        self._refresh_pin()
+        self._steps_since_rebuild = 10**9
+
+    # ----------------------------------------------------------------- physics ----
+    def _rebuild_impl(self, x: torch.Tensor) -> torch.Tensor:
+        """Self-collision candidates: for every particle and every grid row of the cloth,
+        the nearest non-excluded particle of that row; keep the ``K`` nearest rows.  Float
+        keys ``level(d^2) * N + j`` make one ``amin`` return distance and index together."""
+        B, N, R, K = self.B, self.N, self.R, self._K
+        p = x.permute(1, 2, 0)  # [B, N, 3]
+        sq = (x * x).sum(0)  # [B, N]
+        d2 = torch.baddbmm(sq[:, None, :], p, x.permute(1, 0, 2), alpha=-2.0)  # [B, j, i]
+        d2 = d2 + (sq.unsqueeze(2) + self._penalty)
+        lvl = torch.clamp(d2 * self._inv_q, 0.0, self._levels).floor_()
+        key = torch.add(self._jcode, lvl, alpha=float(N))  # [B, j, i]
+        kr = key.view(B, R, R, N).amin(2)  # [B, rows, i]
+        out = []
+        for _ in range(K):
+            m = kr.amin(1, keepdim=True)  # [B, 1, i]
+            out.append(m)
+            kr = torch.where(kr == m, 3.0e38, kr)
+        keys = torch.cat(out, 1)  # [B, K, i]
+        j = torch.remainder(keys, float(N)).long()
+        valid = keys < self._levels * N  # within the search radius and not excluded
+        return (j + self._env_off_k).reshape(-1), valid
+
+    def _jacobi(self, x, grp: "_Group", end_w):
+        B, N, C = self.B, self.N, grp.C
+        pe = torch.index_select(x.reshape(3, B * N), 1, grp.edge_g).view(3, B, 2, C)
+        d = pe[:, :, 1] - pe[:, :, 0]  # [3, B, C]
+        inv_l = torch.rsqrt((d * d).sum(0) + 1e-20)  # [B, C]
+        corr = d * (1.0 - grp.rest * inv_l)
+        ends = (corr.unsqueeze(2) * end_w).reshape(3, B * 2 * C)
+        delta = torch.index_select(ends, 1, grp.end_table_g).view(3, B, grp.D, N).sum(2)
+        return torch.addcmul(x, delta, grp.inv_cnt)
+
+    def _substep_impl(self, x, v, grip, pin, end_w, lra, nbr, nbr_valid, dt: float):
+        """One substep on the ``(3, B, N)`` state; returns the new ``(x, v)``."""
+        cfg = self.cfg
+        B, N, K = self.B, self.N, self._K
+        dt = float(dt)
+        # 1. damping, gravity, prediction
+        v = v * math.exp(-cfg.damping * dt) - self._gvec * dt
+        prev = x
+        x = torch.add(x, v, alpha=dt)
+        gripb = grip.t().unsqueeze(2)  # [3, B, 1]
+        x = torch.where(pin, gripb, x)
+        # 2. Jacobi sweeps: the soft group (shear, bend) ``soft_iterations`` times, then the
+        # structural group and the long range attachments every iteration
+        soft, struct = self._groups
+        for it in range(cfg.iterations):
+            if it < cfg.soft_iterations:
+                x = self._jacobi(x, soft, end_w[0])
+            x = self._jacobi(x, struct, end_w[1])
+            if cfg.long_range_attachment:
+                dp = x - gripb
+                scale = (lra * torch.rsqrt((dp * dp).sum(0, keepdim=True) + 1e-20)).clamp_max(1.0)
+                x = torch.addcmul(gripb, dp, scale)
+        # 3. self-collision against the neighbours' disks
+        if cfg.self_collision:
+            nrm = self._normals(x)
+            w = (~pin).to(x.dtype)  # [1, B, N]
+            packed = torch.cat([x, prev, nrm, w], 0).reshape(10, B * N)
+            G = torch.index_select(packed, 1, nbr).view(10, B, K, N)
+            nj = G[6:9]
+            d = x.unsqueeze(2) - G[0:3]  # [3, B, K, N]
+            s = (d * nj).sum(0)  # [B, K, N] signed distance from j's disk plane
+            sp = ((prev.unsqueeze(2) - G[3:6]) * nj).sum(0)
+            t2 = (d * d).sum(0) - s * s
+            sign = torch.where(sp >= 0, 1.0, -1.0)
+            h = cfg.thickness
+            active = (t2 < (cfg.collision_radius * cfg.spacing) ** 2) & (sign * s < h) & nbr_valid
+            # mass weighting: w_i / (w_i + w_j) with w in {0, 1}
+            frac = w * (1.0 - 0.5 * G[9])
+            dl = torch.where(active, (sign * h - s) * frac, 0.0)
+            cnt = active.sum(1).clamp_min(1).to(x.dtype)  # [B, N]
+            x = x + (dl.unsqueeze(0) * nj).sum(2) / cnt
+        # 4. table plane with Coulomb friction (position level)
+        z = x[2]
+        pen = (cfg.rest_z - z).clamp_min(0.0)
+        # normal "impulse" as a displacement: the penetration, at least gravity's g dt^2
+        # for every particle touching the table
+        npen = torch.where(z <= cfg.rest_z + 1e-5, pen.clamp_min(cfg.gravity * dt * dt), 0.0)
+        dxy = x[:2] - prev[:2]
+        dl2 = (dxy * dxy).sum(0)
+        inv_dl = torch.rsqrt(dl2 + 1e-20)
+        keep = (1.0 - cfg.kinetic_friction * npen * inv_dl).clamp_min(0.0)
+        keep = torch.where(dl2 < (cfg.static_friction * npen) ** 2, 0.0, keep)
+        if cfg.friction_mode == "position":
+            x = torch.cat([torch.addcmul(prev[:2], dxy, keep), (z + pen).unsqueeze(0)], 0)
+            x = torch.where(pin, gripb, x)
+            v = (x - prev) * (1.0 / dt)
+        else:  # velocity level: positions keep the constraint solution, sliding is braked
+            x = torch.cat([x[:2], (z + pen).unsqueeze(0)], 0)
+            x = torch.where(pin, gripb, x)
+            v = (x - prev) * (1.0 / dt)
+            v = torch.cat([v[:2] * keep, v[2:]], 0)
+        if cfg.sleep_speed > 0:
+            slow = (v * v).sum(0, keepdim=True) < cfg.sleep_speed ** 2
+            v = torch.where(slow, 0.0, v)
+        return x, v
+
+    def _substep(self, grip: torch.Tensor, dt: Optional[float] = None):
+        cfg = self.cfg
+        dt = cfg.dt if dt is None else dt
+        if cfg.self_collision and self._steps_since_rebuild >= cfg.collision_rebuild_every:
+            self._nbr, self._nbr_valid = self._rebuild_fn(self._x)
+            self._steps_since_rebuild = 0
+        grip = torch.cat([grip[:, :2], grip[:, 2:].clamp_min(cfg.rest_z)], 1)
+        self.gripper = grip
+        self._x, self._v = self._substep_fn(self._x, self._v, grip, self._pin, self._end_w,
+                                            self._lra, self._nbr, self._nbr_valid, dt)
+        self._steps_since_rebuild += 1
+
+    @torch.no_grad()
+    def step(self, gripper_pos: Optional[torch.Tensor] = None, n_substeps: int = 1):
+        """Advance ``n_substeps`` substeps; the gripper (and the particle it holds) moves
+        linearly from its current position to ``gripper_pos`` ``(B, 3)`` over them (None:
+        it stays)."""
+        start = self.gripper.clone()
+        goal = start if gripper_pos is None else torch.as_tensor(
+            gripper_pos, dtype=torch.float32, device=self.device).reshape(self.B, 3)
+        for k in range(1, n_substeps + 1):
+            self._substep(start + (goal - start) * (k / n_substeps))
+
+    @torch.no_grad()
+    def settle(self, n_substeps: Optional[int] = None):
+        """Simulate ``n_substeps`` (default ``settle_substeps``) with the gripper still."""
+        self.step(None, self.cfg.settle_substeps if n_substeps is None else n_substeps)
+
+    # ---------------------------------------------------------- pick and place ----
+    @torch.no_grad()
+    def pick_and_place(
+        self,
+        pick_xy: torch.Tensor,
+        place_xy: torch.Tensor,
+        lift: Optional[float] = None,
+        env_mask: EnvIdx = None,
+        max_grasp_dist: Optional[float] = None,
+        callback: Optional[Callable[[torch.Tensor, str, int], None]] = None,
+        record_path: bool = False,
+    ) -> PickPlaceResult:
+        """One pick-and-place action in every env (batched).
+
+        Grasps the (top-most) particle nearest ``pick_xy`` ``(B, 2)``, then drives the
+        gripper: approach (from ``lift`` above, no physics) -> grasp -> lift to ``lift``
+        above the table -> move to above ``place_xy`` ``(B, 2)`` -> lower until the
+        particle is ``release_height`` above the table -> release -> settle (the gripper
+        retreats upwards while the cloth settles).  Phase substep counts are fixed by the
+        config, so every env runs the same number of substeps whatever its distances (a
+        batch equals the same envs run one by one).
+
+        ``env_mask``: envs that act (others only settle); ``max_grasp_dist``: an env whose
+        nearest particle is farther than this (xy) grasps nothing; ``callback(gripper_pos
+        (B, 3), phase, k)`` is called at every reported gripper position (phase in
+        "approach", "lift", "move", "lower", "settle"); ``record_path`` returns them all.
+        """
+        cfg = self.cfg
+        B, dev = self.B, self.device
+        lift = cfg.lift if lift is None else float(lift)
+        pick_xy = torch.as_tensor(pick_xy, dtype=torch.float32, device=dev).reshape(B, 2)
+        place_xy = torch.as_tensor(place_xy, dtype=torch.float32, device=dev).reshape(B, 2)
+        act = self._env_mask(env_mask)
+        idx = self.nearest_particle(pick_xy)
+        ar = torch.arange(B, device=dev)
+        p0 = self.pos[ar, idx].clone()
+        if max_grasp_dist is not None:
+            act = act & ((p0[:, :2] - pick_xy).norm(dim=-1) <= max_grasp_dist)
+        # gripper key points
+        z_top = torch.full((B,), cfg.table_height + lift, device=dev)
+        z_rel = torch.full((B,), cfg.rest_z + cfg.release_height, device=dev)
+        grasp_pt = torch.where(act[:, None], p0, torch.cat([pick_xy, p0[:, 2:]], 1))
+        above_pick = torch.cat([grasp_pt[:, :2], torch.maximum(z_top, grasp_pt[:, 2])[:, None]], 1)
+        lifted = torch.cat([grasp_pt[:, :2], z_top[:, None]], 1)
+        above_place = torch.cat([place_xy, z_top[:, None]], 1)
+        release_pt = torch.cat([place_xy, z_rel[:, None]], 1)
+        waypoints = torch.stack([above_pick, grasp_pt, lifted, above_place, release_pt,
+                                 above_place], dim=1)
+
+        path, phases = [], []
+
+        def report(g, phase, k):
+            if callback is not None:
+                callback(g, phase, k)
+            if record_path:
+                path.append(g.clone())
+                phases.append(phase)
+
+        def segment(a, b, n, phase, physics=True, dt=None):
+            for k in range(1, n + 1):
+                g = a + (b - a) * _smoothstep(k / n)
+                if physics:
+                    self._substep(g, dt)
+                report(g, phase, k)
+
+        segment(above_pick, grasp_pt, cfg.approach_points, "approach", physics=False)
+        self.gripper = grasp_pt.clone()
+        self.grasp(act, idx)
+        tdt = cfg.transport_dt or cfg.dt
+        segment(grasp_pt, lifted, cfg.lift_substeps, "lift", dt=tdt)
+        segment(lifted, above_place, cfg.move_substeps, "move", dt=tdt)
+        segment(above_place, release_pt, cfg.lower_substeps, "lower")
+        self.release(act)
+        # settle: gripper retreats (reported at approach_points steps), cloth keeps going
+        n = cfg.settle_substeps
+        every = max(1, n // max(1, cfg.approach_points))
+        for k in range(1, n + 1):
+            g = release_pt + (above_place - release_pt) * _smoothstep(k / n)
+            self._substep(g)
+            if k % every == 0 or k == n:
+                report(g, "settle", k)
+        self.gripper = above_place.clone()
+        return PickPlaceResult(
+            grasped=act.clone(),
+            particle=torch.where(act, idx, torch.full_like(idx, -1)),
+            waypoints=waypoints,
+            path=torch.stack(path) if record_path and path else None,
+            phases=phases,
+        )
