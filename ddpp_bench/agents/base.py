@@ -61,12 +61,13 @@ class AgentConfig:
     rms_alpha: float = 0.9
     """RMSprop smoothing constant of the squared-gradient average (Keras's rho)."""
     rms_eps: float = 1e-7
-    """RMSprop ε, added to the root of the squared-gradient average (Keras's epsilon)."""
+    """RMSprop ε, added to the root of the squared-gradient average (Keras ≥ 2.1's epsilon)."""
     rms_centered: bool = False
     """Centred RMSprop (normalise by the gradient's variance instead of its second moment)."""
     memory_capacity: int = 10_000
     """Preallocated memory slots. Above any run's total samples (paper: ≈2100 reaching, 2400
-    cloth), so the DQN family's global memory holds every sample; pages cost nothing until used."""
+    cloth), so the DQN family's global memory holds every sample and DDPP's local memory
+    (E iterations) never fills; the pages cost nothing until written."""
 
     def __post_init__(self) -> None:
         require(self, "gamma", 0.0 <= self.gamma < 1.0, "in [0, 1)")
@@ -100,7 +101,7 @@ def fit_minibatch(net: nn.Module, optimizer: torch.optim.Optimizer, memory: Repl
     batch = memory.gather(slots)
     y = memory.targets(slots, targets) if cache_targets else targets(batch)
     pred = net(batch.obs).gather(1, batch.actions[:, None]).squeeze(1)
-    value = regression_loss(pred, y, loss)
+    value = regression_loss(pred, y, loss)  # DDPP: Eq. 13, (y_j − P(s_j,a_j;θ))²; DQN: Huber TD error
     optimizer.zero_grad(set_to_none=True)
     value.backward()
     optimizer.step()

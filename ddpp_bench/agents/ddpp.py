@@ -101,8 +101,8 @@ def run_until_converged(step: Callable[[], float], threshold: float, ratio: floa
     """Algorithm 1's inner ``repeat … until average < threshold`` loop, bounded by max_steps.
 
     average_k = ratio·average_{k−1} + (1−ratio)·loss_k from average_0 = 0; the test uses the
-    bias-corrected average_k/(1 − ratio^k) (Adam-style), which is an unbiased mean of the
-    recent losses from the first step on, and only after ``min_steps`` steps.
+    bias-corrected average_k/(1 − ratio^k) (as Adam does), a weighted mean of the losses so
+    far whose weights sum to 1 from the first step on, and only after ``min_steps`` steps.
     """
     average, corrected, loss = 0.0, float("inf"), float("nan")
     for k in range(1, max_steps + 1):

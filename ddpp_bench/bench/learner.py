@@ -1,0 +1,157 @@
+"""Learner throughput: gradient steps/s of each agent's update against its network's "roof".
+
+The roof is a bare forward + backward + RMSprop step of a copy of the same network on a fixed
+84×84 uint8 batch, timed in the same run, interleaved with the agent's repeats so that load
+from other processes hits both alike. The agent's number includes everything its update does:
+minibatch sampling and gathering from memory, teaching signals with θ⁻ (cached per sample
+until the next sync), target syncs. DQN-family agents are timed over ``steps`` calls of
+``on_step_end`` (with C = 100 that includes a sync and a full refill of the target cache per
+100 steps); DDPP agents over one sub-problem of exactly ``steps`` gradient steps
+(``on_episode_end`` with N = 1, min_steps = max_steps = steps). The memory holds
+``memory_samples`` random transitions (450 = E·150, a full local memory of the reaching task).
+"""
+
+from __future__ import annotations
+
+import copy
+import csv
+import os
+import statistics
+import time
+from dataclasses import dataclass, field
+
+import torch
+
+from ddpp_bench.agents import AGENTS, DDPPConfig, config_type, make_agent
+from ddpp_bench.agents.base import Agent, make_optimizer, regression_loss
+
+
+@dataclass
+class LearnerBenchConfig:
+    algos: list[str] = field(default_factory=lambda: list(AGENTS))
+    """Agents to time."""
+    batch_size: int = 32
+    """Minibatch size of every update (agent and roof)."""
+    steps: int = 100
+    """Gradient steps per timed repeat (DDPP: the length of the timed sub-problem)."""
+    repeats: int = 5
+    """Timed repeats per agent (after one untimed warm-up); the median is reported."""
+    device: str = "auto"
+    """"auto" (cuda if available, else cpu), "cpu" or "cuda"."""
+    out_dir: str = "runs/bench"
+    """The CSV goes to <out_dir>/learner_<device>.csv."""
+    channels: int = 1
+    """Image channels: 1 (grayscale, reaching) or 3 (RGB, cloth)."""
+    num_actions: int = 30
+    """Network outputs (30 = 6-DOF reaching)."""
+    memory_samples: int = 450
+    """Random transitions in the agent's memory while it is timed."""
+    threads: int = 1
+    """torch CPU threads; 0 leaves torch's default."""
+
+    def __post_init__(self) -> None:
+        for name in ("batch_size", "steps", "repeats", "memory_samples", "num_actions"):
+            if getattr(self, name) < 1:
+                raise ValueError(f"LearnerBenchConfig.{name}={getattr(self, name)}: must be >= 1")
+        unknown = [a for a in self.algos if a not in AGENTS]
+        if unknown or not self.algos:
+            raise ValueError(f"LearnerBenchConfig.algos: unknown {unknown}; valid: {', '.join(AGENTS)}")
+
+
+def _sync(device: torch.device) -> None:
+    if device.type == "cuda":
+        torch.cuda.synchronize(device)
+
+
+def _filled_agent(algo: str, cfg: LearnerBenchConfig, device: torch.device) -> Agent:
+    ctype = config_type(algo)
+    overrides: dict = {"batch_size": cfg.batch_size}
+    if issubclass(ctype, DDPPConfig):
+        overrides |= {"num_subproblems": 1, "min_steps": cfg.steps, "max_steps": cfg.steps}
+    else:
+        overrides |= {"learning_starts": 1}
+    agent = make_agent(algo, (cfg.channels, 84, 84), cfg.num_actions, ctype(**overrides), device, seed=0)
+    g = torch.Generator().manual_seed(0)
+    for start in range(0, cfg.memory_samples, 30):  # episodes of 30 steps
+        n = min(30, cfg.memory_samples - start)
+        obs = torch.randint(0, 256, (n + 1, cfg.channels, 84, 84), dtype=torch.uint8, generator=g)
+        agent.observe(obs[:-1], torch.randint(cfg.num_actions, (n,), generator=g),
+                      -0.05 - 0.25 * torch.rand(n, generator=g), obs[1:], torch.zeros(n, dtype=torch.bool),
+                      torch.arange(n) == n - 1)
+    return agent
+
+
+def _time_agent(agent: Agent, steps: int) -> float:
+    """Gradient steps per second of the agent's own update."""
+    before = agent.gradient_steps
+    _sync(agent.device)
+    start = time.perf_counter()
+    if isinstance(agent.config, DDPPConfig):
+        agent.on_episode_end(1)
+    else:
+        for _ in range(steps):
+            agent.on_step_end()
+    _sync(agent.device)
+    return (agent.gradient_steps - before) / (time.perf_counter() - start)
+
+
+class _Roof:
+    """forward + backward + optimiser step of a copy of the agent's network, nothing else."""
+
+    def __init__(self, agent: Agent, batch_size: int):
+        g = torch.Generator().manual_seed(1)
+        self.net = copy.deepcopy(agent.net)
+        self.optimizer = make_optimizer(self.net.parameters(), agent.config)
+        self.loss = agent.config.loss
+        self.obs = torch.randint(0, 256, (batch_size, *agent.obs_shape), dtype=torch.uint8, generator=g).to(agent.device)
+        self.actions = torch.randint(agent.num_actions, (batch_size, 1), generator=g).to(agent.device)
+        self.y = torch.randn(batch_size, generator=g).to(agent.device)
+        self.device = agent.device
+
+    def time(self, steps: int) -> float:
+        _sync(self.device)
+        start = time.perf_counter()
+        for _ in range(steps):
+            pred = self.net(self.obs).gather(1, self.actions).squeeze(1)
+            loss = regression_loss(pred, self.y, self.loss)
+            self.optimizer.zero_grad(set_to_none=True)
+            loss.backward()
+            self.optimizer.step()
+            loss.item()
+        _sync(self.device)
+        return steps / (time.perf_counter() - start)
+
+
+def main(cfg: LearnerBenchConfig) -> None:
+    if cfg.threads:
+        torch.set_num_threads(cfg.threads)
+    device = torch.device(("cuda" if torch.cuda.is_available() else "cpu") if cfg.device == "auto" else cfg.device)
+    rows = []
+    for algo in cfg.algos:
+        agent = _filled_agent(algo, cfg, device)
+        roof = _Roof(agent, cfg.batch_size)
+        roof.time(cfg.steps), _time_agent(agent, cfg.steps)  # warm-up
+        roof_rates, agent_rates = [], []
+        for _ in range(cfg.repeats):
+            roof_rates.append(roof.time(cfg.steps))
+            agent_rates.append(_time_agent(agent, cfg.steps))
+        agent.check_finite()
+        roof_rate, agent_rate = statistics.median(roof_rates), statistics.median(agent_rates)
+        rows.append({"algo": algo, "device": device.type, "threads": torch.get_num_threads(),
+                     "channels": cfg.channels, "num_actions": cfg.num_actions, "batch_size": cfg.batch_size,
+                     "steps": cfg.steps, "repeats": cfg.repeats, "memory_samples": cfg.memory_samples,
+                     "agent_steps_per_s": round(agent_rate, 2), "roof_steps_per_s": round(roof_rate, 2),
+                     "roof_over_agent": round(roof_rate / agent_rate, 3)})
+        r = rows[-1]
+        print(f"{algo:10s} agent {r['agent_steps_per_s']:9.1f} steps/s   roof {r['roof_steps_per_s']:9.1f} steps/s"
+              f"   roof/agent {r['roof_over_agent']:.2f}", flush=True)
+
+    os.makedirs(cfg.out_dir, exist_ok=True)
+    path = os.path.join(cfg.out_dir, f"learner_{device.type}.csv")
+    tmp = path + ".tmp"
+    with open(tmp, "w", newline="") as f:
+        writer = csv.DictWriter(f, fieldnames=list(rows[0]))
+        writer.writeheader()
+        writer.writerows(rows)
+    os.replace(tmp, path)
+    print(f"wrote {path}")
