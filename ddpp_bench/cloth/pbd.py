@@ -76,15 +76,11 @@ class ClothConfig:
     gravity: float = 9.81
     damping: float = 3.0
     """Velocity damping rate [1/s] (air drag of a light handkerchief)."""
-    friction_mode: str = "velocity"
-    """"velocity": table friction brakes the sliding velocity (Coulomb, mu*g deceleration)
-    and never undoes constraint corrections; "position": it also undoes the substep's
-    tangential motion (static) which can freeze a stretched cloth."""
     static_friction: float = 0.9
     kinetic_friction: float = 0.6
     table_height: float = 0.0
     """World z of the table top."""
-    long_range_attachment: bool = True
+    long_range_attachment: bool = False
     """Unilateral "long range attachment" constraints (Kim et al. 2012) to the grasped
     particle: no particle may get farther from it than their rest distance, so the cloth
     hanging from the gripper does not stretch globally (one fully parallel op per
@@ -95,12 +91,12 @@ class ClothConfig:
     collision_radius: float = 0.8
     """Radius of a particle's collision disk, as a fraction of the grid spacing (> 0.71 so
     that a particle above the middle of a cell of another layer is still held)."""
-    collision_neighbors: int = 8
-    collision_rebuild_every: int = 4
+    collision_neighbors: int = 3
+    collision_rebuild_every: int = 2
+    contact_damping: float = 0.5
+    """Fraction of its velocity a particle in cloth-cloth contact loses per substep."""
     exclude_grid_distance: int = 2
     """Pairs within this Chebyshev grid distance never collide (they share constraints)."""
-    sleep_speed: float = 0.0
-    """Particles slower than this [m/s] at the end of a substep are stopped (0 = off)."""
     # --- pick-and-place primitive -------------------------------------------------------
     lift: float = 0.12
     """Height above the table the gripper carries the grasped particle at [m]."""
@@ -114,6 +110,11 @@ class ClothConfig:
     move_substeps: int = 30
     lower_substeps: int = 14
     settle_substeps: int = 40
+    """At most this many substeps after the release (the gripper retreats meanwhile)."""
+    settle_min_substeps: int = 12
+    rest_speed: float = 0.02
+    """An env is at rest (and frozen for the rest of the settle) once no particle is
+    faster than this [m/s]; 0 = always run all ``settle_substeps``."""
     approach_points: int = 4
     """Gripper way points reported (callback only, no physics) while descending to the
     pick point, and while retreating during the settle."""
@@ -275,10 +276,17 @@ class Cloth:
         self._env_off_k = env_off.view(B, 1, 1).to(dev)
 
         # ---- triangles ----
+        # "union jack" split: cells in the (-,-) and (+,+) quadrants are cut along the
+        # main diagonal, the others along the anti-diagonal, so that folds along either
+        # diagonal of the cloth follow triangle edges (no staircase along the crease)
         a = (ii[:-1, :-1] * R + jj[:-1, :-1]).reshape(-1)
-        self._tri = torch.stack(
-            [torch.stack([a, a + 1, a + R + 1], 1), torch.stack([a, a + R + 1, a + R], 1)], 1
-        ).reshape(-1, 3)
+        ci, cj = ii[:-1, :-1].reshape(-1), jj[:-1, :-1].reshape(-1)
+        main = ((2 * ci + 1 < R - 1) == (2 * cj + 1 < R - 1)).view(-1, 1)
+        t_main = torch.stack([torch.stack([a, a + 1, a + R + 1], 1),
+                              torch.stack([a, a + R + 1, a + R], 1)], 1)
+        t_anti = torch.stack([torch.stack([a, a + 1, a + R], 1),
+                              torch.stack([a + 1, a + R + 1, a + R], 1)], 1)
+        self._tri = torch.where(main.view(-1, 1, 1), t_main, t_anti).reshape(-1, 3)
 
         # ---- state ----
         self._x = torch.zeros(3, B, N, device=dev, dtype=f32)
@@ -290,6 +298,12 @@ class Cloth:
         self._nbr_valid = torch.zeros(B, K, N, dtype=torch.bool, device=dev)
         self._steps_since_rebuild = 10**9
         self._gvec = torch.tensor([0.0, 0.0, cfg.gravity], device=dev).view(3, 1, 1)
+        self._no_frozen = torch.zeros(1, B, 1, dtype=torch.bool, device=dev)
+        self._zero = torch.zeros((), device=dev)
+        self._one = torch.ones((), device=dev)
+        self._h = torch.tensor(float(cfg.thickness), device=dev)
+        self._r2 = float((cfg.collision_radius * h) ** 2)
+        self._floor = torch.tensor([-1e30, -1e30, cfg.rest_z], device=dev).view(3, 1, 1)
         self._refresh_pin()
         self._substep_fn = self._substep_impl
         self._rebuild_fn = self._rebuild_impl
@@ -339,6 +353,8 @@ class Cloth:
         pin[torch.arange(B, device=self.device)[has], g[has]] = True
         self._pin = pin.view(1, B, N)
         w = (~pin).float()
+        self._wf = w.view(1, B, N)
+        self._has_pin = bool(has.any())
         # per group [1, B, 2, C]: end 0 of a constraint moves along +corr, end 1 along -corr
         self._end_w = tuple(grp.end_weights(w) for grp in self._groups)
         # long range attachments: rest distance of every particle to the grasped one
@@ -491,82 +507,91 @@ class Cloth:
         delta = torch.index_select(ends, 1, grp.end_table_g).view(3, B, grp.D, N).sum(2)
         return torch.addcmul(x, delta, grp.inv_cnt)
 
-    def _substep_impl(self, x, v, grip, pin, end_w, lra, nbr, nbr_valid, dt: float):
-        """One substep on the ``(3, B, N)`` state; returns the new ``(x, v)``."""
+    def _substep_impl(self, x, v, gripb, pin, wf, end_w, lra, nbr, nbr_valid, frozen,
+                      dt: float, has_pin: bool, has_frozen: bool):
+        """One substep on the ``(3, B, N)`` state; returns the new ``(x, v)``.
+
+        ``gripb`` ``(3, B, 1)`` gripper, ``pin`` ``(1, B, N)`` bool, ``wf`` its float
+        complement, ``frozen`` ``(1, B, 1)`` bool (envs at rest are left untouched)."""
         cfg = self.cfg
         B, N, K = self.B, self.N, self._K
         dt = float(dt)
-        # 1. damping, gravity, prediction
-        v = v * math.exp(-cfg.damping * dt) - self._gvec * dt
+        # 1. damping, gravity, prediction, pin
+        v = torch.sub(v * math.exp(-cfg.damping * dt), self._gvec, alpha=dt)
         prev = x
         x = torch.add(x, v, alpha=dt)
-        gripb = grip.t().unsqueeze(2)  # [3, B, 1]
-        x = torch.where(pin, gripb, x)
-        # 2. Jacobi sweeps: the soft group (shear, bend) ``soft_iterations`` times, then the
-        # structural group and the long range attachments every iteration
+        if has_pin:
+            x = torch.where(pin, gripb, x)
+        # 2. Jacobi sweeps: the soft group (shear, bend) in the first ``soft_iterations``
+        # sweeps, the structural group (and long range attachments) in every sweep
         soft, struct = self._groups
         for it in range(cfg.iterations):
             if it < cfg.soft_iterations:
                 x = self._jacobi(x, soft, end_w[0])
             x = self._jacobi(x, struct, end_w[1])
-            if cfg.long_range_attachment:
+            if cfg.long_range_attachment and has_pin:
                 dp = x - gripb
                 scale = (lra * torch.rsqrt((dp * dp).sum(0, keepdim=True) + 1e-20)).clamp_max(1.0)
                 x = torch.addcmul(gripb, dp, scale)
-        # 3. self-collision against the neighbours' disks
+        # 3. self-collision: keep ``thickness`` from the disks of the candidate neighbours
+        # (radius collision_radius * spacing, normal n_j), on the side of the pair at the
+        # start of the substep
         if cfg.self_collision:
             nrm = self._normals(x)
-            w = (~pin).to(x.dtype)  # [1, B, N]
-            packed = torch.cat([x, prev, nrm, w], 0).reshape(10, B * N)
+            # a partner resting on the table (or pinned) cannot give way: the particle
+            # then takes the whole correction (mass weighting w_i / (w_i + w_j))
+            free = torch.where(x[2:] > cfg.rest_z + 2e-4, wf, self._zero)
+            packed = torch.cat([x, prev, nrm, free], 0).reshape(10, B * N)
             G = torch.index_select(packed, 1, nbr).view(10, B, K, N)
             nj = G[6:9]
             d = x.unsqueeze(2) - G[0:3]  # [3, B, K, N]
             s = (d * nj).sum(0)  # [B, K, N] signed distance from j's disk plane
             sp = ((prev.unsqueeze(2) - G[3:6]) * nj).sum(0)
-            t2 = (d * d).sum(0) - s * s
-            sign = torch.where(sp >= 0, 1.0, -1.0)
-            h = cfg.thickness
-            active = (t2 < (cfg.collision_radius * cfg.spacing) ** 2) & (sign * s < h) & nbr_valid
-            # mass weighting: w_i / (w_i + w_j) with w in {0, 1}
-            frac = w * (1.0 - 0.5 * G[9])
-            dl = torch.where(active, (sign * h - s) * frac, 0.0)
-            cnt = active.sum(1).clamp_min(1).to(x.dtype)  # [B, N]
-            x = x + (dl.unsqueeze(0) * nj).sum(2) / cnt
-        # 4. table plane with Coulomb friction (position level)
-        z = x[2]
-        pen = (cfg.rest_z - z).clamp_min(0.0)
-        # normal "impulse" as a displacement: the penetration, at least gravity's g dt^2
-        # for every particle touching the table
-        npen = torch.where(z <= cfg.rest_z + 1e-5, pen.clamp_min(cfg.gravity * dt * dt), 0.0)
-        dxy = x[:2] - prev[:2]
-        dl2 = (dxy * dxy).sum(0)
-        inv_dl = torch.rsqrt(dl2 + 1e-20)
-        keep = (1.0 - cfg.kinetic_friction * npen * inv_dl).clamp_min(0.0)
-        keep = torch.where(dl2 < (cfg.static_friction * npen) ** 2, 0.0, keep)
-        if cfg.friction_mode == "position":
-            x = torch.cat([torch.addcmul(prev[:2], dxy, keep), (z + pen).unsqueeze(0)], 0)
+            t2 = (d * d).sum(0) - s * s  # squared tangential distance
+            target = torch.copysign(self._h, sp)
+            gap = target - s
+            active = (t2 < self._r2) & (gap * target > 0) & nbr_valid
+            wi = wf[0].unsqueeze(1)  # [B, 1, N]
+            dl = torch.where(active, gap * torch.addcmul(wi, wi, G[9], value=-0.5), self._zero)
+            n_act = active.sum(1, dtype=x.dtype)  # [B, N]
+            x = x + (dl.unsqueeze(0) * nj).sum(2) / n_act.clamp_min(1.0)
+        # 4. table plane; velocity; Coulomb friction on the table (the normal force of a
+        # resting particle is its weight: sliding is braked by mu_k g dt per substep and
+        # stopped below mu_s g dt), lossy cloth-cloth contact
+        contact = x[2] <= cfg.rest_z + 1e-5
+        x = torch.maximum(x, self._floor)
+        if has_pin:
             x = torch.where(pin, gripb, x)
-            v = (x - prev) * (1.0 / dt)
-        else:  # velocity level: positions keep the constraint solution, sliding is braked
-            x = torch.cat([x[:2], (z + pen).unsqueeze(0)], 0)
-            x = torch.where(pin, gripb, x)
-            v = (x - prev) * (1.0 / dt)
-            v = torch.cat([v[:2] * keep, v[2:]], 0)
-        if cfg.sleep_speed > 0:
-            slow = (v * v).sum(0, keepdim=True) < cfg.sleep_speed ** 2
-            v = torch.where(slow, 0.0, v)
+        v = (x - prev) * (1.0 / dt)
+        gdt = cfg.gravity * dt
+        vt2 = (v[:2] * v[:2]).sum(0)
+        keep = torch.rsub(torch.rsqrt(vt2 + 1e-20), 1.0, alpha=cfg.kinetic_friction * gdt)
+        keep = keep.clamp_min(0.0).masked_fill(vt2 < (cfg.static_friction * gdt) ** 2, 0.0)
+        keep = torch.where(contact, keep, self._one)
+        if cfg.self_collision and cfg.contact_damping > 0:
+            m = torch.where(n_act > 0, self._one - cfg.contact_damping, self._one)
+            v = v * torch.stack([keep * m, keep * m, m])
+        else:
+            v = v * torch.stack([keep, keep, self._one.expand_as(keep)])
+        if has_frozen:
+            x = torch.where(frozen, prev, x)
+            v = v.masked_fill(frozen, 0.0)
         return x, v
 
-    def _substep(self, grip: torch.Tensor, dt: Optional[float] = None):
+    def _substep(self, grip: torch.Tensor, dt: Optional[float] = None,
+                 frozen: Optional[torch.Tensor] = None):
+        """One substep with the gripper at ``grip`` ``(B, 3)`` (assumed above the table)."""
         cfg = self.cfg
         dt = cfg.dt if dt is None else dt
         if cfg.self_collision and self._steps_since_rebuild >= cfg.collision_rebuild_every:
             self._nbr, self._nbr_valid = self._rebuild_fn(self._x)
             self._steps_since_rebuild = 0
-        grip = torch.cat([grip[:, :2], grip[:, 2:].clamp_min(cfg.rest_z)], 1)
         self.gripper = grip
-        self._x, self._v = self._substep_fn(self._x, self._v, grip, self._pin, self._end_w,
-                                            self._lra, self._nbr, self._nbr_valid, dt)
+        has_frozen = frozen is not None
+        fr = frozen.view(1, self.B, 1) if has_frozen else self._no_frozen
+        self._x, self._v = self._substep_fn(
+            self._x, self._v, grip.t().unsqueeze(2), self._pin, self._wf, self._end_w,
+            self._lra, self._nbr, self._nbr_valid, fr, dt, self._has_pin, has_frozen)
         self._steps_since_rebuild += 1
 
     @torch.no_grad()
@@ -577,6 +602,7 @@ class Cloth:
         start = self.gripper.clone()
         goal = start if gripper_pos is None else torch.as_tensor(
             gripper_pos, dtype=torch.float32, device=self.device).reshape(self.B, 3)
+        goal = torch.cat([goal[:, :2], goal[:, 2:].clamp_min(self.cfg.rest_z)], 1)
         for k in range(1, n_substeps + 1):
             self._substep(start + (goal - start) * (k / n_substeps))
 
@@ -658,12 +684,24 @@ class Cloth:
         segment(lifted, above_place, cfg.move_substeps, "move", dt=tdt)
         segment(above_place, release_pt, cfg.lower_substeps, "lower")
         self.release(act)
-        # settle: gripper retreats (reported at approach_points steps), cloth keeps going
+        # settle: the gripper retreats (reported ``approach_points`` times) while the cloth
+        # settles; an env whose particles are all slower than ``rest_speed`` (checked every
+        # 4 substeps after ``settle_min_substeps``) is frozen, and the loop ends early once
+        # every env rests.  Per-env decisions keep a batch identical to single-env runs.
         n = cfg.settle_substeps
         every = max(1, n // max(1, cfg.approach_points))
+        frozen = torch.zeros(B, dtype=torch.bool, device=dev)
+        done = False
         for k in range(1, n + 1):
             g = release_pt + (above_place - release_pt) * _smoothstep(k / n)
-            self._substep(g)
+            if not done:
+                self._substep(g, frozen=frozen)
+                if cfg.rest_speed > 0 and k >= cfg.settle_min_substeps and k % 4 == 0:
+                    speed2 = (self._v * self._v).sum(0).amax(1)  # [B]
+                    frozen = frozen | (speed2 < cfg.rest_speed ** 2)
+                    done = bool(frozen.all())
+            else:
+                self.gripper = g
             if k % every == 0 or k == n:
                 report(g, "settle", k)
         self.gripper = above_place.clone()
