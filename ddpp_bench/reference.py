@@ -8,8 +8,9 @@
   (``planar_fk``, which the tests check against the simulated arm). Partial sequences are
   ranked by the return they would get if the arm stopped where it is (return so far minus the
   current distance times the steps left: always achievable, with the 0-increment action);
-  the ``beam_width`` best are kept, duplicates of the same joint state merged. Its result is a
-  lower bound on the optimal return.
+  the ``beam_width`` best are kept, duplicates of the same joint state merged. The best
+  sequence is then refined by local search (replace any one action by any other while that
+  raises the return). The result is a lower bound on the optimal return.
 
 Writes ``runs/reference_returns.csv`` (task, policy, episodes, return_mean, return_std, ...),
 replacing the rows of the tasks computed and keeping the others. The leaderboard's normalized
@@ -38,8 +39,13 @@ class ReferenceConfig:
     tasks: list[str] = field(default_factory=lambda: ["PlanarReach6-v0", "PlanarReach15-v0"])
     random_episodes: int = 1000
     """Episodes of the random policy (at least 1000 for the reaching tasks' table)."""
-    beam_width: int = 20000
+    beam_width: int = 5000
     """Partial action sequences kept per step by the planner."""
+    joint_strides: list[int] = field(default_factory=lambda: [1, 2, 3, 5])
+    """Planner variants: beam over every s-th joint only (long arms reach better as a few long
+    links), each refined over all actions; the best variant is reported."""
+    stop_weights: list[float] = field(default_factory=lambda: [0.6, 1.0])
+    """Planner variants: weight of the 'if it stopped here' look-ahead in the beam ranking."""
     seed: int = 0
     out: Path = Path("runs/reference_returns.csv")
 
@@ -63,14 +69,20 @@ def random_returns(task: str, episodes: int, seed: int) -> list[float]:
     return returns
 
 
-def beam_search_reach(n_links: int, beam_width: int, steps: int = EPISODE_STEPS, stop_weight: float = 1.0) -> tuple[float, list[int]]:
-    """Best return found, and its action sequence, for the n-link reaching task."""
+def beam_search_reach(n_links: int, beam_width: int, steps: int = EPISODE_STEPS, stop_weight: float = 1.0,
+                      joint_stride: int = 1) -> tuple[float, list[int]]:
+    """Best return found, and its action sequence, for the n-link reaching task. The beam
+    moves only every ``joint_stride``-th joint (a smaller tree, so a wider search for long
+    arms); the local-search refinement then uses every action."""
     increments = torch.tensor(INCREMENTS, dtype=torch.float64)
     target = torch.tensor(TARGET_XY, dtype=torch.float64)
     num_actions = len(INCREMENTS) * n_links
-    deltas = torch.zeros(num_actions, n_links, dtype=torch.float64)
+    all_deltas = torch.zeros(num_actions, n_links, dtype=torch.float64)
     actions = torch.arange(num_actions)
-    deltas[actions, actions // len(INCREMENTS)] = increments[actions % len(INCREMENTS)]
+    all_deltas[actions, actions // len(INCREMENTS)] = increments[actions % len(INCREMENTS)]
+    allowed = actions[(actions // len(INCREMENTS)) % joint_stride == 0]
+    deltas = all_deltas[allowed]
+    num_actions = len(allowed)
     qpos = torch.zeros(1, n_links, dtype=torch.float64)
     returns = torch.zeros(1, dtype=torch.float64)
     history = torch.zeros(1, 0, dtype=torch.long)
@@ -87,7 +99,28 @@ def beam_search_reach(n_links: int, beam_width: int, steps: int = EPISODE_STEPS,
         qpos, returns = cand_q[keep], cand_r[keep]
         history = torch.cat([history[keep // num_actions], (keep % num_actions)[:, None]], dim=1)
     best = int(torch.argmax(returns))
-    return float(returns[best]), history[best].tolist()
+    return refine_plan(allowed[history[best]], all_deltas, target)
+
+
+def sequence_returns(plans: torch.Tensor, deltas: torch.Tensor, target: torch.Tensor) -> torch.Tensor:
+    """Returns (P,) of action sequences (P, T) from the all-zero start, by the exact kinematics."""
+    qpos = torch.cumsum(deltas[plans], dim=1)  # (P, T, n) joint angles after each step
+    return -(planar_fk(qpos) - target).abs().sum(-1).sum(-1)
+
+
+def refine_plan(plan: torch.Tensor, deltas: torch.Tensor, target: torch.Tensor) -> tuple[float, list[int]]:
+    """Local search: apply the best single-action replacement until none raises the return."""
+    steps, num_actions = len(plan), len(deltas)
+    best = sequence_returns(plan[None], deltas, target)[0]
+    while True:
+        variants = plan.repeat(steps * num_actions, 1)
+        rows = torch.arange(steps * num_actions)
+        variants[rows, rows // num_actions] = rows % num_actions
+        returns = sequence_returns(variants, deltas, target)
+        k = int(torch.argmax(returns))
+        if returns[k] <= best + 1e-12:
+            return float(best), plan.tolist()
+        plan, best = variants[k], returns[k]
 
 
 def _first_occurrences(keys: torch.Tensor) -> torch.Tensor:
@@ -112,9 +145,12 @@ def compute(cfg: ReferenceConfig) -> list[dict]:
         print(f"{task}: random {new_rows[-1]['return_mean']} ± {new_rows[-1]['return_std']} ({len(rets)} episodes)")
         if task.startswith("PlanarReach"):
             n_links = gym.make(task, obs_mode="none", sim_backend="cpu", render_backend="none").unwrapped.n_links
-            best, plan = beam_search_reach(n_links, cfg.beam_width)
+            variants = [(beam_search_reach(n_links, cfg.beam_width, stop_weight=w, joint_stride=s), s, w)
+                        for s in cfg.joint_strides if s < n_links for w in cfg.stop_weights]
+            (best, plan), stride, weight = max(variants, key=lambda v: v[0][0])
+            settings = f"beam_width={cfg.beam_width}; joint_stride={stride}; stop_weight={weight}; plan={' '.join(map(str, plan))}"
             new_rows.append(dict(task=task, policy="planner", episodes=1, return_mean=round(best, 4),
-                                 return_std=0.0, settings=f"beam_width={cfg.beam_width}; plan={' '.join(map(str, plan))}"))
+                                 return_std=0.0, settings=settings))
             print(f"{task}: planner (beam {cfg.beam_width}) {best:.4f}")
     kept = [r for r in (read_csv(cfg.out) if cfg.out.exists() else []) if r["task"] not in cfg.tasks]
     atomic_write_csv(cfg.out, kept + new_rows, FIELDS)

@@ -111,6 +111,12 @@ def metric_fields(task: str) -> list[str]:
             + ["gradient_steps", "subproblem_cap_hits", "wall_seconds"])
 
 
+def finished_iterations(run_dir: Path) -> int:
+    """Iterations recorded in a run folder's metrics.csv (0 if there is none)."""
+    path = Path(run_dir) / "metrics.csv"
+    return len(read_csv(path)) if path.exists() else 0
+
+
 def resolve_device(device: str) -> torch.device:
     if device == "auto":
         return torch.device("cuda" if torch.cuda.is_available() else "cpu")
@@ -160,9 +166,9 @@ class RunFolder:
     def load(self, agent) -> tuple[int, list[dict], float]:
         """(iterations done, metric rows, wall seconds) from the checkpoint, or a fresh start."""
         if not self.checkpoint.exists():
-            if self.metrics.exists() and not self.cfg.resume:
-                raise SystemExit(f"{self.dir} already holds a run; pass --resume to continue it, "
-                                 "or choose another --out-root/--seed")
+            if self.metrics.exists():  # e.g. a committed run whose checkpoint stayed elsewhere
+                raise SystemExit(f"{self.dir} holds metrics but no checkpoint to resume from; "
+                                 "move the folder away to train it again, or choose another --out-root/--seed")
             return 0, [], 0.0
         if not self.cfg.resume:
             raise SystemExit(f"{self.dir} already holds a checkpoint; pass --resume to continue it, "
@@ -184,7 +190,7 @@ class RunFolder:
         record = dataclasses.asdict(self.cfg) | {
             "agent_config": dataclasses.asdict(self.cfg.agent_config()),
             "versions": package_versions(), "commit": git_commit(),
-            "device": device_name(device), "torch_device": str(device),
+            "hardware": device_name(device), "torch_device": str(device),
         }
         atomic_write_json(self.dir / "config.json", record)
 

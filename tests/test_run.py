@@ -1,0 +1,177 @@
+"""Runner, resume, evaluation, sweep and leaderboard end to end on tiny runs."""
+
+import csv
+import json
+import os
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import pytest
+
+from ddpp_bench.agents import DDPPConfig, DQNConfig
+from ddpp_bench.leaderboard import FIELDS as LEADERBOARD_FIELDS
+from ddpp_bench.leaderboard import LeaderboardConfig, build
+from ddpp_bench.run import RunConfig, metric_fields, train
+from ddpp_bench.sweep import SweepConfig, parse_seeds, sweep
+
+REPO = Path(__file__).resolve().parent.parent
+# Small and quick: 2 episodes of 10 steps per iteration, few gradient steps.
+TINY = dict(task="PlanarReach6-v0", episodes_per_iteration=2, steps_per_episode=10,
+            dqn=DQNConfig(learning_starts=8, batch_size=8),
+            ddpp=DDPPConfig(batch_size=8, num_subproblems=1, min_steps=2, max_steps=4))
+
+
+def tiny(tmp_path, **kw) -> RunConfig:
+    return RunConfig(**(TINY | dict(out_root=tmp_path, sim_backend="cpu", device="cpu") | kw))
+
+
+def read_rows(path: Path):
+    with open(path, newline="") as f:
+        return list(csv.DictReader(f))
+
+
+def without_wall(rows):
+    return [{k: v for k, v in r.items() if k != "wall_seconds"} for r in rows]
+
+
+def test_two_iteration_run_writes_documented_files(tmp_path):
+    cfg = tiny(tmp_path, algo="duel_ddpp", iterations=2)
+    rows = train(cfg, progress=False)
+    run_dir = tmp_path / "PlanarReach6-v0" / "duel_ddpp" / "seed_0"
+    assert {p.name for p in run_dir.iterdir()} >= {"config.json", "metrics.csv", "checkpoint.pt"}
+    metrics = read_rows(run_dir / "metrics.csv")
+    assert list(metrics[0]) == metric_fields("PlanarReach6-v0")
+    assert [int(r["iteration"]) for r in metrics] == [1, 2]
+    assert [int(r["samples"]) for r in metrics] == [20, 40]
+    assert int(metrics[-1]["gradient_steps"]) >= 2 * 2  # >= min_steps per sub-problem per episode
+    assert len(rows) == 2
+    config = json.loads((run_dir / "config.json").read_text())
+    assert config["algo"] == "duel_ddpp" and config["agent_config"]["max_steps"] == 4
+    assert {"torch", "mani-skill", "sapien"} <= set(config["versions"]) and config["commit"] and config["hardware"]
+
+
+@pytest.mark.parametrize("algo", ["dqn", "ddpp"])
+def test_resume_reproduces_uninterrupted_metrics(tmp_path, algo):
+    full = train(tiny(tmp_path / "a", algo=algo, iterations=3), progress=False)
+    train(tiny(tmp_path / "b", algo=algo, iterations=1), progress=False)  # "killed" after iteration 1
+    with pytest.raises(SystemExit, match="--resume"):
+        train(tiny(tmp_path / "b", algo=algo, iterations=3), progress=False)
+    resumed = train(tiny(tmp_path / "b", algo=algo, iterations=3, resume=True), progress=False)
+    assert without_wall(resumed) == without_wall(full)
+
+
+def test_killed_mid_iteration_then_resumed_matches(tmp_path):
+    """SIGKILL a real run at an arbitrary point of iteration 2, resume, compare."""
+    args = ["--task", "PlanarReach6-v0", "--algo", "dqn", "--iterations", "3", "--episodes-per-iteration", "2",
+            "--steps-per-episode", "10", "--dqn.learning-starts", "8", "--dqn.batch-size", "8",
+            "--sim-backend", "cpu", "--device", "cpu"]
+    cmd = [sys.executable, "-m", "ddpp_bench.run", *args]
+    subprocess.run(cmd + ["--out-root", str(tmp_path / "a")], check=True, capture_output=True, cwd=REPO)
+    proc = subprocess.Popen(cmd + ["--out-root", str(tmp_path / "b")], cwd=REPO,
+                            stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+    metrics = tmp_path / "b" / "PlanarReach6-v0" / "dqn" / "seed_0" / "metrics.csv"
+    deadline = time.time() + 120
+    while not metrics.exists() and proc.poll() is None and time.time() < deadline:
+        time.sleep(0.05)
+    time.sleep(0.3)  # somewhere inside iteration 2
+    proc.send_signal(signal.SIGKILL)
+    proc.wait()
+    subprocess.run(cmd + ["--out-root", str(tmp_path / "b"), "--resume"], check=True, capture_output=True, cwd=REPO)
+    a = read_rows(tmp_path / "a" / "PlanarReach6-v0" / "dqn" / "seed_0" / "metrics.csv")
+    b = read_rows(metrics)
+    assert without_wall(a) == without_wall(b) and len(b) == 3
+
+
+def test_corrupt_and_mismatched_checkpoints_get_clear_errors(tmp_path):
+    train(tiny(tmp_path, algo="dqn", iterations=1), progress=False)
+    with pytest.raises(SystemExit, match="other settings.*agent"):
+        train(tiny(tmp_path, algo="dqn", iterations=2, resume=True,
+                   dqn=DQNConfig(learning_starts=8, batch_size=16)), progress=False)
+    ckpt = tmp_path / "PlanarReach6-v0" / "dqn" / "seed_0" / "checkpoint.pt"
+    ckpt.write_bytes(b"not a checkpoint")
+    with pytest.raises(SystemExit, match="corrupt"):
+        train(tiny(tmp_path, algo="dqn", iterations=2, resume=True), progress=False)
+    ckpt.unlink()
+    with pytest.raises(SystemExit, match="no checkpoint"):
+        train(tiny(tmp_path, algo="dqn", iterations=2, resume=True), progress=False)
+
+
+def test_divergence_stops_with_message_and_keeps_last_good(tmp_path, monkeypatch):
+    from ddpp_bench.agents.base import Agent, DivergenceError
+
+    cfg = tiny(tmp_path, algo="dqn", iterations=1)
+    train(cfg, progress=False)
+
+    def diverged(self):
+        raise DivergenceError("loss is nan")
+
+    monkeypatch.setattr(Agent, "check_finite", diverged)
+    with pytest.raises(SystemExit, match="diverged in iteration 2.*last good"):
+        train(tiny(tmp_path, algo="dqn", iterations=2, resume=True), progress=False)
+    rows = read_rows(cfg.run_dir / "metrics.csv")
+    assert len(rows) == 1
+
+
+@pytest.mark.parametrize("kw, match", [
+    (dict(task="Nope-v0"), "unknown task 'Nope-v0'; valid: PlanarReach6-v0"),
+    (dict(algo="ppo"), "unknown algo 'ppo'; valid: dqn, duel_dqn, ddpp, duel_ddpp, mdqn"),
+    (dict(num_envs=2, episodes_per_iteration=5), "must divide"),
+    (dict(iterations=0), "iterations must be >= 1"),
+])
+def test_bad_run_settings(tmp_path, kw, match):
+    with pytest.raises(ValueError, match=match):
+        tiny(tmp_path, **kw)
+
+
+def test_cli_help_documents_fields():
+    out = subprocess.run([sys.executable, "-m", "ddpp_bench.run", "--help"], capture_output=True, text=True,
+                         cwd=REPO, check=True).stdout
+    for text in ("--task", "--algo", "--resume", "--ddpp.eta", "--dqn.epsilon-end", "--mdqn.tau", "Greedy evaluation"):
+        assert text in out
+    bad = subprocess.run([sys.executable, "-m", "ddpp_bench.run", "--algo", "ppo"], capture_output=True, text=True, cwd=REPO)
+    assert bad.returncode != 0 and "unknown algo 'ppo'" in bad.stderr
+
+
+def test_sweep_skips_finished_and_leaderboard(tmp_path):
+    assert parse_seeds("0-2,7") == [0, 1, 2, 7]
+    with pytest.raises(ValueError, match="bad --seeds"):
+        parse_seeds("a-b")
+    common = dict(out_root=tmp_path, iterations=2, workers=1, dqn=TINY["dqn"])
+    sweep(SweepConfig(tasks=["PlanarReach6-v0"], algos=["dqn", "duel_dqn"], seeds="0-1", **common))
+    status = sweep(SweepConfig(tasks=["PlanarReach6-v0"], algos=["dqn", "duel_dqn"], seeds="0-1", **common))
+    assert status == {}  # everything finished: nothing rerun
+    ref = tmp_path / "ref.csv"
+    ref.write_text("task,policy,episodes,return_mean,return_std,settings\n"
+                   "PlanarReach6-v0,random,1000,-12.0,1.0,\nPlanarReach6-v0,planner,1,-6.0,0,\n")
+    table = build(LeaderboardConfig(runs=tmp_path, reference=ref))
+    assert {(r["task"], r["algo"]) for r in table} == {("PlanarReach6-v0", "dqn"), ("PlanarReach6-v0", "duel_dqn")}
+    rows = read_rows(tmp_path / "leaderboard.csv")
+    assert list(rows[0]) == LEADERBOARD_FIELDS and all(r["seeds"] == "2" for r in rows)
+    # normalized score recomputed by hand from the per-seed metrics
+    finals = [float(read_rows(tmp_path / "PlanarReach6-v0" / "dqn" / f"seed_{s}" / "metrics.csv")[-1]["greedy_return"])
+              for s in (0, 1)]
+    expected = sum((g + 12.0) / 6.0 for g in finals) / 2
+    assert float(rows[0]["normalized_score_mean"]) == pytest.approx(expected, abs=1e-3)
+    assert (tmp_path / "plots" / "PlanarReach6-v0.png").stat().st_size > 10_000
+
+
+def test_leaderboard_bad_input(tmp_path):
+    with pytest.raises(SystemExit, match="no runs folder"):
+        build(LeaderboardConfig(runs=tmp_path / "missing"))
+    with pytest.raises(SystemExit, match="no runs with metrics"):
+        build(LeaderboardConfig(runs=tmp_path))
+    with pytest.raises(SystemExit, match="unknown algo 'ppo'"):
+        build(LeaderboardConfig(runs=tmp_path, algos=["ppo"]))
+
+
+def test_evaluate_cli_with_video(tmp_path):
+    cfg = tiny(tmp_path, algo="dqn", iterations=1)
+    train(cfg, progress=False)
+    out = subprocess.run([sys.executable, "-m", "ddpp_bench.evaluate", "--run", str(cfg.run_dir), "--episodes", "1",
+                          "--video", "--sim-backend", "cpu"], capture_output=True, text=True, cwd=REPO, check=True)
+    assert "greedy return" in out.stdout
+    assert list((cfg.run_dir / "videos").glob("*.mp4"))
+    assert len(read_rows(cfg.run_dir / "eval.csv")) == 1
