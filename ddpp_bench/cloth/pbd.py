@@ -69,6 +69,10 @@ class ClothConfig:
     """Jacobi over-relaxation factor (1 = plain averaging; < 2 for stability)."""
     iterations: int = 4
     """Jacobi sweeps of the structural constraints per substep."""
+    soft_max_correction: float = 0.0005
+    """Cap [m] on the length correction of one shear/bend constraint per sweep: strongly
+    compressed shear/bend constraints (a crumpled or tightly folded cloth) then push with a
+    bounded, force-like strength instead of stretching the structural edges."""
     soft_iterations: int = 1
     """How many of those sweeps also do the soft (shear + bend) constraints first."""
     dt: float = 1.0 / 120.0
@@ -93,6 +97,9 @@ class ClothConfig:
     that a particle above the middle of a cell of another layer is still held)."""
     collision_neighbors: int = 3
     collision_rebuild_every: int = 2
+    collision_iteration: int = 2
+    """The self-collision projection runs before this Jacobi sweep (>= iterations: after
+    the last one)."""
     contact_damping: float = 0.5
     """Fraction of its velocity a particle in cloth-cloth contact loses per substep."""
     exclude_grid_distance: int = 2
@@ -497,15 +504,49 @@ class Cloth:
         valid = keys < self._levels * N  # within the search radius and not excluded
         return (j + self._env_off_k).reshape(-1), valid
 
-    def _jacobi(self, x, grp: "_Group", end_w):
+    def _jacobi(self, x, grp: "_Group", end_w, max_corr: float = 0.0):
+        """One Jacobi sweep over ``grp``; ``max_corr`` > 0 caps each constraint's length
+        correction (a bounded, force-like soft constraint)."""
         B, N, C = self.B, self.N, grp.C
         pe = torch.index_select(x.reshape(3, B * N), 1, grp.edge_g).view(3, B, 2, C)
         d = pe[:, :, 1] - pe[:, :, 0]  # [3, B, C]
         inv_l = torch.rsqrt((d * d).sum(0) + 1e-20)  # [B, C]
-        corr = d * (1.0 - grp.rest * inv_l)
+        frac = 1.0 - grp.rest * inv_l  # (l - l0) / l
+        if max_corr > 0:
+            bound = inv_l * max_corr
+            frac = torch.maximum(torch.minimum(frac, bound), -bound)
+        corr = d * frac
         ends = (corr.unsqueeze(2) * end_w).reshape(3, B * 2 * C)
         delta = torch.index_select(ends, 1, grp.end_table_g).view(3, B, grp.D, N).sum(2)
         return torch.addcmul(x, delta, grp.inv_cnt)
+
+    def _collide(self, x, prev, wf, nbr, nbr_valid):
+        """Self-collision projection; returns the new ``x`` and the number of active
+        contacts per particle ``(B, N)``."""
+        cfg = self.cfg
+        B, N, K = self.B, self.N, self._K
+        # self-collision: keep ``thickness`` from the disks of the candidate neighbours
+        # (radius collision_radius * spacing, normal n_j), on the side of the pair at the
+        # start of the substep
+        nrm = self._normals(x)
+        # a partner resting on the table (or pinned) cannot give way: the particle
+        # then takes the whole correction (mass weighting w_i / (w_i + w_j))
+        free = torch.where(x[2:] > cfg.rest_z + 2e-4, wf, self._zero)
+        packed = torch.cat([x, prev, nrm, free], 0).reshape(10, B * N)
+        G = torch.index_select(packed, 1, nbr).view(10, B, K, N)
+        nj = G[6:9]
+        d = x.unsqueeze(2) - G[0:3]  # [3, B, K, N]
+        s = (d * nj).sum(0)  # [B, K, N] signed distance from j's disk plane
+        sp = ((prev.unsqueeze(2) - G[3:6]) * nj).sum(0)
+        t2 = (d * d).sum(0) - s * s  # squared tangential distance
+        target = torch.copysign(self._h, sp)
+        gap = target - s
+        active = (t2 < self._r2) & (gap * target > 0) & nbr_valid
+        wi = wf[0].unsqueeze(1)  # [B, 1, N]
+        dl = torch.where(active, gap * torch.addcmul(wi, wi, G[9], value=-0.5), self._zero)
+        n_act = active.sum(1, dtype=x.dtype)  # [B, N]
+        x = x + (dl.unsqueeze(0) * nj).sum(2) / n_act.clamp_min(1.0)
+        return x, n_act
 
     def _substep_impl(self, x, v, gripb, pin, wf, end_w, lra, nbr, nbr_valid, frozen,
                       dt: float, has_pin: bool, has_frozen: bool):
@@ -523,38 +564,23 @@ class Cloth:
         if has_pin:
             x = torch.where(pin, gripb, x)
         # 2. Jacobi sweeps: the soft group (shear, bend) in the first ``soft_iterations``
-        # sweeps, the structural group (and long range attachments) in every sweep
+        # sweeps, the structural group (and long range attachments) in every sweep; the
+        # self-collision projection runs once, before the last ``iterations -
+        # collision_iteration`` sweeps, so that the stretch constraints have the last word
         soft, struct = self._groups
+        n_act = None
         for it in range(cfg.iterations):
+            if cfg.self_collision and it == cfg.collision_iteration:
+                x, n_act = self._collide(x, prev, wf, nbr, nbr_valid)
             if it < cfg.soft_iterations:
-                x = self._jacobi(x, soft, end_w[0])
+                x = self._jacobi(x, soft, end_w[0], cfg.soft_max_correction)
             x = self._jacobi(x, struct, end_w[1])
             if cfg.long_range_attachment and has_pin:
                 dp = x - gripb
                 scale = (lra * torch.rsqrt((dp * dp).sum(0, keepdim=True) + 1e-20)).clamp_max(1.0)
                 x = torch.addcmul(gripb, dp, scale)
-        # 3. self-collision: keep ``thickness`` from the disks of the candidate neighbours
-        # (radius collision_radius * spacing, normal n_j), on the side of the pair at the
-        # start of the substep
-        if cfg.self_collision:
-            nrm = self._normals(x)
-            # a partner resting on the table (or pinned) cannot give way: the particle
-            # then takes the whole correction (mass weighting w_i / (w_i + w_j))
-            free = torch.where(x[2:] > cfg.rest_z + 2e-4, wf, self._zero)
-            packed = torch.cat([x, prev, nrm, free], 0).reshape(10, B * N)
-            G = torch.index_select(packed, 1, nbr).view(10, B, K, N)
-            nj = G[6:9]
-            d = x.unsqueeze(2) - G[0:3]  # [3, B, K, N]
-            s = (d * nj).sum(0)  # [B, K, N] signed distance from j's disk plane
-            sp = ((prev.unsqueeze(2) - G[3:6]) * nj).sum(0)
-            t2 = (d * d).sum(0) - s * s  # squared tangential distance
-            target = torch.copysign(self._h, sp)
-            gap = target - s
-            active = (t2 < self._r2) & (gap * target > 0) & nbr_valid
-            wi = wf[0].unsqueeze(1)  # [B, 1, N]
-            dl = torch.where(active, gap * torch.addcmul(wi, wi, G[9], value=-0.5), self._zero)
-            n_act = active.sum(1, dtype=x.dtype)  # [B, N]
-            x = x + (dl.unsqueeze(0) * nj).sum(2) / n_act.clamp_min(1.0)
+        if cfg.self_collision and n_act is None:
+            x, n_act = self._collide(x, prev, wf, nbr, nbr_valid)
         # 4. table plane; velocity; Coulomb friction on the table (the normal force of a
         # resting particle is its weight: sliding is braked by mu_k g dt per substep and
         # stopped below mu_s g dt), lossy cloth-cloth contact

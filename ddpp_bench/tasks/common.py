@@ -36,10 +36,10 @@ def validate_discrete_actions(actions, num_actions: int, num_envs: int, device) 
 
 
 def rgb_to_gray(rgb: torch.Tensor) -> torch.Tensor:
-    """ITU-R 601 luma of uint8 images (..., 3, H, W) -> uint8 (..., 1, H, W)."""
-    weights = torch.tensor([0.299, 0.587, 0.114], device=rgb.device).view(3, 1, 1)
-    gray = (rgb.float() * weights).sum(dim=-3, keepdim=True)
-    return gray.round_().clamp_(0, 255).to(torch.uint8)
+    """ITU-R 601 luma of uint8 images (..., 3, H, W) -> uint8 (..., 1, H, W), in integer
+    arithmetic: (77 R + 150 G + 29 B + 128) >> 8."""
+    r, g, b = rgb.to(torch.int32).unbind(-3)
+    return ((77 * r + 150 * g + 29 * b + 128) >> 8).unsqueeze(-3).to(torch.uint8)
 
 
 class DiscreteTaskEnv(BaseEnv):

@@ -12,7 +12,6 @@ from mani_skill.sensors.camera import CameraConfig
 from mani_skill.utils import sapien_utils
 from mani_skill.utils.building import actors
 from mani_skill.utils.registration import register_env
-from mani_skill.utils.structs import Pose
 from mani_skill.utils.structs.types import SimConfig
 
 from ddpp_bench.tasks.common import DiscreteTaskEnv, validate_discrete_actions
@@ -169,10 +168,12 @@ class PlanarReachEnv(DiscreteTaskEnv):
 
     # ------------------------------------------------------------------ task signals
     def tip_position(self) -> torch.Tensor:
-        """End-effector (tip) position (B, 2), read from the simulated last link's pose."""
+        """End-effector (tip) position (B, 2), read from the simulated last link's pose: its
+        origin plus link_length along its x axis (first column of the quaternion's rotation)."""
         pose = self.tip_link.pose
-        tip_local = torch.tensor([[self.link_length, 0.0, 0.0]], device=self.device)
-        return (pose * Pose.create_from_pq(p=tip_local.expand(pose.p.shape[0], 3))).p[:, :2]
+        w, x, y, z = pose.q.unbind(-1)
+        x_axis = torch.stack([1 - 2 * (y * y + z * z), 2 * (x * y + w * z)], dim=-1)
+        return pose.p[:, :2] + self.link_length * x_axis
 
     def evaluate(self) -> dict[str, Any]:
         ee_pos = self.tip_position()
