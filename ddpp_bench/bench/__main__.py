@@ -14,11 +14,16 @@ def cli() -> None:
     from ddpp_bench.bench.learner import LearnerBenchConfig
     from ddpp_bench.bench.learner import main as learner_main
 
+    from ddpp_bench.bench.collect import CollectBenchConfig
+    from ddpp_bench.bench.collect import main as collect_main
+
+    commands = {EnvBenchConfig: env_main, LearnerBenchConfig: learner_main, CollectBenchConfig: collect_main}
     cfg = tyro.cli(Union[
         Annotated[EnvBenchConfig, tyro.conf.subcommand("env", description="env steps/s against a ManiSkill anchor")],
         Annotated[LearnerBenchConfig, tyro.conf.subcommand("learner", description="agent update steps/s against a raw forward+backward")],
+        Annotated[CollectBenchConfig, tyro.conf.subcommand("collect", description="an iteration's data collection: sequential vs parallel envs")],
     ])
-    (env_main if isinstance(cfg, EnvBenchConfig) else learner_main)(cfg)
+    commands[type(cfg)](cfg)
 
 
 if __name__ == "__main__":
