@@ -109,12 +109,17 @@ class ManiSkillTaskEnv:
     def unwrapped(self):
         return self.env.unwrapped
 
-    def reset(self, seed: int | None = None):
+    def reset(self, seed: int | None = None, env_idx: torch.Tensor | None = None):
+        """Reset all envs, or only ``env_idx`` (a partial reset; the others keep their state).
+        Env i of the batch gets the episode seed ``seed + i``."""
         if seed is None and not self._seeded:
             seed = self.seed  # the first reset is always seeded, so runs are reproducible
         self._seeded = True
         seeds = None if seed is None else [seed + i for i in range(self.num_envs)]
-        obs, info = self.env.reset(seed=seeds if self.num_envs > 1 else seed)
+        options = {} if env_idx is None else {"env_idx": torch.as_tensor(env_idx, device=self.unwrapped.device)}
+        if env_idx is not None and seeds is not None:
+            seeds = [seeds[int(i)] for i in options["env_idx"]]
+        obs, info = self.env.reset(seed=seeds if self.num_envs > 1 else seed, options=options)
         return _image_obs(obs, self.channels), _task_info(info)
 
     def step(self, actions):

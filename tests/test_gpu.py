@@ -1,0 +1,57 @@
+"""ManiSkill's GPU backend: the same results as the CPU backend (skipped without CUDA)."""
+
+import pytest
+import torch
+
+from ddpp_bench.envs import TASKS, make_env
+
+pytestmark = pytest.mark.gpu
+GPU_TASKS = [t for t in ("PlanarReach6-v0", "PlanarReach15-v0", "FlipCloth-v0") if t in TASKS]
+
+
+def rollout(task, sim_backend, actions, num_envs):
+    env = make_env(task, num_envs=num_envs, seed=0, sim_backend=sim_backend)
+    obs, _ = env.reset()
+    rewards, infos, frames = [], [], [obs.cpu()]
+    for a in actions:
+        obs, r, _, _, info = env.step(a.to(env.unwrapped.device) if sim_backend == "gpu" else a)
+        rewards.append(r.float().cpu())
+        infos.append({k: v.cpu() for k, v in info.items()})
+        frames.append(obs.cpu())
+    env.close()
+    return torch.stack(rewards), infos, torch.stack(frames)
+
+
+@pytest.mark.parametrize("task", GPU_TASKS)
+def test_gpu_matches_cpu(task):
+    num_envs, steps = 4, 6 if task.startswith("FlipCloth") else 20
+    probe = make_env(task, sim_backend="cpu")
+    num_actions = probe.num_actions
+    probe.close()
+    g = torch.Generator().manual_seed(0)
+    actions = [torch.randint(num_actions, (num_envs,), generator=g) for _ in range(steps)]
+    r_gpu, info_gpu, frames_gpu = rollout(task, "gpu", actions, num_envs)
+    for i in range(num_envs):
+        r_cpu, info_cpu, frames_cpu = rollout(task, "cpu", [a[i:i + 1] for a in actions], 1)
+        tol = 1e-4 if task.startswith("PlanarReach") else 2e-2  # cloth: float order differs on CUDA
+        torch.testing.assert_close(r_gpu[:, i], r_cpu[:, 0], atol=tol, rtol=0)
+        if "ee_pos" in info_cpu[0]:
+            for a, b in zip(info_gpu, info_cpu):
+                torch.testing.assert_close(a["ee_pos"][i], b["ee_pos"][0], atol=1e-5, rtol=0)
+        # Renderers differ (GPU vs lavapipe): compare images loosely.
+        diff = (frames_gpu[:, i].float() - frames_cpu[:, 0].float()).abs().mean()
+        assert diff < 8.0, diff
+
+
+def test_gpu_partial_reset_and_thousands_of_envs():
+    env = make_env("PlanarReach6-v0", num_envs=1024, seed=0, sim_backend="gpu")
+    env.reset()
+    device = env.unwrapped.device
+    for _ in range(5):
+        env.step(torch.full((1024,), 4, device=device))  # joint 0 by +0.0875
+    moved = env.unwrapped.arm.get_qpos()[:, 0].clone()
+    env.reset(env_idx=torch.arange(0, 1024, 2))
+    qpos = env.unwrapped.arm.get_qpos()
+    assert torch.all(qpos[0::2] == 0)
+    torch.testing.assert_close(qpos[1::2, 0], moved[1::2])
+    env.close()
