@@ -84,12 +84,12 @@ class ClothConfig:
     kinetic_friction: float = 0.6
     table_height: float = 0.0
     """World z of the table top."""
-    long_range_attachment: bool = False
+    long_range_attachment: bool = True
     """Unilateral "long range attachment" constraints (Kim et al. 2012) to the grasped
     particle: no particle may get farther from it than their rest distance, so the cloth
     hanging from the gripper does not stretch globally (one fully parallel op per
     iteration; Jacobi alone propagates a pull by one edge per iteration)."""
-    lra_slack: float = 0.15
+    lra_slack: float = 0.3
     """Allowed relative excess over the rest distance before an attachment pulls."""
     self_collision: bool = True
     collision_radius: float = 0.8
@@ -113,12 +113,14 @@ class ClothConfig:
     """Substep used while lifting and moving (None = ``dt``): a longer substep makes the
     same number of substeps a slower, more quasi-static transport.  Lowering and settling
     always use ``dt``."""
-    lift_substeps: int = 12
-    move_substeps: int = 30
-    lower_substeps: int = 14
+    lift_substeps: int = 16
+    move_substeps: int = 45
+    lower_substeps: int = 16
     settle_substeps: int = 40
     """At most this many substeps after the release (the gripper retreats meanwhile)."""
     settle_min_substeps: int = 12
+    relax_sweeps: int = 8
+    """Structural sweeps run at rest at the end of ``pick_and_place`` (see ``relax``)."""
     rest_speed: float = 0.02
     """An env is at rest (and frozen for the rest of the settle) once no particle is
     faster than this [m/s]; 0 = always run all ``settle_substeps``."""
@@ -310,6 +312,7 @@ class Cloth:
         self._one = torch.ones((), device=dev)
         self._h = torch.tensor(float(cfg.thickness), device=dev)
         self._r2 = float((cfg.collision_radius * h) ** 2)
+        self._h2x2 = float(2.0 * cfg.thickness ** 2)
         self._floor = torch.tensor([-1e30, -1e30, cfg.rest_z], device=dev).view(3, 1, 1)
         self._refresh_pin()
         self._substep_fn = self._substep_impl
@@ -541,7 +544,11 @@ class Cloth:
         t2 = (d * d).sum(0) - s * s  # squared tangential distance
         target = torch.copysign(self._h, sp)
         gap = target - s
-        active = (t2 < self._r2) & (gap * target > 0) & nbr_valid
+        # active: inside the disk radius, closer than ``thickness`` on the pair's side, and
+        # not already deeper than one thickness on the wrong side (a tunnelled pair is
+        # left for the cloth's constraints to untangle instead of being pushed forever)
+        gt = gap * target
+        active = (t2 < self._r2) & (gt > 0) & (gt < self._h2x2) & nbr_valid
         wi = wf[0].unsqueeze(1)  # [B, 1, N]
         dl = torch.where(active, gap * torch.addcmul(wi, wi, G[9], value=-0.5), self._zero)
         n_act = active.sum(1, dtype=x.dtype)  # [B, N]
@@ -631,6 +638,14 @@ class Cloth:
         goal = torch.cat([goal[:, :2], goal[:, 2:].clamp_min(self.cfg.rest_z)], 1)
         for k in range(1, n_substeps + 1):
             self._substep(start + (goal - start) * (k / n_substeps))
+
+    @torch.no_grad()
+    def relax(self, sweeps: int):
+        """``sweeps`` extra structural Jacobi sweeps at rest (positions only, then the table
+        projection): removes the residual stretch a short settle leaves."""
+        for _ in range(sweeps):
+            self._x = self._jacobi(self._x, self._groups[1], self._end_w[1])
+        self._x = torch.maximum(self._x, self._floor)
 
     @torch.no_grad()
     def settle(self, n_substeps: Optional[int] = None):
@@ -731,6 +746,7 @@ class Cloth:
             if k % every == 0 or k == n:
                 report(g, "settle", k)
         self.gripper = above_place.clone()
+        self.relax(cfg.relax_sweeps)
         return PickPlaceResult(
             grasped=act.clone(),
             particle=torch.where(act, idx, torch.full_like(idx, -1)),

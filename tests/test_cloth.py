@@ -1,0 +1,225 @@
+"""Tests of the simulated handkerchief (ddpp_bench.cloth): physics sanity, cloth-like
+behaviour under pick-and-place, the two-sided rendering, determinism and batching.
+
+Everything runs eagerly on the CPU with one torch thread (cloth + lavapipe share 2 cores).
+"""
+
+import math
+
+import numpy as np
+import pytest
+import torch
+
+import ddpp_bench  # noqa: F401  (sets XDG_RUNTIME_DIR for SAPIEN)
+from ddpp_bench.cloth import Cloth, ClothConfig, is_red, red_fraction
+from ddpp_bench.cloth.colors import GREEN_RGB, RED_RGB
+
+torch.set_num_threads(1)
+
+SIDE = 0.28
+H = SIDE / 2
+
+
+def _corner_xy(cloth, k):
+    return cloth.pos[:, cloth.corner_indices()[k], :2].clone()
+
+
+# ----------------------------------------------------------------------------- colours --
+def test_is_red_rule():
+    assert is_red(np.array(RED_RGB, dtype=np.uint8))
+    assert not is_red(np.array(GREEN_RGB, dtype=np.uint8))
+    px = np.array([[121, 60, 60], [120, 10, 10], [200, 101, 10], [200, 99, 99], [140, 140, 140]],
+                  dtype=np.uint8)
+    assert is_red(px).tolist() == [True, False, False, True, False]
+    # float images in 0..1 and torch tensors follow the same rule
+    assert is_red(torch.tensor([0.8, 0.1, 0.1])).item()
+    assert red_fraction(np.zeros((4, 4, 3), np.uint8)) == 0.0
+
+
+# ------------------------------------------------------------------------------ basics --
+def test_reset_lays_flat_green_up():
+    c = Cloth(ClothConfig(), num_envs=2)
+    c.reset(center_xy=[[0.1, -0.05], [0.0, 0.0]], yaw=[0.3, 0.0])
+    assert c.pos.shape == (2, 256, 3)
+    z = c.pos[..., 2]
+    assert torch.allclose(z, torch.full_like(z, c.cfg.rest_z))
+    assert torch.allclose(c.pos[0].mean(0)[:2], torch.tensor([0.1, -0.05]), atol=1e-6)
+    assert (c.vertex_normals()[..., 2] > 0.999).all()  # green side (normals) up
+    assert c.structural_stretch().abs().max() < 1e-5
+    bb = c.bounding_box_xy()
+    assert bb.shape == (2, 4)
+    assert torch.allclose(bb[1], torch.tensor([-H, -H, H, H]) + torch.tensor([-1, -1, 1, 1]) * 0.5 * c.cfg.spacing)
+    tri = c.triangles()
+    assert tri.shape == (2 * 15 * 15, 3) and tri.min() == 0 and tri.max() == 255
+    # every triangle faces +z on the flat cloth
+    p = c.pos[1]
+    n = torch.linalg.cross(p[tri[:, 1]] - p[tri[:, 0]], p[tri[:, 2]] - p[tri[:, 0]])
+    assert (n[:, 2] > 0).all()
+
+
+def test_partial_reset_touches_only_selected_envs():
+    c = Cloth(ClothConfig(), num_envs=3)
+    c.pick_and_place(_corner_xy(c, 0), torch.tensor([[0.0, 0.0]] * 3))
+    before = c.pos.clone()
+    c.reset(env_idx=[1], center_xy=[0.05, 0.05])
+    assert torch.equal(c.pos[0], before[0]) and torch.equal(c.pos[2], before[2])
+    assert torch.allclose(c.pos[1, :, 2], torch.full((256,), c.cfg.rest_z))
+    assert torch.allclose(c.pos[1].mean(0)[:2], torch.tensor([0.05, 0.05]), atol=1e-6)
+
+
+def test_random_actions_stay_sane():
+    """30 random pick/place actions over the table region: no NaN, nothing below the table,
+    structural (edge) stretch below 10% once the cloth rests."""
+    g = torch.Generator().manual_seed(0)
+    c = Cloth(ClothConfig(), num_envs=1)
+    stretch = []
+    for _ in range(30):
+        bb = c.bounding_box_xy()[0]
+        u = torch.rand(2, generator=g)
+        pick = bb[:2] + u * (bb[2:] - bb[:2])
+        place = (torch.rand(2, generator=g) - 0.5) * 0.5  # table region [-0.25, 0.25]^2
+        c.pick_and_place(pick[None], place[None])
+        assert torch.isfinite(c.pos).all()
+        assert c.pos[..., 2].min() >= c.cfg.rest_z - 1e-6
+        stretch.append(c.structural_stretch().item())
+    print("max edge stretch after each action:", np.round(stretch, 3).tolist())
+    assert stretch[-1] < 0.10
+    assert np.median(stretch) < 0.10 and max(stretch) < 0.25
+    assert (c.pos[..., :2].abs() < 0.6).all()  # nothing flew away
+
+
+# -------------------------------------------------------------------- cloth behaviour --
+def test_drop_lands_where_aimed():
+    """A corner carried to an empty spot of the table ends within ~2 cm (2.5 cm) of the place
+    point (measured: 0.6, 2.2, 0.4 cm for these three)."""
+    c = Cloth(ClothConfig(), num_envs=3)
+    pick = torch.stack([_corner_xy(c, 0)[0], _corner_xy(c, 1)[0], _corner_xy(c, 3)[0]])
+    place = torch.tensor([[-0.24, -0.20], [0.25, -0.22], [0.05, 0.26]])
+    res = c.pick_and_place(pick, place)
+    assert res.grasped.all()
+    landed = c.pos[torch.arange(3), res.particle, :2]
+    err = (landed - place).norm(dim=-1)
+    assert (err < 0.025).all(), err
+    assert err.mean() < 0.015, err
+
+
+def test_not_a_rigid_plate():
+    """Dragging one corner 10 cm moves the far corner much less than 10 cm."""
+    c = Cloth(ClothConfig(), num_envs=2)
+    c0 = _corner_xy(c, 0)
+    far0 = _corner_xy(c, 3)
+    # env 0: drag along the table towards the centre; env 1: sideways along an edge
+    place = c0 + torch.tensor([[0.0707, 0.0707], [0.10, 0.0]])
+    res = c.pick_and_place(c0, place, lift=0.02)
+    moved = (c.pos[torch.arange(2), res.particle, :2] - c0).norm(dim=-1)
+    far_moved = (_corner_xy(c, 3) - far0).norm(dim=-1)
+    assert (moved > 0.07).all(), moved
+    assert (far_moved < 0.03).all(), far_moved
+    assert c.structural_stretch().max() < 0.15  # measured 0.5% and 10%
+
+
+def test_determinism():
+    def run():
+        c = Cloth(ClothConfig(), num_envs=1)
+        c.pick_and_place(_corner_xy(c, 0), torch.tensor([[0.1, 0.12]]))
+        c.pick_and_place(torch.tensor([[0.05, 0.0]]), torch.tensor([[-0.2, 0.1]]))
+        return c.pos.clone()
+
+    assert torch.equal(run(), run())
+
+
+def test_batch_equals_single_runs():
+    picks = [torch.tensor([[-H, -H]]), torch.tensor([[H, -H]]), torch.tensor([[0.0, 0.05]]),
+             torch.tensor([[H, H]])]
+    places = [torch.tensor([[H, H]]), torch.tensor([[-0.2, 0.2]]), torch.tensor([[0.2, 0.0]]),
+              torch.tensor([[0.0, 0.0]])]
+    single = []
+    for p, q in zip(picks, places):
+        c = Cloth(ClothConfig(), num_envs=1)
+        c.pick_and_place(p, q)
+        single.append(c.pos[0].clone())
+    cb = Cloth(ClothConfig(), num_envs=4)
+    cb.pick_and_place(torch.cat(picks), torch.cat(places))
+    for b in range(4):
+        assert torch.allclose(cb.pos[b], single[b], atol=1e-5, rtol=0), (b, (cb.pos[b] - single[b]).abs().max())
+
+
+def test_waypoints_and_callback():
+    c = Cloth(ClothConfig(), num_envs=2)
+    seen = []
+    res = c.pick_and_place(_corner_xy(c, 0), torch.tensor([[0.2, 0.2], [0.0, -0.2]]),
+                           callback=lambda g, phase, k: seen.append((phase, g.shape)),
+                           record_path=True)
+    assert res.waypoints.shape == (2, 6, 3)
+    assert torch.allclose(res.waypoints[:, 3, 2], torch.tensor(c.cfg.table_height + c.cfg.lift))
+    phases = [p for p, _ in seen]
+    for ph in ("approach", "lift", "move", "lower", "settle"):
+        assert ph in phases
+    assert all(s == (2, 3) for _, s in seen)
+    assert res.path.shape == (len(seen), 2, 3)
+    assert (c.grasped == -1).all()
+
+
+# ---------------------------------------------------------------------- rendering --
+@pytest.fixture(scope="module")
+def preview():
+    from ddpp_bench.cloth.render import make_preview_scene, top_down_camera
+
+    scene = make_preview_scene()
+    cam = top_down_camera(scene, size=84, height=0.6, extent=0.6)
+    return scene, cam
+
+
+def test_fold_shows_red_underside_and_unfold_hides_it(preview):
+    from ddpp_bench.cloth.render import ClothMeshRenderer, take_rgb
+
+    scene, cam = preview
+    c = Cloth(ClothConfig(), num_envs=1)
+    r = ClothMeshRenderer(c).build(scene)
+    try:
+        def red():
+            r.update()
+            scene.update_render()
+            return red_fraction(take_rgb(cam))
+
+        flat = red()
+        c.pick_and_place(_corner_xy(c, 0), torch.tensor([[H, H]]))  # corner over opposite corner
+        folded = red()
+        top = c.nearest_particle(torch.tensor([[H, H]]))
+        c.pick_and_place(c.pos[:, top[0], :2], torch.tensor([[-H, -H]]))  # and back
+        unfolded = red()
+    finally:
+        r.remove()
+    print(f"red fraction flat {flat:.4f} folded {folded:.4f} unfolded {unfolded:.4f}")
+    assert flat < 0.005
+    assert folded > 0.05
+    assert unfolded < 0.5 * folded
+
+
+def test_tile_renderer_on_cpu_maniskill_scene():
+    """The batched (GPU-route) tile renderer also draws through a CPU ManiSkillScene."""
+    from mani_skill.envs.scene import ManiSkillScene
+    from mani_skill.envs.utils.system.backend import parse_sim_and_render_backend
+
+    from ddpp_bench.cloth.render import (ClothTileRenderer, cell_poses, make_preview_scene,
+                                         take_rgb, top_down_camera)
+
+    sub = make_preview_scene()
+    scene = ManiSkillScene(sub_scenes=[sub], device="cpu",
+                           backend=parse_sim_and_render_backend("cpu", "cpu"))
+    c = Cloth(ClothConfig(), num_envs=1)
+    tiles = ClothTileRenderer(c).build(scene)
+    cam = top_down_camera(sub, size=84)
+    p, q = cell_poses(c)
+    assert p.shape == (1, 225, 3) and q.shape == (1, 225, 4)
+    assert torch.allclose(q.norm(dim=-1), torch.ones(1, 225), atol=1e-5)
+    tiles.update()
+    sub.update_render()
+    img = take_rgb(cam)
+    assert red_fraction(img) < 0.005
+    green = (img[..., 1].astype(int) > img[..., 0].astype(int) + 40).mean()
+    assert abs(green - (SIDE / 0.6) ** 2) < 0.05  # the cloth covers its area
+    c.pick_and_place(_corner_xy(c, 0), torch.tensor([[H, H]]))
+    tiles.update()
+    sub.update_render()
+    assert red_fraction(take_rgb(cam)) > 0.05
