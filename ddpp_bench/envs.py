@@ -45,6 +45,7 @@ TASK_SPECS = {
     "PlanarReach6-v0": TaskSpec(14, True, ("l1_dist", "success")),
     "PlanarReach15-v0": TaskSpec(14, True, ("l1_dist", "success")),
     "PlanarReach-v0": TaskSpec(14, True, ("l1_dist", "success")),
+    "FlipCloth-v0": TaskSpec(16, False, ("red_fraction",)),
 }
 TASKS = tuple(TASK_SPECS)
 

@@ -1,0 +1,426 @@
+"""Handkerchief flipping with the NEXTAGE humanoid (Tsurumine et al., IROS 2017, Sec. IV-B,
+Figs. 7-9), with a simulated two-coloured cloth."""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, replace
+from typing import Any, Optional
+
+import numpy as np
+import sapien
+import torch
+import mani_skill.render.utils as render_utils
+from mani_skill.sensors.camera import CameraConfig
+from mani_skill.utils import sapien_utils
+from mani_skill.utils.registration import register_env
+from mani_skill.utils.structs.types import SimConfig
+
+from ddpp_bench.cloth import Cloth, ClothConfig, is_red
+from ddpp_bench.cloth.render import make_cloth_renderer
+from ddpp_bench.robots import Nextage, NextageKinematics
+from ddpp_bench.tasks.common import DiscreteTaskEnv, validate_discrete_actions
+
+EPISODE_STEPS = 30
+
+# ---- scene layout (world frame; the robot's WAIST is at (0, 0, 0.97), axis-aligned) -------- #
+ROOT_Z = Nextage.ROOT_HEIGHT  # 0.97 m
+TABLE_TOP_Z = 0.775  # m above the floor = WAIST z -0.195 (NEXTAGE.md, Gazebo cafe_table)
+TABLE_X = (0.12, 0.82)  # front edge 1 cm ahead of the pedestal front (x 0.11), 0.70 m deep
+TABLE_HALF_WIDTH = 0.45  # y -0.45 .. +0.45
+TABLE_THICKNESS = 0.04
+
+# ---- cloth ---------------------------------------------------------------------------------- #
+CLOTH_SIDE = 0.25  # m, square handkerchief (the arms reach a 0.25 m deep strip of the table)
+CLOTH_CENTER = (0.30, 0.0)  # nominal centre on the table, m
+CLOTH_JITTER_XY = 0.015  # m, uniform in [-j, j] on x and on y, per episode
+CLOTH_JITTER_YAW = math.radians(10.0)  # rad, uniform in [-j, j]
+
+# ---- action grids: index = 3 * row + col, in reading order of the head-camera image --------- #
+# rows: 0 = far (image top, +x), 1 = near (image bottom); cols: 0 = robot's left (+y, image
+# left), 1 = middle, 2 = robot's right (-y, image right).
+PICK_INSET = 0.10
+"""Pick points sit at fractions PICK_INSET and 1 - PICK_INSET (rows) and PICK_INSET, 1/2,
+1 - PICK_INSET (cols) of the cloth's current bounding box on the table (particles' xy extent
+widened by half a grid spacing), i.e. 10% of the box's size in from its sides: on the flat
+cloth the corner picks grasp the particle one grid step diagonally in from a corner."""
+PICK_CLAMP_X = (0.15, 0.45)
+PICK_CLAMP_Y = (-0.25, 0.25)
+"""Pick points are clamped into this box (the tool-down reach of the arm on that side at the
+table) before the nearest cloth particle is grasped."""
+PLACE_X = (0.40, 0.22)  # far row, near row
+PLACE_Y = (0.11, 0.0, -0.11)  # left, middle, right
+"""Fixed place (drop) points on the table; every one is reachable by *both* arms, tool down,
+from the release height up to the carrying height."""
+
+# ---- robot ---------------------------------------------------------------------------------- #
+HEAD_PITCH = 1.02
+"""HEAD_JOINT1 [rad] while observing (positive = down, limit 70 deg): the head camera's optical
+axis meets the table top at x ~0.34 m, so the cloth (x 0.18..0.46 at rest) and the drop area
+are in the middle of the 84x84 view, which spans x ~0.08..0.68 m (|y| <= 0.26 m at the near
+edge, 0.35 m at the far edge). The arms are in the vendor off pose (folded up), out of view."""
+TOOL_DOWN_TOL = 0.005  # m, IK residual accepted as "reached"
+
+# ---- reward --------------------------------------------------------------------------------- #
+REWARD_SCALE = 5.0
+SUCCESS_RED_FRACTION = 0.05
+"""``success`` = red fraction above this (info only: the paper has no success flag)."""
+
+VIDEO_FRAMES_PER_PHASE = 2
+"""In render_mode="rgb_array": intermediate frames per phase of the pick-and-place (see
+FlipClothEnv._step_action); the move phase gets one more."""
+VIDEO_TRANSIT_FRAMES = 3
+
+
+@dataclass
+class _Plan:
+    """One pick-and-place per env: the arm that does it and what it can reach."""
+
+    pick_xy: torch.Tensor  # (B, 2) pick point (after clamping)
+    place_xy: torch.Tensor  # (B, 2)
+    particle: torch.Tensor  # (B,) long, the particle the pick grasps
+    grasp_pt: torch.Tensor  # (B, 3) world position of that particle
+    use_left: torch.Tensor  # (B,) bool: the left arm acts (else the right one)
+    reach: torch.Tensor  # (B,) bool: the acting arm reaches the grasp point (tool down)
+
+
+@register_env("FlipCloth-v0", max_episode_steps=EPISODE_STEPS)
+class FlipClothEnv(DiscreteTaskEnv):
+    """
+    **Task Description:**
+    The NEXTAGE OPEN humanoid (fixed root, WAIST 0.97 m above the floor) stands at a table
+    (top 0.775 m above the floor, i.e. WAIST z -0.195; x 0.12..0.82 m, y -0.45..0.45 m in
+    front of the waist axis). A square 0.28 m handkerchief, green on top and red underneath
+    (a batched PBD cloth, 16x16 particles, ``ddpp_bench.cloth``), lies flat on the table, green
+    side up, centred near (0.32, 0). The robot must turn as much of it red side up as it can.
+
+    The observation is the 84x84 RGB image of the head camera (``CAMERA_HEAD_R``, fov 0.70 rad,
+    head pitched down by ``HEAD_PITCH`` = 1.02 rad) taken with both arms folded up in the
+    vendor off pose, out of view. ``obs_channels = 3``.
+
+    Actions: ``Discrete(36)``, ``a = 6 * pick + place``. Both grids are numbered in reading
+    order of the camera image (index = 3 row + col; row 0 far, row 1 near; col 0 the robot's
+    left = image left):
+
+    - pick points: a 2x3 grid over the cloth's *current* bounding box on the table, at 15%,
+      85% of its x extent (far row first) and 85%, 50%, 15% of its y extent, clamped into
+      x 0.15..0.45, |y| <= 0.25 m; the cloth particle nearest the point (top-most layer) is
+      grasped;
+    - place points (fixed): x in (0.40, 0.25), y in (0.12, 0.00, -0.12) m.
+
+    The arm on the pick's side (y >= 0: left) acts; if it cannot reach the grasp point tool
+    down but the other arm can, the other one does (both arms reach every place point). It
+    moves with tool-down IK (``NextageKinematics``, batched): approach from above -> grasp ->
+    lift 0.12 m -> move -> lower -> release 0.02 m above the table -> retreat, then back to the
+    off pose. The grasped particle follows the tool tip (the cloth's pin); the cloth settles
+    before the image is taken. A grasp point neither arm reaches within 5 mm grasps nothing.
+    For training only the kinematic state at the observation matters (both arms in the off
+    pose), so the arm path is only computed for videos (``render_mode="rgb_array"``): each
+    action then calls ``_after_simulation_step`` at ~16 intermediate poses, which
+    ManiSkill's ``RecordEpisode(..., render_substeps=True)`` records as frames.
+
+    **Randomizations:**
+    - the cloth's centre is jittered uniformly by +-1.5 cm in x and in y and its yaw by +-10 deg
+      (per episode, from the episode seed). Nothing else is random; the physics is deterministic.
+
+    **Success Conditions:**
+    - none in the paper; ``success`` = ``red_fraction > 0.05`` is reported in ``info`` only.
+      Episodes never terminate; they are truncated after 30 actions.
+
+    **Reward:** ``5 * red_fraction`` (``reward_mode="dense"``, the default), where
+    ``red_fraction`` (in ``info``, shape (B,)) is the fraction of the observation's pixels that
+    are red by ``ddpp_bench.cloth.is_red`` (R > 120, R > 2 G, R > 2 B on 0..255 RGB);
+    ``"sparse"`` gives ``success`` as 0/1. Without a render backend red_fraction is NaN.
+    """
+
+    SUPPORTED_ROBOTS = ["nextage"]
+    SUPPORTED_REWARD_MODES = ("dense", "sparse", "none")
+    agent: Nextage
+
+    obs_channels = 3
+    num_actions = 36
+    reward_scale = REWARD_SCALE
+    success_threshold = SUCCESS_RED_FRACTION
+    pick_inset = PICK_INSET
+    head_pitch = HEAD_PITCH
+
+    def __init__(self, *args, robot_uids="nextage", control_mode="passive",
+                 cloth_config: Optional[ClothConfig] = None, **kwargs):
+        if robot_uids != "nextage":
+            raise ValueError(f"FlipCloth-v0 supports robot_uids='nextage' only, got {robot_uids!r}")
+        base = cloth_config if cloth_config is not None else self.default_cloth_config()
+        # the task owns the cloth's size and where the table is
+        self.cloth_config = replace(base, table_height=TABLE_TOP_Z)
+        self._sensor_cache = None
+        self._video_q = None
+        self.kin = None
+        super().__init__(*args, robot_uids=robot_uids, control_mode=control_mode, **kwargs)
+
+    @staticmethod
+    def default_cloth_config() -> ClothConfig:
+        """The cloth used by the task (the package defaults, side 0.28 m, 16x16)."""
+        return ClothConfig(side=CLOTH_SIDE)
+
+    # ------------------------------------------------------------------ configuration
+    @property
+    def _default_sim_config(self):
+        # No PhysX step is ever taken: the robot is moved kinematically, the cloth is ours.
+        return SimConfig(sim_freq=100, control_freq=100)
+
+    @property
+    def _default_sensor_configs(self):
+        return []  # the agent's head_camera (84x84) is the only sensor
+
+    @property
+    def _default_human_render_camera_configs(self):
+        pose = sapien_utils.look_at(eye=[1.55, -1.15, 1.75], target=[0.2, 0.0, 0.9])
+        return CameraConfig("render_camera", pose, 512, 512, 0.85, 0.01, 10)
+
+    def _load_lighting(self, options: dict):
+        # the lights the cloth colours were checked under (ddpp_bench.cloth.render preview)
+        self.scene.set_ambient_light([0.45, 0.45, 0.45])
+        self.scene.add_directional_light([0.2, 0.3, -1.0], [0.8, 0.8, 0.8])
+
+    def _load_agent(self, options: dict):
+        super()._load_agent(options, Nextage.ROOT_POSE)
+
+    # ------------------------------------------------------------------ scene
+    def _load_scene(self, options: dict):
+        mat = sapien.render.RenderMaterial
+        floor = self.scene.create_actor_builder()
+        floor.add_box_visual(half_size=[2.0, 2.0, 0.005], material=mat(base_color=[0.35, 0.35, 0.38, 1]))
+        floor.initial_pose = sapien.Pose([0.5, 0, -0.005])
+        self.floor = floor.build_static(name="floor")
+
+        table = self.scene.create_actor_builder()
+        wood = mat(base_color=[0.62, 0.50, 0.36, 1])
+        hx, hy, hz = (TABLE_X[1] - TABLE_X[0]) / 2, TABLE_HALF_WIDTH, TABLE_THICKNESS / 2
+        table.add_box_visual(pose=sapien.Pose([0, 0, -hz]), half_size=[hx, hy, hz], material=wood)
+        leg_h = (TABLE_TOP_Z - TABLE_THICKNESS) / 2
+        for sx in (-1, 1):
+            for sy in (-1, 1):
+                table.add_box_visual(
+                    pose=sapien.Pose([sx * (hx - 0.04), sy * (hy - 0.04), -TABLE_THICKNESS - leg_h]),
+                    half_size=[0.02, 0.02, leg_h], material=wood)
+        table.initial_pose = sapien.Pose([(TABLE_X[0] + TABLE_X[1]) / 2, 0, TABLE_TOP_Z])
+        self.table = table.build_static(name="table")
+
+        self.cloth = Cloth(self.cloth_config, num_envs=self.num_envs, device=self.device)
+        self._can_render = render_utils.can_render(self._render_device)
+        self.cloth_renderer = make_cloth_renderer(self.scene, self.cloth) if self._can_render else None
+
+        # constants on the env's device
+        with torch.device(self.device):
+            self._place_xy = torch.tensor([[x, y] for x in PLACE_X for y in PLACE_Y])
+            f_lo, f_hi = PICK_INSET, 1.0 - PICK_INSET
+            self._pick_frac = torch.tensor([[fx, fy] for fx in (f_hi, f_lo) for fy in (f_hi, 0.5, f_lo)])
+            self._clamp_lo = torch.tensor([PICK_CLAMP_X[0], PICK_CLAMP_Y[0]])
+            self._clamp_hi = torch.tensor([PICK_CLAMP_X[1], PICK_CLAMP_Y[1]])
+            self._root = torch.tensor([0.0, 0.0, ROOT_Z])
+            self._observe_qpos = torch.as_tensor(
+                Nextage.qpos_from_joints({"HEAD_JOINT1": HEAD_PITCH}, base="observe"))
+        if getattr(self, "kin", None) is None or self.kin.device != torch.device(self.device):
+            self.kin = NextageKinematics(device=self.device)
+            for side in ("left", "right"):  # builds the IK seed tables (~0.5 s per arm) now
+                self._ik(torch.tensor([[0.3, 0.0, TABLE_TOP_Z + 0.05]], device=self.device), side)
+        self._arm_idx = {s: torch.tensor(Nextage.arm_qpos_index(s), device=self.device)
+                         for s in ("left", "right")}
+
+    # ------------------------------------------------------------------ episodes
+    def _initialize_episode(self, env_idx: torch.Tensor, options: dict):
+        n = len(env_idx)
+        with torch.device(self.device):
+            self._write_qpos(self._observe_qpos.expand(n, -1).clone())
+            rng = self._batched_episode_rng[env_idx.cpu().numpy()]
+            u = torch.as_tensor(np.asarray(rng.uniform(-1.0, 1.0, size=(3,))), dtype=torch.float32)
+            u = u.reshape(n, 3).to(self.device)
+            center = torch.tensor(CLOTH_CENTER) + CLOTH_JITTER_XY * u[:, :2]
+            yaw = CLOTH_JITTER_YAW * u[:, 2]
+        self.cloth.reset(env_idx=env_idx, center_xy=center, yaw=yaw)
+        self._state_changed()
+
+    def _write_qpos(self, qpos: torch.Tensor):
+        """Kinematic robot pose write (batched); on the GPU backend push it and read back."""
+        self.agent.robot.set_qpos(qpos)
+        self.agent.robot.set_qvel(torch.zeros_like(qpos))
+        if self.gpu_sim_enabled:
+            self.scene.px.gpu_apply_articulation_qpos()
+            self.scene.px.gpu_apply_articulation_qvel()
+            self.scene.px.gpu_update_articulation_kinematics()
+            self.scene._gpu_fetch_all()
+
+    def _state_changed(self):
+        """The cloth or the robot moved: redraw the cloth, forget the cached observation."""
+        if self.cloth_renderer is not None:
+            self.cloth_renderer.update(self.cloth)
+        self._sensor_cache = None
+
+    # ------------------------------------------------------------------ action grids
+    def pick_points(self) -> torch.Tensor:
+        """(B, 6, 2) world xy of the 2x3 pick grid over the cloth's current bounding box
+        (clamped into the pick reach box), in action order."""
+        bb = self.cloth.bounding_box_xy()  # (B, 4) xmin ymin xmax ymax
+        lo, size = bb[:, None, :2], (bb[:, 2:] - bb[:, :2])[:, None]
+        pts = lo + self._pick_frac[None] * size
+        return torch.minimum(torch.maximum(pts, self._clamp_lo), self._clamp_hi)
+
+    def place_points(self) -> torch.Tensor:
+        """(6, 2) world xy of the fixed place grid, in action order."""
+        return self._place_xy.clone()
+
+    def _ik(self, world_pts: torch.Tensor, side: str, q_init=None):
+        """Tool-down IK for world points (M, 3): arm angles (M, 6) and residuals (M,)."""
+        q, pos_err, axis_err = self.kin.ik(world_pts - self._root, side, q_init=q_init, return_error=True)
+        return q.float(), torch.maximum(pos_err, axis_err * 0.1)
+
+    def _plan(self, actions: torch.Tensor) -> _Plan:
+        B = self.num_envs
+        ar = torch.arange(B, device=self.device)
+        pick_xy = self.pick_points()[ar, actions // 6]
+        place_xy = self._place_xy[actions % 6]
+        particle = self.cloth.nearest_particle(pick_xy)
+        grasp_pt = self.cloth.pos[ar, particle].clone()
+        lifted = torch.cat([grasp_pt[:, :2], torch.full_like(grasp_pt[:, :1], TABLE_TOP_Z + self.cloth_config.lift)], 1)
+        pts = torch.cat([grasp_pt, lifted])  # (2B, 3)
+        ok = {}
+        for side in ("left", "right"):
+            _, err = self._ik(pts, side)
+            ok[side] = (err.view(2, B) < TOOL_DOWN_TOL).all(0)
+        pick_left = grasp_pt[:, 1] >= 0
+        use_left = torch.where(pick_left, ok["left"] | ~ok["right"], ~ok["right"] & ok["left"])
+        reach = torch.where(use_left, ok["left"], ok["right"])
+        return _Plan(pick_xy, place_xy, particle, grasp_pt, use_left, reach)
+
+    # ------------------------------------------------------------------ stepping
+    def _step_action(self, action):
+        actions = validate_discrete_actions(action, self.num_actions, self.num_envs, self.device)
+        plan = self._plan(actions)
+        self.last_plan = plan
+        video = self.render_mode == "rgb_array" and self._can_render
+        callback = None
+        if video:
+            callback = self._video_callback(plan)
+        result = self.cloth.pick_and_place(plan.pick_xy, plan.place_xy, env_mask=plan.reach, callback=callback)
+        self.last_pick_place = result
+        if video:
+            self._video_transit(plan, to_observe=True)
+        # both arms back in the off pose (the kinematic state that matters for the image)
+        self._write_qpos(self._observe_qpos.expand(self.num_envs, -1).clone())
+        self._state_changed()
+        return actions
+
+    # ---- videos: the arm along its tool-down IK path (render_mode="rgb_array" only) ----
+    def _arm_qpos(self, world_pts: torch.Tensor, plan: _Plan) -> torch.Tensor:
+        """Full robot qpos (B, 15): the acting arm's tool tip at ``world_pts`` (B, 3), the
+        other arm in the off pose (IK warm-started from the previous video frame)."""
+        qpos = self._observe_qpos.expand(self.num_envs, -1).clone()
+        prev = self._video_q or {}
+        sols = {}
+        for side in ("left", "right"):
+            sols[side], _ = self._ik(world_pts, side, q_init=prev.get(side))
+        self._video_q = sols
+        q_arm = torch.where(plan.use_left[:, None], sols["left"], sols["right"])
+        for side, use in (("left", plan.use_left), ("right", ~plan.use_left)):
+            idx = self._arm_idx[side]
+            qpos[:, idx] = torch.where(use[:, None], q_arm, qpos[:, idx])
+        return qpos
+
+    def _video_frame(self, qpos: torch.Tensor):
+        self._write_qpos(qpos)
+        if self.cloth_renderer is not None:
+            self.cloth_renderer.update(self.cloth)
+        # RecordEpisode(render_substeps=True) hooks this to capture a frame
+        self._after_simulation_step()
+
+    def _video_transit(self, plan: _Plan, to_observe: bool):
+        """Joint-space move between the off pose and the arm above the pick (or the place)."""
+        cfg = self.cloth_config
+        z = TABLE_TOP_Z + cfg.lift
+        if to_observe:
+            above = torch.cat([plan.place_xy, torch.full_like(plan.place_xy[:, :1], z)], 1)
+        else:
+            above = torch.cat([plan.grasp_pt[:, :2], torch.full_like(plan.grasp_pt[:, :1], z)], 1)
+        q_above = self._arm_qpos(above, plan)
+        q_obs = self._observe_qpos.expand(self.num_envs, -1)
+        n = VIDEO_TRANSIT_FRAMES
+        for k in range(1, n + 1):
+            t = 0.5 - 0.5 * math.cos(math.pi * k / (n + 1))
+            a, b = (q_above, q_obs) if to_observe else (q_obs, q_above)
+            self._video_frame(a + (b - a) * t)
+        if to_observe:
+            self._video_q = None
+
+    def _video_callback(self, plan: _Plan):
+        cfg = self.cloth_config
+        counts = dict(approach=cfg.approach_points, lift=cfg.lift_substeps, move=cfg.move_substeps,
+                      lower=cfg.lower_substeps, settle=cfg.settle_substeps)
+        frames = dict(approach=VIDEO_FRAMES_PER_PHASE, lift=VIDEO_FRAMES_PER_PHASE,
+                      move=VIDEO_FRAMES_PER_PHASE + 1, lower=VIDEO_FRAMES_PER_PHASE,
+                      settle=VIDEO_FRAMES_PER_PHASE)
+        stride = {p: max(1, counts[p] // max(1, frames[p])) for p in counts}
+        self._video_q = None
+        self._video_transit(plan, to_observe=False)
+
+        def callback(grip: torch.Tensor, phase: str, k: int):
+            if k % stride[phase] == 0 or k == counts[phase]:
+                self._video_frame(self._arm_qpos(grip, plan))
+
+        return callback
+
+    # ------------------------------------------------------------------ observation / reward
+    def _get_obs_sensor_data(self, apply_texture_transforms: bool = True) -> dict:
+        # one render per state: evaluate() (the reward) and get_obs() share it
+        if self._sensor_cache is None:
+            self._sensor_cache = super()._get_obs_sensor_data(apply_texture_transforms)
+        return self._sensor_cache
+
+    def head_camera_rgb(self) -> Optional[torch.Tensor]:
+        """(B, 84, 84, 3) uint8 image of the head camera in the current state (None without a
+        render backend)."""
+        if not self._can_render:
+            return None
+        uid = Nextage.HEAD_CAMERA_UID
+        if self.obs_mode_struct.visual.rgb:
+            return self._get_obs_sensor_data()[uid]["rgb"]
+        if self._sensor_cache is None:  # non-image obs mode: render just the camera's colour
+            self.scene.update_render(update_sensors=True, update_human_render_cameras=False)
+            cam = self.scene.sensors[uid]
+            cam.capture()
+            self._sensor_cache = {uid: cam.get_obs(rgb=True, depth=False, position=False, segmentation=False)}
+        return self._sensor_cache[uid]["rgb"]
+
+    def evaluate(self) -> dict[str, Any]:
+        rgb = self.head_camera_rgb()
+        if rgb is None:
+            red = torch.full((self.num_envs,), float("nan"), device=self.device)
+        else:
+            red = is_red(rgb).float().mean(dim=(1, 2)).to(self.device)
+        return dict(red_fraction=red, success=red > self.success_threshold)
+
+    def compute_dense_reward(self, obs: Any, action: torch.Tensor, info: dict):
+        return self.reward_scale * info["red_fraction"]
+
+    def compute_sparse_reward(self, obs: Any, action: torch.Tensor, info: dict):
+        return info["success"].float()
+
+    def _get_obs_extra(self, info: dict):
+        return dict()
+
+    # ------------------------------------------------------------------ state
+    def get_state_dict(self):
+        state = super().get_state_dict()
+        state["cloth"] = dict(pos=self.cloth.pos.reshape(self.num_envs, -1).clone(),
+                              vel=self.cloth.vel.reshape(self.num_envs, -1).clone())
+        return state
+
+    def set_state_dict(self, state: dict, env_idx: torch.Tensor = None):
+        state = dict(state)
+        cloth = state.pop("cloth", None)
+        super().set_state_dict(state, env_idx)
+        if cloth is not None:
+            pos, vel = self.cloth.pos.clone(), self.cloth.vel.clone()
+            rows = slice(None) if env_idx is None else torch.as_tensor(env_idx, device=self.device)
+            pos[rows] = torch.as_tensor(cloth["pos"], device=self.device).reshape(-1, self.cloth.N, 3)
+            vel[rows] = torch.as_tensor(cloth["vel"], device=self.device).reshape(-1, self.cloth.N, 3)
+            self.cloth.pos, self.cloth.vel = pos, vel
+        self._state_changed()
