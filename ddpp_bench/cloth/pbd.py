@@ -90,6 +90,8 @@ class ClothConfig:
     hanging from the gripper does not stretch globally (one fully parallel op per
     iteration; Jacobi alone propagates a pull by one edge per iteration)."""
     lra_slack: float = 0.3
+    lra_every_sweep: bool = False
+    """Project the attachments after every sweep (else once, after the last one)."""
     """Allowed relative excess over the rest distance before an attachment pulls."""
     self_collision: bool = True
     collision_radius: float = 0.8
@@ -100,6 +102,8 @@ class ClothConfig:
     collision_iteration: int = 2
     """The self-collision projection runs before this Jacobi sweep (>= iterations: after
     the last one)."""
+    collision_stiffness: float = 0.5
+    """Fraction of a contact's gap closed per substep (< 1 avoids push/pull chatter)."""
     contact_damping: float = 0.5
     """Fraction of its velocity a particle in cloth-cloth contact loses per substep."""
     exclude_grid_distance: int = 2
@@ -116,12 +120,12 @@ class ClothConfig:
     lift_substeps: int = 16
     move_substeps: int = 45
     lower_substeps: int = 16
-    settle_substeps: int = 40
+    settle_substeps: int = 28
     """At most this many substeps after the release (the gripper retreats meanwhile)."""
     settle_min_substeps: int = 12
     relax_sweeps: int = 8
     """Structural sweeps run at rest at the end of ``pick_and_place`` (see ``relax``)."""
-    rest_speed: float = 0.02
+    rest_speed: float = 0.05
     """An env is at rest (and frozen for the rest of the settle) once no particle is
     faster than this [m/s]; 0 = always run all ``settle_substeps``."""
     approach_points: int = 4
@@ -514,11 +518,12 @@ class Cloth:
         pe = torch.index_select(x.reshape(3, B * N), 1, grp.edge_g).view(3, B, 2, C)
         d = pe[:, :, 1] - pe[:, :, 0]  # [3, B, C]
         inv_l = torch.rsqrt((d * d).sum(0) + 1e-20)  # [B, C]
-        frac = 1.0 - grp.rest * inv_l  # (l - l0) / l
         if max_corr > 0:
+            frac = 1.0 - grp.rest * inv_l  # (l - l0) / l
             bound = inv_l * max_corr
-            frac = torch.maximum(torch.minimum(frac, bound), -bound)
-        corr = d * frac
+            corr = d * torch.maximum(torch.minimum(frac, bound), -bound)
+        else:
+            corr = torch.addcmul(d, d, grp.rest * inv_l, value=-1.0)  # d (l - l0) / l
         ends = (corr.unsqueeze(2) * end_w).reshape(3, B * 2 * C)
         delta = torch.index_select(ends, 1, grp.end_table_g).view(3, B, grp.D, N).sum(2)
         return torch.addcmul(x, delta, grp.inv_cnt)
@@ -550,7 +555,8 @@ class Cloth:
         gt = gap * target
         active = (t2 < self._r2) & (gt > 0) & (gt < self._h2x2) & nbr_valid
         wi = wf[0].unsqueeze(1)  # [B, 1, N]
-        dl = torch.where(active, gap * torch.addcmul(wi, wi, G[9], value=-0.5), self._zero)
+        wfrac = torch.addcmul(wi, wi, G[9], value=-0.5) * cfg.collision_stiffness
+        dl = torch.where(active, gap * wfrac, self._zero)
         n_act = active.sum(1, dtype=x.dtype)  # [B, N]
         x = x + (dl.unsqueeze(0) * nj).sum(2) / n_act.clamp_min(1.0)
         return x, n_act
@@ -582,7 +588,8 @@ class Cloth:
             if it < cfg.soft_iterations:
                 x = self._jacobi(x, soft, end_w[0], cfg.soft_max_correction)
             x = self._jacobi(x, struct, end_w[1])
-            if cfg.long_range_attachment and has_pin:
+            if cfg.long_range_attachment and has_pin and (
+                    it == cfg.iterations - 1 or cfg.lra_every_sweep):
                 dp = x - gripb
                 scale = (lra * torch.rsqrt((dp * dp).sum(0, keepdim=True) + 1e-20)).clamp_max(1.0)
                 x = torch.addcmul(gripb, dp, scale)
