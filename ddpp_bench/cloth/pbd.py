@@ -284,7 +284,8 @@ class Cloth:
         self._levels = float(2 ** 24 // N - 1)  # exact float32 keys: level * N + j < 2^24
         self._search_r2 = (3.0 * h) ** 2
         self._inv_q = self._levels / self._search_r2
-        self._penalty = torch.where(cheb <= cfg.exclude_grid_distance, 1e3, 0.0).to(dev)
+        self._penalty_q = torch.where(cheb <= cfg.exclude_grid_distance, 1e3 * self._inv_q,
+                                      0.0).to(dev).unsqueeze(0)
         self._jcode = torch.arange(N, dtype=f32).view(1, N, 1).to(dev)
         self._env_off_k = env_off.view(B, 1, 1).to(dev)
 
@@ -494,11 +495,15 @@ class Cloth:
         the nearest non-excluded particle of that row; keep the ``K`` nearest rows.  Float
         keys ``level(d^2) * N + j`` make one ``amin`` return distance and index together."""
         B, N, R, K = self.B, self.N, self.R, self._K
+        # quantised squared distances in one batched matmul: [p_j, |p_j|^2, 1] . [-2 p_i,
+        # 1, |p_i|^2] = |p_i - p_j|^2, scaled by 1/q, plus the exclusion penalty
         p = x.permute(1, 2, 0)  # [B, N, 3]
-        sq = (x * x).sum(0)  # [B, N]
-        d2 = torch.baddbmm(sq[:, None, :], p, x.permute(1, 0, 2), alpha=-2.0)  # [B, j, i]
-        d2 = d2 + (sq.unsqueeze(2) + self._penalty)
-        lvl = torch.clamp(d2 * self._inv_q, 0.0, self._levels).floor_()
+        sq = (x * x).sum(0).unsqueeze(2)  # [B, N, 1]
+        one = torch.ones_like(sq)
+        a = torch.cat([p, sq, one], 2)  # [B, N(j), 5]
+        b = torch.cat([-2.0 * p, one, sq], 2).transpose(1, 2)  # [B, 5, N(i)]
+        d2q = torch.baddbmm(self._penalty_q, a, b, alpha=self._inv_q)  # [B, j, i]
+        lvl = torch.clamp(d2q, 0.0, self._levels).floor_()
         key = torch.add(self._jcode, lvl, alpha=float(N))  # [B, j, i]
         kr = key.view(B, R, R, N).amin(2)  # [B, rows, i]
         out = []
@@ -629,9 +634,12 @@ class Cloth:
         self.gripper = grip
         has_frozen = frozen is not None
         fr = frozen.view(1, self.B, 1) if has_frozen else self._no_frozen
+        has_pin = self._has_pin
+        if cfg.compile:  # one graph: always run the (then no-op) pin and freeze selects
+            has_pin = has_frozen = True
         self._x, self._v = self._substep_fn(
             self._x, self._v, grip.t().unsqueeze(2), self._pin, self._wf, self._end_w,
-            self._lra, self._nbr, self._nbr_valid, fr, dt, self._has_pin, has_frozen)
+            self._lra, self._nbr, self._nbr_valid, fr, dt, has_pin, has_frozen)
         self._steps_since_rebuild += 1
 
     @torch.no_grad()
