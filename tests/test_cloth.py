@@ -223,3 +223,17 @@ def test_tile_renderer_on_cpu_maniskill_scene():
     tiles.update()
     sub.update_render()
     assert red_fraction(take_rgb(cam)) > 0.05
+
+
+@pytest.mark.slow
+@pytest.mark.skipif(not __import__("os").environ.get("DDPP_TEST_COMPILE"),
+                    reason="torch.compile costs ~30 s on 2 cores; set DDPP_TEST_COMPILE=1")
+def test_compiled_matches_eager():
+    picks, places = torch.tensor([[-H, -H]]), torch.tensor([[H, H]])
+    out = []
+    for comp in (False, True):
+        c = Cloth(ClothConfig(compile=comp), num_envs=1)
+        c.pick_and_place(picks, places)
+        out.append(c.pos.clone())
+    # same algorithm, different float rounding (fused kernels): the fold ends the same
+    assert (out[0] - out[1]).norm(dim=-1).max() < 0.02

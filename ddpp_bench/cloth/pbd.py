@@ -1,45 +1,57 @@
 """Batched position-based-dynamics (PBD) cloth on torch tensors.
 
-One square handkerchief per environment, an ``R x R`` particle grid (``N = R*R``), all envs in
-one ``[B, N, 3]`` tensor.  Device-agnostic: every operation is a torch op on tensors created on
+One square handkerchief per environment, an ``R x R`` particle grid (``N = R*R``), all envs
+batched.  Device-agnostic: every operation is a torch op on tensors created on
 ``Cloth.device``, so the same code runs on CPU and CUDA tensors (ManiSkill's GPU backend).
+The state is stored coordinate-major ``(3, B, N)`` (``Cloth.pos`` is the ``(B, N, 3)`` view):
+every x/y/z reduction is then a row add and every gather one ``index_select``.
 
 Grid layout.  Particle ``(i, j)`` (row ``i``, column ``j``) has flat index ``i*R + j``.  At
-``reset`` with ``yaw = 0`` the column index grows along world +x and the row index along +y,
-so triangles ``(a, b, d)``, ``(a, d, c)`` of each cell ``a=(i,j) b=(i,j+1) c=(i+1,j)
-d=(i+1,j+1)`` face +z: the green side (top) is the side the triangle normals point to.
+``reset`` with ``yaw = 0`` the column index grows along world +x and the row index along +y;
+``triangles()`` are counter-clockwise seen from +z, i.e. the vertex normals point to the
+green side (top).
 
-Physics per substep (``dt``, default 1/120 s):
+Physics per substep (``dt`` = 1/120 s; 1/60 s did not hold a fold in earlier work):
 
-1. velocity damping ``v *= exp(-damping*dt)``, gravity, prediction ``x += v dt``;
-2. pinned (grasped) particles are moved onto the kinematic gripper (inverse mass 0);
-3. ``iterations`` Jacobi sweeps over *all* distance constraints at once: structural
-   (stretch, grid neighbours), shear (cell diagonals) and bend (skip-one neighbours).  One
-   gather computes every constraint's correction; a second gather through a fixed
-   per-particle constraint table sums them (no scatter, so it is deterministic on CUDA too);
-   the sum is divided by the particle's total constraint stiffness and over-relaxed
-   (``relaxation``), i.e. stiffness-weighted Jacobi averaging;
-4. self-collision: each particle is kept ``thickness`` away from the *disks* (radius
-   ``collision_radius * spacing``, normal = the neighbour's vertex normal) of its
-   ``collision_neighbors`` nearest non-neighbouring particles (grid distance >
-   ``exclude_grid_distance``); the side is the one the pair was on at the start of the
-   substep, so layers cannot tunnel through the gaps between particles.  The candidate lists
-   are rebuilt every ``collision_rebuild_every`` substeps (dense ``[B, N, N]`` distances +
-   top-k);
-5. table plane ``z >= table_height + thickness/2`` with Coulomb friction in position form
-   (static: the tangential move of the substep is undone when it is below
-   ``static_friction * penetration``; kinetic: it is shortened by ``kinetic_friction *
-   penetration``);
-6. ``v = (x - x_prev) / dt``.
+1. damping ``v *= exp(-damping dt)``, gravity, prediction ``x += v dt``; the grasped particle
+   is put on the kinematic gripper (inverse mass 0);
+2. ``iterations`` Jacobi sweeps.  Constraints are distance constraints in two groups: soft
+   (shear = cell diagonals, bend = skip-one neighbours; in the first ``soft_iterations``
+   sweeps only, each correction capped at ``soft_max_correction``) and structural (grid
+   neighbours; every sweep, last, so stretch has the last word).  A sweep is one gather of
+   all constraint ends, the corrections, and one gather through a fixed per-particle table
+   of constraint ends + a sum (no scatter: deterministic on CUDA too), divided by the
+   particle's constraint count and over-relaxed (``relaxation``).  Long range attachments
+   (Kim et al. 2012) keep every particle within ``(1 + lra_slack)`` times its rest distance
+   of the grasped one (a hanging cloth would otherwise stretch, Jacobi moves a pull by one
+   edge per sweep);
+3. self-collision, once, before sweep ``collision_iteration``: every particle is kept
+   ``thickness`` away from the *disks* (radius ``collision_radius`` x spacing, normal = the
+   vertex normal) of ``collision_neighbors`` candidates, on the side where the pair was at
+   the start of the substep, so layers cannot slip through the gaps between particles.
+   Candidates: for every grid row, the nearest particle of that row outside the
+   ``exclude_grid_distance`` neighbourhood, keeping the nearest rows; found with one batched
+   matmul of quantised distances and an ``amin`` of float keys ``level * N + j`` (index and
+   distance in one value), rebuilt every ``collision_rebuild_every`` substeps;
+4. table plane ``z >= table_height + thickness/2``; ``v = (x - x_prev) / dt``; Coulomb
+   friction on the table at velocity level (normal force = the particle's weight: sliding is
+   braked by ``kinetic_friction g dt`` per substep, stopped below ``static_friction g dt``;
+   it never undoes constraint corrections, which would freeze a stretched cloth); cloth-cloth
+   contacts lose ``contact_damping`` of their velocity.
 
-Everything is batched, with no Python loop over particles or constraints; the per-substep
-work is about 70 small tensor ops, independent of ``B``.
+No Python loop runs over particles or constraints: a substep is ~165 tensor ops whatever
+``B`` (eager torch on a 2-core CPU: ~0.5-1 ms at B=1; ``compile=True`` fuses it into one
+kernel, ~3x faster after a ~30 s first call).
+
+``pick_and_place`` is the action primitive (approach, grasp, lift, move, lower, release,
+settle); all envs run the same fixed number of substeps per phase, so a batch gives the
+same result as its envs run one by one.
 """
 
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass, field, replace
+from dataclasses import dataclass, field
 from typing import Callable, Optional, Sequence, Union
 
 import torch
@@ -90,9 +102,11 @@ class ClothConfig:
     hanging from the gripper does not stretch globally (one fully parallel op per
     iteration; Jacobi alone propagates a pull by one edge per iteration)."""
     lra_slack: float = 0.3
+    """Allowed relative excess over the rest distance before an attachment pulls (0 pulls
+    the lying cloth in as soon as the gripper moves: it crumples; 0.3 keeps drops within
+    ~2 cm and a corner-over-corner fold a clean triangle)."""
     lra_every_sweep: bool = False
     """Project the attachments after every sweep (else once, after the last one)."""
-    """Allowed relative excess over the rest distance before an attachment pulls."""
     self_collision: bool = True
     collision_radius: float = 0.8
     """Radius of a particle's collision disk, as a fraction of the grid spacing (> 0.71 so
@@ -120,6 +134,8 @@ class ClothConfig:
     lift_substeps: int = 16
     move_substeps: int = 45
     lower_substeps: int = 16
+    """Substeps of the lift (to ``lift``), the move (whatever its length: 0.4 m takes 0.375 s,
+    1.7 m/s peak) and the lowering (to ``release_height``), smooth-step profiles."""
     settle_substeps: int = 28
     """At most this many substeps after the release (the gripper retreats meanwhile)."""
     settle_min_substeps: int = 12
@@ -685,9 +701,11 @@ class Cloth:
         gripper: approach (from ``lift`` above, no physics) -> grasp -> lift to ``lift``
         above the table -> move to above ``place_xy`` ``(B, 2)`` -> lower until the
         particle is ``release_height`` above the table -> release -> settle (the gripper
-        retreats upwards while the cloth settles).  Phase substep counts are fixed by the
-        config, so every env runs the same number of substeps whatever its distances (a
-        batch equals the same envs run one by one).
+        retreats upwards while the cloth settles; an env whose particles all move slower
+        than ``rest_speed`` is frozen, and the settle ends when all are) -> ``relax``.
+        Phase substep counts are fixed by the config, whatever the distances, and every
+        decision is per env, so a batch equals the same envs run one by one.  Returns the
+        grasped particles and gripper way points (for driving a robot arm along the path).
 
         ``env_mask``: envs that act (others only settle); ``max_grasp_dist``: an env whose
         nearest particle is farther than this (xy) grasps nothing; ``callback(gripper_pos
