@@ -2,9 +2,9 @@
 
 The handkerchief is green on top (the side facing +z when it is laid flat by ``Cloth.reset``)
 and red underneath.  ``is_red`` is the single definition of "a red pixel" in this project:
-R > 120, R > 2 G and R > 2 B (on 0..255 RGB).  Lit green (shaded or specular) never passes it,
-nor do the grey table or the white/grey background; the lit red underside passes it from
-about 45 degrees of tilt onwards under the default lights.
+R > 120, R > 2 G and R > 2 B (on 0..255 RGB).  In the test scene (``render.make_preview_scene``
+lights, top-down 84x84) the flat green cloth and the grey table give 0 red pixels and the
+red underside of a fold passes it.
 """
 
 from __future__ import annotations
