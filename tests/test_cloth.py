@@ -91,7 +91,7 @@ def test_random_actions_stay_sane():
 # -------------------------------------------------------------------- cloth behaviour --
 def test_drop_lands_where_aimed():
     """A corner carried to an empty spot of the table ends within ~2 cm (2.5 cm) of the place
-    point (measured: 0.6, 2.2, 0.4 cm for these three)."""
+    point (measured: 0.8, 1.2, 0.1 cm for these three)."""
     c = Cloth(ClothConfig(), num_envs=3)
     pick = torch.stack([_corner_xy(c, 0)[0], _corner_xy(c, 1)[0], _corner_xy(c, 3)[0]])
     place = torch.tensor([[-0.24, -0.20], [0.25, -0.22], [0.05, 0.26]])
@@ -115,7 +115,7 @@ def test_not_a_rigid_plate():
     far_moved = (_corner_xy(c, 3) - far0).norm(dim=-1)
     assert (moved > 0.07).all(), moved
     assert (far_moved < 0.03).all(), far_moved
-    assert c.structural_stretch().max() < 0.15  # measured 0.5% and 10%
+    assert c.structural_stretch().max() < 0.15  # measured 0.6% and 12%
 
 
 def test_determinism():
