@@ -242,9 +242,9 @@ def make_cloth_renderer(scene, cloth: Cloth, route: str = "auto", **kw):
 
 def top_down_camera(scene: sapien.Scene, center=(0.0, 0.0), height: float = 0.6,
                     extent: float = 0.6, size: int = 84, name: str = "top_down"):
-    """Add a camera looking straight down (image up = world +x... see below) at ``center``,
-    ``height`` above z = 0, seeing an ``extent`` x ``extent`` square at z = 0.  Returns the
-    SAPIEN ``RenderCameraComponent``.  Image rows run along world -x, columns along -y."""
+    """Add a camera looking straight down at ``center`` from ``height`` above z = 0, seeing an
+    ``extent`` x ``extent`` square at z = 0 (``size`` x ``size`` pixels).  Returns the SAPIEN
+    ``RenderCameraComponent``; call ``scene.update_render()`` and ``take_rgb(cam)``."""
     import math
 
     fovy = 2.0 * math.atan(0.5 * extent / height)
