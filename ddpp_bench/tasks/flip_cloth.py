@@ -54,11 +54,18 @@ PLACE_Y = (0.11, 0.0, -0.11)  # left, middle, right
 from the release height up to the carrying height."""
 
 # ---- robot ---------------------------------------------------------------------------------- #
-HEAD_PITCH = 1.02
+HEAD_PITCH = 1.04
 """HEAD_JOINT1 [rad] while observing (positive = down, limit 70 deg): the head camera's optical
-axis meets the table top at x ~0.34 m, so the cloth (x 0.18..0.46 at rest) and the drop area
-are in the middle of the 84x84 view, which spans x ~0.08..0.68 m (|y| <= 0.26 m at the near
-edge, 0.35 m at the far edge). The arms are in the vendor off pose (folded up), out of view."""
+axis meets the table top at x ~0.32 m, so the cloth (x ~0.17..0.43 at rest) and the drop area
+are in the middle of the 84x84 view, which spans x ~0.10..0.59 m on the table (|y| <= 0.22 m
+at the near edge, 0.26 m at the far edge). The arms are in the vendor off pose (folded up),
+out of view."""
+HEAD_CAMERA_FOV = 0.5777
+"""Head camera fov [rad] on the square 84x84 image: the vendor model's VisionSensor
+``fieldOfView`` (which VRML defines as the smaller of the two image angles, i.e. the
+vertical of its 640x480 image), narrower than the robot package's generic 0.70 so the cloth
+fills more of the picture (~28% of the pixels when flat). Override with
+``sensor_configs=dict(head_camera=dict(fov=...))``."""
 TOOL_DOWN_TOL = 0.005  # m, IK residual accepted as "reached"
 
 # ---- reward --------------------------------------------------------------------------------- #
@@ -94,9 +101,10 @@ class FlipClothEnv(DiscreteTaskEnv):
     (a batched PBD cloth, 16x16 particles, ``ddpp_bench.cloth``), lies flat on the table, green
     side up, centred near (0.32, 0). The robot must turn as much of it red side up as it can.
 
-    The observation is the 84x84 RGB image of the head camera (``CAMERA_HEAD_R``, fov 0.70 rad,
-    head pitched down by ``HEAD_PITCH`` = 1.02 rad) taken with both arms folded up in the
-    vendor off pose, out of view. ``obs_channels = 3``.
+    The observation is the 84x84 RGB image of the head camera (``CAMERA_HEAD_R``, the vendor
+    fov 0.5777 rad, head pitched down by ``HEAD_PITCH`` = 1.04 rad: table x ~0.10..0.59 m in
+    view) taken with both arms folded up in the vendor off pose, out of view.
+    ``obs_channels = 3``.
 
     Actions: ``Discrete(36)``, ``a = 6 * pick + place``. Both grids are numbered in reading
     order of the camera image (index = 3 row + col; row 0 far, row 1 near; col 0 the robot's
@@ -154,11 +162,22 @@ class FlipClothEnv(DiscreteTaskEnv):
         self._sensor_cache = None
         self._video_q = None
         self.kin = None
+        kwargs["sensor_configs"] = self._sensor_configs_with_defaults(kwargs.get("sensor_configs"))
         super().__init__(*args, robot_uids=robot_uids, control_mode=control_mode, **kwargs)
 
     @staticmethod
+    def _sensor_configs_with_defaults(user: Optional[dict]) -> dict:
+        """The task's head-camera fov under whatever the caller passed (caller wins)."""
+        configs = dict(user or {})
+        uid = Nextage.HEAD_CAMERA_UID
+        head = {} if "fov" in configs else dict(fov=HEAD_CAMERA_FOV)
+        head.update(configs.get(uid) or {})
+        configs[uid] = head
+        return configs
+
+    @staticmethod
     def default_cloth_config() -> ClothConfig:
-        """The cloth used by the task (the package defaults, side 0.28 m, 16x16)."""
+        """The cloth used by the task: the package defaults (16x16 particles), side 0.25 m."""
         return ClothConfig(side=CLOTH_SIDE)
 
     # ------------------------------------------------------------------ configuration
@@ -173,7 +192,7 @@ class FlipClothEnv(DiscreteTaskEnv):
 
     @property
     def _default_human_render_camera_configs(self):
-        pose = sapien_utils.look_at(eye=[1.55, -1.15, 1.75], target=[0.2, 0.0, 0.9])
+        pose = sapien_utils.look_at(eye=[1.45, -1.05, 1.75], target=[0.22, 0.0, 1.0])
         return CameraConfig("render_camera", pose, 512, 512, 0.85, 0.01, 10)
 
     def _load_lighting(self, options: dict):
@@ -230,7 +249,8 @@ class FlipClothEnv(DiscreteTaskEnv):
     def _initialize_episode(self, env_idx: torch.Tensor, options: dict):
         n = len(env_idx)
         with torch.device(self.device):
-            self._write_qpos(self._observe_qpos.expand(n, -1).clone())
+            # ManiSkill pushes the batched writes to the GPU after _initialize_episode
+            self._write_qpos(self._observe_qpos.expand(n, -1).clone(), push=False)
             rng = self._batched_episode_rng[env_idx.cpu().numpy()]
             u = torch.as_tensor(np.asarray(rng.uniform(-1.0, 1.0, size=(3,))), dtype=torch.float32)
             u = u.reshape(n, 3).to(self.device)
@@ -239,11 +259,13 @@ class FlipClothEnv(DiscreteTaskEnv):
         self.cloth.reset(env_idx=env_idx, center_xy=center, yaw=yaw)
         self._state_changed()
 
-    def _write_qpos(self, qpos: torch.Tensor):
-        """Kinematic robot pose write (batched); on the GPU backend push it and read back."""
+    def _write_qpos(self, qpos: torch.Tensor, push: bool = True):
+        """Kinematic robot pose write (batched); on the GPU backend push it to PhysX, update
+        the link poses and read them back (then redraw the cloth: the fetch rewrites the
+        tile poses of the GPU cloth renderer)."""
         self.agent.robot.set_qpos(qpos)
         self.agent.robot.set_qvel(torch.zeros_like(qpos))
-        if self.gpu_sim_enabled:
+        if push and self.gpu_sim_enabled:
             self.scene.px.gpu_apply_articulation_qpos()
             self.scene.px.gpu_apply_articulation_qvel()
             self.scene.px.gpu_update_articulation_kinematics()
@@ -281,15 +303,32 @@ class FlipClothEnv(DiscreteTaskEnv):
         particle = self.cloth.nearest_particle(pick_xy)
         grasp_pt = self.cloth.pos[ar, particle].clone()
         lifted = torch.cat([grasp_pt[:, :2], torch.full_like(grasp_pt[:, :1], TABLE_TOP_Z + self.cloth_config.lift)], 1)
-        pts = torch.cat([grasp_pt, lifted])  # (2B, 3)
-        ok = {}
-        for side in ("left", "right"):
-            _, err = self._ik(pts, side)
-            ok[side] = (err.view(2, B) < TOOL_DOWN_TOL).all(0)
-        pick_left = grasp_pt[:, 1] >= 0
-        use_left = torch.where(pick_left, ok["left"] | ~ok["right"], ~ok["right"] & ok["left"])
-        reach = torch.where(use_left, ok["left"], ok["right"])
+        pts = torch.stack([grasp_pt, lifted], 1)  # (B, 2, 3)
+        # the arm on the pick's side (y >= 0: left); the other arm only where that one fails
+        use_left = grasp_pt[:, 1] >= 0
+        reach = self._reaches(pts, use_left)
+        if not bool(reach.all()):
+            other = self._reaches(pts, ~use_left)
+            switch = ~reach & other
+            use_left = use_left ^ switch
+            reach = reach | other
         return _Plan(pick_xy, place_xy, particle, grasp_pt, use_left, reach)
+
+    def _reaches(self, pts: torch.Tensor, left: torch.Tensor) -> torch.Tensor:
+        """(B,) bool: the left (``left``) or right arm reaches all points ``pts`` (B, P, 3)
+        tool down within TOOL_DOWN_TOL, inside the joint limits."""
+        B, P = pts.shape[:2]
+        ok = torch.zeros(B, dtype=torch.bool, device=self.device)
+        for side, rows in (("left", left), ("right", ~left)):
+            if self.num_envs == 1:  # CPU: no boolean indexing, one IK call
+                if bool(rows[0]):
+                    ok = (self._ik(pts[0], side)[1] < TOOL_DOWN_TOL).all().reshape(1)
+                continue
+            sel = pts[rows]
+            if len(sel):
+                _, err = self._ik(sel.reshape(-1, 3), side)
+                ok[rows] = (err.view(-1, P) < TOOL_DOWN_TOL).all(1)
+        return ok
 
     # ------------------------------------------------------------------ stepping
     def _step_action(self, action):
@@ -299,13 +338,15 @@ class FlipClothEnv(DiscreteTaskEnv):
         video = self.render_mode == "rgb_array" and self._can_render
         callback = None
         if video:
-            callback = self._video_callback(plan)
+            self._video_q = None
+            self._video_transit(plan, to_observe=False)
+            callback = self._video_callback()
         result = self.cloth.pick_and_place(plan.pick_xy, plan.place_xy, env_mask=plan.reach, callback=callback)
         self.last_pick_place = result
         if video:
             self._video_transit(plan, to_observe=True)
-        # both arms back in the off pose (the kinematic state that matters for the image)
-        self._write_qpos(self._observe_qpos.expand(self.num_envs, -1).clone())
+            # both arms back in the off pose (the kinematic state that matters for the image)
+            self._write_qpos(self._observe_qpos.expand(self.num_envs, -1).clone())
         self._state_changed()
         return actions
 
@@ -350,7 +391,7 @@ class FlipClothEnv(DiscreteTaskEnv):
         if to_observe:
             self._video_q = None
 
-    def _video_callback(self, plan: _Plan):
+    def _video_callback(self):
         cfg = self.cloth_config
         counts = dict(approach=cfg.approach_points, lift=cfg.lift_substeps, move=cfg.move_substeps,
                       lower=cfg.lower_substeps, settle=cfg.settle_substeps)
@@ -358,8 +399,7 @@ class FlipClothEnv(DiscreteTaskEnv):
                       move=VIDEO_FRAMES_PER_PHASE + 1, lower=VIDEO_FRAMES_PER_PHASE,
                       settle=VIDEO_FRAMES_PER_PHASE)
         stride = {p: max(1, counts[p] // max(1, frames[p])) for p in counts}
-        self._video_q = None
-        self._video_transit(plan, to_observe=False)
+        plan = self.last_plan
 
         def callback(grip: torch.Tensor, phase: str, k: int):
             if k % stride[phase] == 0 or k == counts[phase]:

@@ -1,0 +1,345 @@
+"""FlipCloth-v0: reach of the action grids, cloth physics, the fold, the reward, the arm's path,
+determinism and API conformance.
+
+Two env instances are shared by the whole module (both built with the network blocked): the
+agent-facing ``make_env`` one and a ``gym.make(..., render_mode="rgb_array")`` one.
+"""
+
+import socket
+
+import gymnasium as gym
+import numpy as np
+import pytest
+import sapien
+import torch
+
+from ddpp_bench.envs import TASK_SPECS, make_env
+from ddpp_bench.robots import Nextage, NextageKinematics
+from ddpp_bench.tasks import flip_cloth as fc
+
+TASK = "FlipCloth-v0"
+WAIST_Z = Nextage.ROOT_HEIGHT
+FOLD = 6 * 5 + 0  # pick 5 (near-right corner of the flat cloth) -> place 0 (far-left)
+UNFOLD_PLACE = 5  # near-right place point
+
+
+def independent_red_fraction(obs: torch.Tensor) -> np.ndarray:
+    """Red pixel fraction of (B, 3, H, W) uint8 images, re-implemented from the documented rule
+    (R > 120, R > 2 G, R > 2 B on 0..255), in integer arithmetic."""
+    img = obs.numpy().astype(np.int64)
+    r, g, b = img[:, 0], img[:, 1], img[:, 2]
+    red = (r > 120) & (r > 2 * g) & (r > 2 * b)
+    return red.reshape(len(img), -1).mean(1)
+
+
+def _no_network(*args, **kwargs):
+    raise AssertionError(f"network access attempted: {args[1:] or kwargs}")
+
+
+@pytest.fixture(scope="module")
+def envs():
+    """(make_env env, gym.make rgb_array env), both created and reset with sockets blocked."""
+    mp = pytest.MonkeyPatch()
+    mp.setattr(socket.socket, "connect", _no_network)
+    mp.setattr(socket, "create_connection", _no_network)
+    try:
+        agent_env = make_env(TASK, seed=0, sim_backend="cpu")
+        agent_env.reset()
+        video_env = gym.make(TASK, obs_mode="rgb", sim_backend="cpu", render_backend="cpu",
+                             render_mode="rgb_array", human_render_camera_configs=dict(width=64, height=64))
+        video_env.reset(seed=0)
+        agent_env.step(torch.tensor([FOLD]))  # a first action, still offline
+    finally:
+        mp.undo()
+    yield agent_env, video_env
+    agent_env.close()
+    video_env.close()
+
+
+@pytest.fixture(scope="module")
+def kin():
+    return NextageKinematics()
+
+
+def _arm_checks(kin, side, q, target_waist):
+    """Independent check of an IK solution: FK (pytorch_kinematics) puts the tool tip within
+    5 mm of the target, the tool points down, and q is inside the URDF limits."""
+    pose = kin.fk(q.double(), side)
+    err = (pose[:, :3, 3] - target_waist.double()).norm(dim=1)
+    down = -pose[:, :3, 0]  # tool axis = -x of the tool frame
+    lo, hi = kin.joint_limits(side)
+    assert (err < 0.005).all(), (side, err, target_waist)
+    assert (down[:, 2] < -0.999).all(), (side, down)
+    assert ((q.double() >= lo - 1e-6) & (q.double() <= hi + 1e-6)).all(), (side, q)
+
+
+# ------------------------------------------------------------------------------ API ----
+def test_spaces_obs_and_spec(envs):
+    agent_env, video_env = envs
+    assert agent_env.num_actions == 36 and agent_env.obs_shape == (3, 84, 84)
+    obs, info = agent_env.reset(seed=3)
+    assert obs.dtype == torch.uint8 and obs.shape == (1, 3, 84, 84)
+    assert set(info) >= {"red_fraction", "success"} and info["red_fraction"].shape == (1,)
+    task = video_env.unwrapped
+    assert isinstance(task, fc.FlipClothEnv)
+    assert task.single_action_space == gym.spaces.Discrete(36)
+    assert task.agent.uid == "nextage" and task.control_mode == "passive"
+    assert task.agent.robot.pose.p[0].tolist() == pytest.approx([0.0, 0.0, 0.97], abs=1e-6)
+    obs, _ = video_env.reset(seed=3)
+    rgb = obs["sensor_data"][Nextage.HEAD_CAMERA_UID]["rgb"]
+    assert rgb.dtype == torch.uint8 and tuple(rgb.shape) == (1, 84, 84, 3)
+    assert tuple(video_env.render().shape) == (1, 64, 64, 3)
+    spec = TASK_SPECS[TASK]
+    assert spec.iterations == 16 and not spec.deterministic and spec.episode_metrics == ("red_fraction",)
+
+
+def test_bad_actions_raise(envs):
+    agent_env, video_env = envs
+    agent_env.reset(seed=0)
+    for bad in (36, -1, 1.5, torch.tensor([2.0]), torch.tensor([0, 1]), np.array([[1]]), True, "3"):
+        with pytest.raises(ValueError):
+            agent_env.step(bad)
+    with pytest.raises(ValueError):
+        video_env.unwrapped.step(40)
+
+
+def test_no_render_backend_still_builds():
+    """The CPU vector env's probe (obs_mode none, no renderer) works: evaluate() has the keys."""
+    env = gym.make(TASK, obs_mode="none", sim_backend="cpu", render_backend="none")
+    try:
+        info = env.unwrapped.evaluate()
+        assert set(info) == {"red_fraction", "success"}
+        assert torch.isnan(info["red_fraction"]).all()
+    finally:
+        env.close()
+
+
+# ---------------------------------------------------------------------------- reach ----
+def test_ik_reaches_every_pick_and_place_point(envs, kin):
+    """For fresh episodes: every pick's grasp point (the particle it grasps) and the carrying
+    point above it are reached tool down by the arm the task picks; every place point is
+    reached by both arms from the release height up to the carrying height."""
+    _, video_env = envs
+    task = video_env.unwrapped
+    lift = task.cloth_config.lift
+    for seed in range(8):
+        video_env.reset(seed=seed)
+        for pick in range(6):
+            plan = task._plan(torch.tensor([6 * pick]))
+            assert plan.reach.item(), (seed, pick)
+            side = "left" if plan.use_left.item() else "right"
+            g = plan.grasp_pt[0]
+            assert g[2].item() == pytest.approx(fc.TABLE_TOP_Z + task.cloth_config.thickness / 2, abs=1e-4)
+            targets = torch.stack([g, torch.tensor([g[0], g[1], fc.TABLE_TOP_Z + lift])])
+            targets = targets - torch.tensor([0.0, 0.0, WAIST_Z])
+            _arm_checks(kin, side, kin.ik(targets, side), targets)
+            if seed == 0:  # the simulated robot agrees with the kinematics
+                robot = task.agent.robot
+                qpos = robot.get_qpos().clone()
+                qpos[0, Nextage.arm_qpos_index(side)] = kin.ik(targets[:1], side)[0].float()
+                robot.set_qpos(qpos)
+                tip = task.agent.tool_tip_pose(side).p[0]
+                assert (tip - g).norm().item() < 0.005, (side, tip, g)
+    place = task.place_points()
+    for side in ("left", "right"):
+        for h in (task.cloth_config.release_height + 0.0025, 0.06, lift):
+            targets = torch.cat([place, torch.full((6, 1), fc.TABLE_TOP_Z + h - WAIST_Z)], 1)
+            _arm_checks(kin, side, kin.ik(targets, side), targets)
+    video_env.reset(seed=0)
+
+
+def test_grids_follow_the_cloth(envs):
+    _, video_env = envs
+    task = video_env.unwrapped
+    video_env.reset(seed=1)
+    pts = task.pick_points()[0]
+    bb = task.cloth.bounding_box_xy()[0].tolist()
+    f = fc.PICK_INSET
+    # reading order: row 0 far (+x), col 0 the robot's left (+y)
+    assert pts[0].tolist() == pytest.approx([bb[0] + (1 - f) * (bb[2] - bb[0]), bb[1] + (1 - f) * (bb[3] - bb[1])], abs=1e-5)
+    assert pts[5].tolist() == pytest.approx([bb[0] + f * (bb[2] - bb[0]), bb[1] + f * (bb[3] - bb[1])], abs=1e-5)
+    assert pts[1, 1].item() == pytest.approx((bb[1] + bb[3]) / 2, abs=1e-5)
+    place = task.place_points()
+    np.testing.assert_allclose(place.numpy(), [[x, y] for x in fc.PLACE_X for y in fc.PLACE_Y], atol=1e-6)
+    # the cloth lies inside the table and the camera's view; moving it moves the pick grid
+    pos = task.cloth.pos[0]
+    assert fc.TABLE_X[0] < pos[:, 0].min() and pos[:, 0].max() < 0.46
+    task.cloth.pos = task.cloth.pos + torch.tensor([0.01, 0.02, 0.0])
+    np.testing.assert_allclose((task.pick_points()[0] - pts).numpy(), [[0.01, 0.02]] * 6, atol=1e-5)
+    video_env.reset(seed=0)
+
+
+# ---------------------------------------------------------------------------- cloth ----
+def test_random_episode_physics_reward_and_truncation(envs):
+    """30 random actions: the reward is 5 x the red fraction of the returned image (computed
+    here), the cloth stays physical, episodes truncate (never terminate) after 30 actions."""
+    agent_env, _ = envs
+    task = agent_env.unwrapped
+    cloth = task.cloth
+    obs, info = agent_env.reset(seed=11)
+    assert info["red_fraction"].item() == pytest.approx(independent_red_fraction(obs)[0], abs=1e-9)
+    assert info["red_fraction"].item() < 0.005  # green side up
+    gen = torch.Generator().manual_seed(0)
+    rewards = []
+    for t in range(30):
+        obs, reward, terminated, truncated, info = agent_env.step(torch.randint(36, (1,), generator=gen))
+        red = independent_red_fraction(obs)
+        assert reward.shape == (1,) and reward.dtype == torch.float32
+        assert reward.item() == pytest.approx(5.0 * red[0], abs=1e-6)
+        assert info["red_fraction"].item() == pytest.approx(red[0], abs=1e-7)
+        assert info["success"].item() == (red[0] > 0.05)
+        assert not terminated.item() and truncated.item() == (t == 29)
+        pos = cloth.pos
+        assert torch.isfinite(pos).all()
+        assert pos[..., 2].min().item() >= fc.TABLE_TOP_Z - 1e-5  # nothing below the table top
+        rewards.append(reward.item())
+    assert cloth.structural_stretch().item() < 0.10
+    xy = cloth.pos[0, :, :2]
+    assert fc.TABLE_X[0] < xy[:, 0].min() and xy[:, 0].max() < fc.TABLE_X[1]
+    assert xy[:, 1].abs().max() < fc.TABLE_HALF_WIDTH
+    assert max(rewards) > 0  # random actions show some red
+
+
+def test_corner_fold_shows_red_and_the_reverse_hides_it(envs):
+    agent_env, _ = envs
+    task = agent_env.unwrapped
+    obs, info = agent_env.reset(seed=0)
+    flat = info["red_fraction"].item()
+    obs, reward, _, _, info = agent_env.step(torch.tensor([FOLD]))
+    folded = info["red_fraction"].item()
+    plan = task.last_plan
+    assert plan.reach.item() and task.last_pick_place.grasped.item()
+    # the grasped particle (one grid step in from the near-right corner) lands at the place
+    landed = task.cloth.pos[0, plan.particle[0], :2]
+    assert (landed - task.place_points()[0]).norm().item() < 0.03
+    # reverse: grasp the folded flap where it lies (the top-layer particle nearest the far-left
+    # place point among the six picks) and take it back to the near-right place point
+    rest_z = fc.TABLE_TOP_Z + task.cloth_config.thickness / 2
+    picks = []
+    for pick in range(6):
+        p = task._plan(torch.tensor([6 * pick + UNFOLD_PLACE]))
+        if p.grasp_pt[0, 2].item() > rest_z + task.cloth_config.thickness / 2:  # top layer
+            picks.append(((p.grasp_pt[0, :2] - task.place_points()[0]).norm().item(), pick))
+    assert picks, "no pick point lands on the folded flap"
+    pick = min(picks)[1]
+    _, _, _, _, info = agent_env.step(torch.tensor([6 * pick + UNFOLD_PLACE]))
+    unfolded = info["red_fraction"].item()
+    print(f"red fraction flat {flat:.4f} folded {folded:.4f} unfolded {unfolded:.4f} (pick {pick})")
+    assert flat < 0.005
+    assert folded > 0.05
+    assert reward.item() == pytest.approx(5 * folded, abs=1e-6)
+    assert unfolded < 0.5 * folded
+
+
+def test_same_seed_same_images(envs):
+    agent_env, _ = envs
+    runs = []
+    for seed in (5, 5, 6):
+        obs, _ = agent_env.reset(seed=seed)
+        images = [obs]
+        for a in (FOLD, 13):
+            obs, *_ = agent_env.step(torch.tensor([a]))
+            images.append(obs)
+        runs.append(torch.stack(images))
+    assert torch.equal(runs[0], runs[1])
+    assert not torch.equal(runs[0][0], runs[2][0])  # the seed moves the cloth
+
+
+# ---------------------------------------------------------------------------- robot ----
+def _hide_arms(task, hidden: bool):
+    for link in task.agent.robot.links:
+        if link.name.startswith(("LARM", "RARM")):
+            for obj in link._objs:
+                body = obj.entity.find_component_by_type(sapien.render.RenderBodyComponent)
+                if body is not None:
+                    body.visibility = 0.0 if hidden else 1.0
+
+
+def _head_image(task):
+    task._sensor_cache = None
+    return task.head_camera_rgb().clone()
+
+
+def test_arms_are_out_of_the_camera_view(envs):
+    """Hiding both arms does not change the observation (after reset and after an action);
+    with the arms in the home pose (hands over the table) it would."""
+    agent_env, _ = envs
+    task = agent_env.unwrapped
+    obs, _ = agent_env.reset(seed=2)
+    for step in range(2):
+        shown = _head_image(task)
+        assert torch.equal(shown, obs[:, :].permute(0, 2, 3, 1))
+        _hide_arms(task, True)
+        try:
+            assert torch.equal(_head_image(task), shown)
+        finally:
+            _hide_arms(task, False)
+        obs, *_ = agent_env.step(torch.tensor([FOLD]))
+    qpos = task.agent.robot.get_qpos().clone()
+    home = torch.as_tensor(Nextage.qpos_from_joints({"HEAD_JOINT1": fc.HEAD_PITCH}, base="home"))
+    task.agent.robot.set_qpos(home[None])
+    try:
+        shown = _head_image(task)
+        _hide_arms(task, True)
+        assert not torch.equal(_head_image(task), shown)
+    finally:
+        _hide_arms(task, False)
+        task.agent.robot.set_qpos(qpos)
+        task._sensor_cache = None
+
+
+def test_video_mode_moves_the_arm_along_the_pick_and_place(envs):
+    """With render_mode="rgb_array" each action reports intermediate poses (the hook that
+    RecordEpisode(render_substeps=True) records): the acting arm's tool tip goes down to the
+    grasp point, the grasped particle follows the tool tip, the tip comes down at the place
+    point, and the arm ends in the off pose."""
+    _, video_env = envs
+    task = video_env.unwrapped
+    video_env.reset(seed=0)
+    frames = []
+
+    def record():
+        held = task.cloth.grasped[0].item()
+        frames.append(dict(
+            qpos=task.agent.robot.get_qpos()[0].clone(),
+            tips={s: task.agent.tool_tip_pose(s).p[0].clone() for s in ("left", "right")},
+            held=task.cloth.pos[0, held].clone() if held >= 0 else None,
+        ))
+
+    task._after_simulation_step = record
+    try:
+        video_env.step(FOLD)
+    finally:
+        del task._after_simulation_step
+    plan = task.last_plan
+    side = "left" if plan.use_left.item() else "right"
+    other = "right" if side == "left" else "left"
+    assert len(frames) >= 10
+    tips = torch.stack([f["tips"][side] for f in frames])
+    grasp, place = plan.grasp_pt[0], task.place_points()[0]
+    assert (tips - grasp).norm(dim=1).min().item() < 0.005  # reaches the grasp point
+    release = torch.cat([place, torch.tensor([fc.TABLE_TOP_Z + 0.0025 + task.cloth_config.release_height])])
+    assert (tips - release).norm(dim=1).min().item() < 0.01  # comes down at the place point
+    assert tips[:, 2].max().item() > fc.TABLE_TOP_Z + 0.9 * task.cloth_config.lift  # lifts
+    carried = [(f["tips"][side] - f["held"]).norm().item() for f in frames if f["held"] is not None]
+    assert len(carried) >= 3 and max(carried) < 0.005  # the grasped particle is at the tool tip
+    other_idx = Nextage.arm_qpos_index(other)
+    observe = task._observe_qpos
+    assert all(torch.allclose(f["qpos"][other_idx], observe[other_idx]) for f in frames)
+    assert torch.allclose(task.agent.robot.get_qpos()[0], observe)  # back in the off pose
+
+
+@pytest.mark.gpu
+def test_gpu_batch_matches_cpu_shapes_and_reward():
+    env = make_env(TASK, num_envs=4, seed=0, sim_backend="gpu")
+    try:
+        obs, info = env.reset()
+        assert obs.shape == (4, 3, 84, 84) and obs.dtype == torch.uint8
+        assert (info["red_fraction"] < 0.005).all()
+        obs, reward, _, _, info = env.step(torch.tensor([FOLD, FOLD, 0, 35]))
+        red = independent_red_fraction(obs.cpu())
+        assert torch.allclose(reward.cpu(), torch.as_tensor(5 * red, dtype=torch.float32), atol=1e-6)
+        assert (info["red_fraction"][:2] > 0.05).all()
+        assert torch.isfinite(env.unwrapped.cloth.pos).all()
+    finally:
+        env.close()
