@@ -245,6 +245,22 @@ def test_same_seed_same_images(envs):
     assert not torch.equal(runs[0][0], runs[2][0])  # the seed moves the cloth
 
 
+def test_state_dict_round_trip(envs):
+    """get_state_dict() carries the cloth: restoring it and repeating an action repeats it."""
+    agent_env, _ = envs
+    task = agent_env.unwrapped
+    agent_env.reset(seed=4)
+    agent_env.step(torch.tensor([FOLD]))
+    state = task.get_state_dict()
+    assert state["cloth"]["pos"].shape == (1, task.cloth.N * 3)
+    obs1, *_ = agent_env.step(torch.tensor([13]))
+    pos1 = task.cloth.pos.clone()
+    task.set_state_dict(state)
+    obs2, *_ = agent_env.step(torch.tensor([13]))
+    assert torch.equal(task.cloth.pos, pos1)
+    assert torch.equal(obs1, obs2)
+
+
 # ---------------------------------------------------------------------------- robot ----
 def _hide_arms(task, hidden: bool):
     for link in task.agent.robot.links:
@@ -327,6 +343,11 @@ def test_video_mode_moves_the_arm_along_the_pick_and_place(envs):
     observe = task._observe_qpos
     assert all(torch.allclose(f["qpos"][other_idx], observe[other_idx]) for f in frames)
     assert torch.allclose(task.agent.robot.get_qpos()[0], observe)  # back in the off pose
+    # the video path changes nothing in the physics: same cloth as the training path
+    agent_env, _ = envs
+    agent_env.reset(seed=0)
+    agent_env.step(torch.tensor([FOLD]))
+    assert torch.equal(agent_env.unwrapped.cloth.pos, task.cloth.pos)
 
 
 @pytest.mark.gpu

@@ -341,6 +341,10 @@ class FlipClothEnv(DiscreteTaskEnv):
             self._video_q = None
             self._video_transit(plan, to_observe=False)
             callback = self._video_callback()
+        # start from fresh self-collision candidates (load_state_dict rebuilds them), so that an
+        # action is a function of the cloth's (pos, vel) alone: set_state_dict round trips and
+        # replays then repeat exactly
+        self.cloth.load_state_dict(self.cloth.state_dict())
         result = self.cloth.pick_and_place(plan.pick_xy, plan.place_xy, env_mask=plan.reach, callback=callback)
         self.last_pick_place = result
         if video:
