@@ -27,7 +27,8 @@ Operator = Literal["lse", "boltzmann"]
 class DDPPConfig(AgentConfig):
     """DDPP and Duel DDPP (the registry picks the head). The paper gives E = 3 only; every
     other number here is a choice (DDPP.md §2), sized so that a 2100-sample run needs at most
-    70 episodes · N · max_steps = 14 000 gradient steps, minutes on two CPU cores."""
+    70 episodes · N · max_steps = 3 500 gradient steps, a few minutes on one CPU core
+    (runs/TUNING.md: N and the cap are set by that compute budget)."""
 
     eta: float = 1.0
     """Inverse temperature η > 0 of the KL penalty and of the policy softmax (Eq. 9). Each DPP
@@ -37,8 +38,9 @@ class DDPPConfig(AgentConfig):
     operator: Operator = "lse"
     """Soft-max operator in Eq. 12: "lse" L_η (log-sum-exp, as DDPP's equations write it) or
     "boltzmann" M_η = Σ_a π(a|s)·P(s,a) (as sampling-based DPP uses)."""
-    num_subproblems: int = 2
-    """N: sub-problems (= DPP steps) per finished episode."""
+    num_subproblems: int = 1
+    """N: sub-problems (= DPP steps) per finished episode (1: the budget allows 70 DPP steps
+    per 2100-sample run; runs/TUNING.md)."""
     threshold: float = 1e-3
     """A sub-problem ends when the bias-corrected loss average is below this (loss units:
     squared preference error; values are ≈ 20·|r| ≈ 1–6 here, so an rms error of ≈ 0.03)."""
@@ -48,7 +50,7 @@ class DDPPConfig(AgentConfig):
     a sub-problem early."""
     min_steps: int = 10
     """Gradient steps every sub-problem takes before the threshold is tested."""
-    max_steps: int = 100
+    max_steps: int = 50
     """Cap on a sub-problem's gradient steps; hitting it is counted (``subproblem_cap_hits``)."""
     memory_iterations: int = 3
     """E: the local memory holds the current and the previous E−1 iterations (paper: E = 3)."""
