@@ -95,50 +95,60 @@ class _Plan:
 class FlipClothEnv(DiscreteTaskEnv):
     """
     **Task Description:**
-    The NEXTAGE OPEN humanoid (fixed root, WAIST 0.97 m above the floor) stands at a table
-    (top 0.775 m above the floor, i.e. WAIST z -0.195; x 0.12..0.82 m, y -0.45..0.45 m in
-    front of the waist axis). A square 0.28 m handkerchief, green on top and red underneath
-    (a batched PBD cloth, 16x16 particles, ``ddpp_bench.cloth``), lies flat on the table, green
-    side up, centred near (0.32, 0). The robot must turn as much of it red side up as it can.
+    The NEXTAGE OPEN humanoid (``robot_uids="nextage"``, fixed root, WAIST 0.97 m above the
+    floor, kinematic ``passive`` control) stands at a table whose top is 0.775 m above the
+    floor (WAIST z -0.195), spanning x 0.12..0.82 m and y -0.45..0.45 m in front of the waist
+    axis. A square handkerchief of side 0.25 m, green on top and red underneath (the batched
+    PBD cloth of ``ddpp_bench.cloth`` with its default 16x16 particles, drawn two-sided), lies
+    flat, green side up, centred near (0.30, 0). The robot should turn as much of it as it can
+    red side up. (Only a 0.25 m deep strip of the table, x 0.20..0.45 m, is in tool-down reach,
+    hence the side and the place of the cloth.)
 
-    The observation is the 84x84 RGB image of the head camera (``CAMERA_HEAD_R``, the vendor
-    fov 0.5777 rad, head pitched down by ``HEAD_PITCH`` = 1.04 rad: table x ~0.10..0.59 m in
-    view) taken with both arms folded up in the vendor off pose, out of view.
-    ``obs_channels = 3``.
+    The observation is the 84x84 RGB image (``obs_channels = 3``) of the head camera
+    (``CAMERA_HEAD_R``, the vendor fov 0.5777 rad, head pitched down by 1.04 rad: table x
+    ~0.10..0.59 m and |y| <= 0.22..0.26 m in view), taken with both arms folded up in the vendor
+    off pose, out of the picture. The 512x512 human-render camera shows robot, table and cloth.
 
-    Actions: ``Discrete(36)``, ``a = 6 * pick + place``. Both grids are numbered in reading
-    order of the camera image (index = 3 row + col; row 0 far, row 1 near; col 0 the robot's
-    left = image left):
+    Actions: ``Discrete(36)``, ``a = 6 * pick + place``. Both 2x3 grids are numbered in reading
+    order of the camera image, index = 3 row + col (row 0 far = image top, row 1 near; col 0
+    the robot's left = image left, col 2 its right):
 
-    - pick points: a 2x3 grid over the cloth's *current* bounding box on the table, at 15%,
-      85% of its x extent (far row first) and 85%, 50%, 15% of its y extent, clamped into
-      x 0.15..0.45, |y| <= 0.25 m; the cloth particle nearest the point (top-most layer) is
-      grasped;
-    - place points (fixed): x in (0.40, 0.25), y in (0.12, 0.00, -0.12) m.
+    - pick points: over the cloth's *current* bounding box on the table (its particles' xy
+      extent widened by half a grid spacing), at 90% / 10% of the box's x extent (rows) and
+      90% / 50% / 10% of its y extent (cols), i.e. 10% in from its sides, clamped into
+      x 0.15..0.45, |y| <= 0.25 m. The cloth particle nearest the point (the top-most layer
+      there) is grasped. On the flat, un-jittered cloth they are x (0.407, 0.193),
+      y (0.107, 0.0, -0.107): the corner picks grasp the particle one grid step in from a corner.
+    - place points (fixed): x (0.40, 0.22), y (0.11, 0.0, -0.11) m; both arms reach all six.
 
-    The arm on the pick's side (y >= 0: left) acts; if it cannot reach the grasp point tool
-    down but the other arm can, the other one does (both arms reach every place point). It
-    moves with tool-down IK (``NextageKinematics``, batched): approach from above -> grasp ->
-    lift 0.12 m -> move -> lower -> release 0.02 m above the table -> retreat, then back to the
-    off pose. The grasped particle follows the tool tip (the cloth's pin); the cloth settles
-    before the image is taken. A grasp point neither arm reaches within 5 mm grasps nothing.
-    For training only the kinematic state at the observation matters (both arms in the off
-    pose), so the arm path is only computed for videos (``render_mode="rgb_array"``): each
-    action then calls ``_after_simulation_step`` at ~16 intermediate poses, which
-    ManiSkill's ``RecordEpisode(..., render_substeps=True)`` records as frames.
+    E.g. ``a = 30`` (pick 5, near-right corner -> place 0, far-left) folds the flat cloth along
+    its diagonal (~6% of the image turns red) and ``a = 5`` (pick 0 -> place 5) unfolds it.
+
+    The arm on the pick's side (grasp point y >= 0: left) acts; where it cannot reach the grasp
+    point (and the point 0.12 m above it) tool down within 5 mm but the other arm can, the
+    other arm acts; where neither can, nothing is grasped. The arm follows tool-down IK
+    (``NextageKinematics``, batched): approach from above -> grasp -> lift 0.12 m -> move ->
+    lower -> release 0.02 m above the table -> retreat upwards -> back to the off pose. The
+    grasped particle is pinned to the tool tip; the cloth settles before the image is taken.
+    Training needs only the kinematic state at the observation (arms in the off pose), so the
+    arm is only moved along the path with ``render_mode="rgb_array"``: each action then calls
+    ``_after_simulation_step`` at ~18 intermediate poses, which
+    ``RecordEpisode(..., render_substeps=True)`` turns into video frames.
 
     **Randomizations:**
-    - the cloth's centre is jittered uniformly by +-1.5 cm in x and in y and its yaw by +-10 deg
-      (per episode, from the episode seed). Nothing else is random; the physics is deterministic.
+    - the cloth's centre is jittered uniformly by +-1.5 cm in x and in y, and its yaw by
+      +-10 deg, per episode from the episode seed. Nothing else is random: the cloth physics
+      and the arm are deterministic.
 
     **Success Conditions:**
-    - none in the paper; ``success`` = ``red_fraction > 0.05`` is reported in ``info`` only.
-      Episodes never terminate; they are truncated after 30 actions.
+    - none in the paper; ``success = red_fraction > 0.05`` (about a diagonal fold) is reported
+      in ``info`` only. Episodes never terminate; they are truncated after 30 actions.
 
-    **Reward:** ``5 * red_fraction`` (``reward_mode="dense"``, the default), where
-    ``red_fraction`` (in ``info``, shape (B,)) is the fraction of the observation's pixels that
-    are red by ``ddpp_bench.cloth.is_red`` (R > 120, R > 2 G, R > 2 B on 0..255 RGB);
-    ``"sparse"`` gives ``success`` as 0/1. Without a render backend red_fraction is NaN.
+    **Reward:** ``5 * red_fraction`` (``reward_mode="dense"``, the default): ``red_fraction``
+    (``info``, shape (B,)) is the fraction of the observation's pixels that are red by
+    ``ddpp_bench.cloth.is_red`` (R > 120, R > 2 G and R > 2 B on 0..255 RGB). ``"sparse"``
+    gives ``success`` as 0/1. Without a render backend (``render_backend="none"``) there is no
+    image and ``red_fraction`` is NaN.
     """
 
     SUPPORTED_ROBOTS = ["nextage"]
@@ -160,6 +170,7 @@ class FlipClothEnv(DiscreteTaskEnv):
         # the task owns the cloth's size and where the table is
         self.cloth_config = replace(base, table_height=TABLE_TOP_Z)
         self._sensor_cache = None
+        self._drawing_stale = True
         self._video_q = None
         self.kin = None
         kwargs["sensor_configs"] = self._sensor_configs_with_defaults(kwargs.get("sensor_configs"))
@@ -261,8 +272,7 @@ class FlipClothEnv(DiscreteTaskEnv):
 
     def _write_qpos(self, qpos: torch.Tensor, push: bool = True):
         """Kinematic robot pose write (batched); on the GPU backend push it to PhysX, update
-        the link poses and read them back (then redraw the cloth: the fetch rewrites the
-        tile poses of the GPU cloth renderer)."""
+        the link poses and read them back (see ``_sync_cloth_drawing`` for the cloth)."""
         self.agent.robot.set_qpos(qpos)
         self.agent.robot.set_qvel(torch.zeros_like(qpos))
         if push and self.gpu_sim_enabled:
@@ -272,10 +282,17 @@ class FlipClothEnv(DiscreteTaskEnv):
             self.scene._gpu_fetch_all()
 
     def _state_changed(self):
-        """The cloth or the robot moved: redraw the cloth, forget the cached observation."""
-        if self.cloth_renderer is not None:
-            self.cloth_renderer.update(self.cloth)
+        """The cloth or the robot moved: the drawing and the cached observation are stale."""
+        self._drawing_stale = True
         self._sensor_cache = None
+
+    def _sync_cloth_drawing(self):
+        """Redraw the cloth from its particles before a render, if it moved. On the GPU
+        backend always: every ``_gpu_fetch_all`` (ours, ManiSkill's, RecordEpisode's
+        ``render_substeps`` hook) rewrites the tile poses from PhysX's stale copy."""
+        if self.cloth_renderer is not None and (self._drawing_stale or self.gpu_sim_enabled):
+            self.cloth_renderer.update(self.cloth)
+        self._drawing_stale = False
 
     # ------------------------------------------------------------------ action grids
     def pick_points(self) -> torch.Tensor:
@@ -372,9 +389,8 @@ class FlipClothEnv(DiscreteTaskEnv):
 
     def _video_frame(self, qpos: torch.Tensor):
         self._write_qpos(qpos)
-        if self.cloth_renderer is not None:
-            self.cloth_renderer.update(self.cloth)
-        # RecordEpisode(render_substeps=True) hooks this to capture a frame
+        self._state_changed()
+        # RecordEpisode(render_substeps=True) hooks this to capture a frame (env.render())
         self._after_simulation_step()
 
     def _video_transit(self, plan: _Plan, to_observe: bool):
@@ -415,8 +431,17 @@ class FlipClothEnv(DiscreteTaskEnv):
     def _get_obs_sensor_data(self, apply_texture_transforms: bool = True) -> dict:
         # one render per state: evaluate() (the reward) and get_obs() share it
         if self._sensor_cache is None:
+            self._sync_cloth_drawing()
             self._sensor_cache = super()._get_obs_sensor_data(apply_texture_transforms)
         return self._sensor_cache
+
+    def render(self):
+        self._sync_cloth_drawing()
+        return super().render()
+
+    def render_rgb_array(self, camera_name: Optional[str] = None):
+        self._sync_cloth_drawing()
+        return super().render_rgb_array(camera_name)
 
     def head_camera_rgb(self) -> Optional[torch.Tensor]:
         """(B, 84, 84, 3) uint8 image of the head camera in the current state (None without a
@@ -427,6 +452,7 @@ class FlipClothEnv(DiscreteTaskEnv):
         if self.obs_mode_struct.visual.rgb:
             return self._get_obs_sensor_data()[uid]["rgb"]
         if self._sensor_cache is None:  # non-image obs mode: render just the camera's colour
+            self._sync_cloth_drawing()
             self.scene.update_render(update_sensors=True, update_human_render_cameras=False)
             cam = self.scene.sensors[uid]
             cam.capture()
