@@ -105,11 +105,13 @@ def test_bad_actions_raise(envs):
 
 def test_no_render_backend_still_builds():
     """The CPU vector env's probe (obs_mode none, no renderer) works: evaluate() has the keys."""
-    env = gym.make(TASK, obs_mode="none", sim_backend="cpu", render_backend="none")
+    env = gym.make(TASK, obs_mode="none", sim_backend="cpu", render_backend="none", compile_cloth=True)
     try:
         info = env.unwrapped.evaluate()
         assert set(info) == {"red_fraction", "success"}
         assert torch.isnan(info["red_fraction"]).all()
+        cfg = env.unwrapped.cloth_config
+        assert cfg.compile and cfg.table_height == fc.TABLE_TOP_Z and cfg.side == fc.CLOTH_SIDE
     finally:
         env.close()
 

@@ -163,12 +163,15 @@ class FlipClothEnv(DiscreteTaskEnv):
     head_pitch = HEAD_PITCH
 
     def __init__(self, *args, robot_uids="nextage", control_mode="passive",
-                 cloth_config: Optional[ClothConfig] = None, **kwargs):
+                 cloth_config: Optional[ClothConfig] = None, compile_cloth: bool = False, **kwargs):
+        """``cloth_config``: the cloth (default :meth:`default_cloth_config`; its
+        ``table_height`` is set to the table's). ``compile_cloth``: ``torch.compile`` the cloth
+        substep (~2x faster actions on CPU after a ~25 s compile on the first action, per
+        process): worth it for training runs, not for tests."""
         if robot_uids != "nextage":
             raise ValueError(f"FlipCloth-v0 supports robot_uids='nextage' only, got {robot_uids!r}")
         base = cloth_config if cloth_config is not None else self.default_cloth_config()
-        # the task owns the cloth's size and where the table is
-        self.cloth_config = replace(base, table_height=TABLE_TOP_Z)
+        self.cloth_config = replace(base, table_height=TABLE_TOP_Z, compile=base.compile or bool(compile_cloth))
         self._sensor_cache = None
         self._drawing_stale = True
         self._video_q = None
