@@ -46,7 +46,8 @@ def envs():
         agent_env = make_env(TASK, seed=0, sim_backend="cpu")
         agent_env.reset()
         video_env = gym.make(TASK, obs_mode="rgb", sim_backend="cpu", render_backend="cpu",
-                             render_mode="rgb_array", human_render_camera_configs=dict(width=64, height=64))
+                             render_mode="rgb_array",
+                             human_render_camera_configs=dict(width=64, height=64))
         video_env.reset(seed=0)
         agent_env.step(torch.tensor([FOLD]))  # a first action, still offline
     finally:
@@ -131,7 +132,8 @@ def test_ik_reaches_every_pick_and_place_point(envs, kin):
             assert plan.reach.item(), (seed, pick)
             side = "left" if plan.use_left.item() else "right"
             g = plan.grasp_pt[0]
-            assert g[2].item() == pytest.approx(fc.TABLE_TOP_Z + task.cloth_config.thickness / 2, abs=1e-4)
+            rest_z = fc.TABLE_TOP_Z + task.cloth_config.thickness / 2
+            assert g[2].item() == pytest.approx(rest_z, abs=1e-4)
             targets = torch.stack([g, torch.tensor([g[0], g[1], fc.TABLE_TOP_Z + lift])])
             targets = targets - torch.tensor([0.0, 0.0, WAIST_Z])
             _arm_checks(kin, side, kin.ik(targets, side), targets)
@@ -144,7 +146,7 @@ def test_ik_reaches_every_pick_and_place_point(envs, kin):
                 assert (tip - g).norm().item() < 0.005, (side, tip, g)
     place = task.place_points()
     for side in ("left", "right"):
-        for h in (task.cloth_config.release_height + 0.0025, 0.06, lift):
+        for h in (task.cloth_config.release_height + task.cloth_config.thickness / 2, 0.06, lift):
             targets = torch.cat([place, torch.full((6, 1), fc.TABLE_TOP_Z + h - WAIST_Z)], 1)
             _arm_checks(kin, side, kin.ik(targets, side), targets)
     video_env.reset(seed=0)
@@ -158,11 +160,15 @@ def test_grids_follow_the_cloth(envs):
     bb = task.cloth.bounding_box_xy()[0].tolist()
     f = fc.PICK_INSET
     # reading order: row 0 far (+x), col 0 the robot's left (+y)
-    assert pts[0].tolist() == pytest.approx([bb[0] + (1 - f) * (bb[2] - bb[0]), bb[1] + (1 - f) * (bb[3] - bb[1])], abs=1e-5)
-    assert pts[5].tolist() == pytest.approx([bb[0] + f * (bb[2] - bb[0]), bb[1] + f * (bb[3] - bb[1])], abs=1e-5)
+    def at(fx, fy):
+        return [bb[0] + fx * (bb[2] - bb[0]), bb[1] + fy * (bb[3] - bb[1])]
+
+    assert pts[0].tolist() == pytest.approx(at(1 - f, 1 - f), abs=1e-5)
+    assert pts[5].tolist() == pytest.approx(at(f, f), abs=1e-5)
     assert pts[1, 1].item() == pytest.approx((bb[1] + bb[3]) / 2, abs=1e-5)
     place = task.place_points()
-    np.testing.assert_allclose(place.numpy(), [[x, y] for x in fc.PLACE_X for y in fc.PLACE_Y], atol=1e-6)
+    grid = [[x, y] for x in fc.PLACE_X for y in fc.PLACE_Y]
+    np.testing.assert_allclose(place.numpy(), grid, atol=1e-6)
     # the cloth lies inside the table and the camera's view; moving it moves the pick grid
     pos = task.cloth.pos[0]
     assert fc.TABLE_X[0] < pos[:, 0].min() and pos[:, 0].max() < 0.46
@@ -336,7 +342,8 @@ def test_video_mode_moves_the_arm_along_the_pick_and_place(envs):
     tips = torch.stack([f["tips"][side] for f in frames])
     grasp, place = plan.grasp_pt[0], task.place_points()[0]
     assert (tips - grasp).norm(dim=1).min().item() < 0.005  # reaches the grasp point
-    release = torch.cat([place, torch.tensor([fc.TABLE_TOP_Z + 0.0025 + task.cloth_config.release_height])])
+    release_z = fc.TABLE_TOP_Z + task.cloth_config.thickness / 2 + task.cloth_config.release_height
+    release = torch.cat([place, torch.tensor([release_z])])
     assert (tips - release).norm(dim=1).min().item() < 0.01  # comes down at the place point
     assert tips[:, 2].max().item() > fc.TABLE_TOP_Z + 0.9 * task.cloth_config.lift  # lifts
     carried = [(f["tips"][side] - f["held"]).norm().item() for f in frames if f["held"] is not None]

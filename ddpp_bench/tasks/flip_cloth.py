@@ -171,7 +171,8 @@ class FlipClothEnv(DiscreteTaskEnv):
         if robot_uids != "nextage":
             raise ValueError(f"FlipCloth-v0 supports robot_uids='nextage' only, got {robot_uids!r}")
         base = cloth_config if cloth_config is not None else self.default_cloth_config()
-        self.cloth_config = replace(base, table_height=TABLE_TOP_Z, compile=base.compile or bool(compile_cloth))
+        self.cloth_config = replace(base, table_height=TABLE_TOP_Z,
+                                    compile=base.compile or bool(compile_cloth))
         self._sensor_cache = None
         self._drawing_stale = True
         self._video_q = None
@@ -312,7 +313,8 @@ class FlipClothEnv(DiscreteTaskEnv):
 
     def _ik(self, world_pts: torch.Tensor, side: str, q_init=None):
         """Tool-down IK for world points (M, 3): arm angles (M, 6) and residuals (M,)."""
-        q, pos_err, axis_err = self.kin.ik(world_pts - self._root, side, q_init=q_init, return_error=True)
+        q, pos_err, axis_err = self.kin.ik(world_pts - self._root, side, q_init=q_init,
+                                           return_error=True)
         return q.float(), torch.maximum(pos_err, axis_err * 0.1)
 
     def _plan(self, actions: torch.Tensor) -> _Plan:
@@ -322,7 +324,8 @@ class FlipClothEnv(DiscreteTaskEnv):
         place_xy = self._place_xy[actions % 6]
         particle = self.cloth.nearest_particle(pick_xy)
         grasp_pt = self.cloth.pos[ar, particle].clone()
-        lifted = torch.cat([grasp_pt[:, :2], torch.full_like(grasp_pt[:, :1], TABLE_TOP_Z + self.cloth_config.lift)], 1)
+        carry_z = torch.full_like(grasp_pt[:, :1], TABLE_TOP_Z + self.cloth_config.lift)
+        lifted = torch.cat([grasp_pt[:, :2], carry_z], 1)
         pts = torch.stack([grasp_pt, lifted], 1)  # (B, 2, 3)
         # the arm on the pick's side (y >= 0: left); the other arm only where that one fails
         use_left = grasp_pt[:, 1] >= 0
@@ -365,7 +368,8 @@ class FlipClothEnv(DiscreteTaskEnv):
         # action is a function of the cloth's (pos, vel) alone: set_state_dict round trips and
         # replays then repeat exactly
         self.cloth.load_state_dict(self.cloth.state_dict())
-        result = self.cloth.pick_and_place(plan.pick_xy, plan.place_xy, env_mask=plan.reach, callback=callback)
+        result = self.cloth.pick_and_place(plan.pick_xy, plan.place_xy, env_mask=plan.reach,
+                                           callback=callback)
         self.last_pick_place = result
         if video:
             self._video_transit(plan, to_observe=True)
@@ -459,7 +463,8 @@ class FlipClothEnv(DiscreteTaskEnv):
             self.scene.update_render(update_sensors=True, update_human_render_cameras=False)
             cam = self.scene.sensors[uid]
             cam.capture()
-            self._sensor_cache = {uid: cam.get_obs(rgb=True, depth=False, position=False, segmentation=False)}
+            rgb = cam.get_obs(rgb=True, depth=False, position=False, segmentation=False)
+            self._sensor_cache = {uid: rgb}
         return self._sensor_cache[uid]["rgb"]
 
     def evaluate(self) -> dict[str, Any]:
