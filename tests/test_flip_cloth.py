@@ -115,6 +115,11 @@ def test_no_render_backend_still_builds():
         assert cfg.compile and cfg.table_height == fc.TABLE_TOP_Z and cfg.side == fc.CLOTH_SIDE
     finally:
         env.close()
+    env = gym.make(TASK, obs_mode="none", sim_backend="cpu", render_backend="none", compile_cloth=False)
+    try:
+        assert not env.unwrapped.cloth_config.compile
+    finally:
+        env.close()
 
 
 # ---------------------------------------------------------------------------- reach ----

@@ -4,6 +4,8 @@ Figs. 7-9), with a simulated two-coloured cloth."""
 from __future__ import annotations
 
 import math
+import os
+import shutil
 from dataclasses import dataclass, replace
 from typing import Any, Optional
 
@@ -79,6 +81,12 @@ FlipClothEnv._step_action); the move phase gets one more."""
 VIDEO_TRANSIT_FRAMES = 3
 
 
+def _have_cxx_compiler() -> bool:
+    """A C++ compiler for torch inductor's CPU backend ($CXX or g++/c++/clang++ on PATH)."""
+    cxx = os.environ.get("CXX")
+    return any(shutil.which(c) for c in ([cxx] if cxx else []) + ["g++", "c++", "clang++"])
+
+
 @dataclass
 class _Plan:
     """One pick-and-place per env: the arm that does it and what it can reach."""
@@ -135,6 +143,10 @@ class FlipClothEnv(DiscreteTaskEnv):
     ``_after_simulation_step`` at ~18 intermediate poses, which
     ``RecordEpisode(..., render_substeps=True)`` turns into video frames.
 
+    Speed (CPU, 2 shared cores, one env per process): ~50 ms per action with the cloth substep
+    compiled (the default on the CPU backend where a C++ compiler exists, ``compile_cloth``),
+    ~2x that eager; the first action of a process pays the compile (~25 s cold, ~4 s cached).
+
     **Randomizations:**
     - the cloth's centre is jittered uniformly by +-1.5 cm in x and in y, and its yaw by
       +-10 deg, per episode from the episode seed. Nothing else is random: the cloth physics
@@ -163,16 +175,19 @@ class FlipClothEnv(DiscreteTaskEnv):
     head_pitch = HEAD_PITCH
 
     def __init__(self, *args, robot_uids="nextage", control_mode="passive",
-                 cloth_config: Optional[ClothConfig] = None, compile_cloth: bool = False, **kwargs):
+                 cloth_config: Optional[ClothConfig] = None,
+                 compile_cloth: Optional[bool] = None, **kwargs):
         """``cloth_config``: the cloth (default :meth:`default_cloth_config`; its
         ``table_height`` is set to the table's). ``compile_cloth``: ``torch.compile`` the cloth
-        substep (~2x faster actions on CPU after a ~25 s compile on the first action, per
-        process): worth it for training runs, not for tests."""
+        substep: ~2x faster actions on CPU, after a compile on the first action of a process
+        (~25 s the first time on a machine, ~4 s once torch's on-disk cache has it). ``None``
+        (default): compile on the CPU backend where a C++ compiler is found (inductor needs
+        one), not on the GPU backend (untested there); ``cloth_config.compile`` also forces it."""
         if robot_uids != "nextage":
             raise ValueError(f"FlipCloth-v0 supports robot_uids='nextage' only, got {robot_uids!r}")
         base = cloth_config if cloth_config is not None else self.default_cloth_config()
-        self.cloth_config = replace(base, table_height=TABLE_TOP_Z,
-                                    compile=base.compile or bool(compile_cloth))
+        self.cloth_config = replace(base, table_height=TABLE_TOP_Z)
+        self._compile_request = True if base.compile else compile_cloth
         self._sensor_cache = None
         self._drawing_stale = True
         self._video_q = None
@@ -239,6 +254,10 @@ class FlipClothEnv(DiscreteTaskEnv):
         table.initial_pose = sapien.Pose([(TABLE_X[0] + TABLE_X[1]) / 2, 0, TABLE_TOP_Z])
         self.table = table.build_static(name="table")
 
+        compile_cloth = self._compile_request
+        if compile_cloth is None:
+            compile_cloth = torch.device(self.device).type == "cpu" and _have_cxx_compiler()
+        self.cloth_config = replace(self.cloth_config, compile=bool(compile_cloth))
         self.cloth = Cloth(self.cloth_config, num_envs=self.num_envs, device=self.device)
         self._can_render = render_utils.can_render(self._render_device)
         self.cloth_renderer = make_cloth_renderer(self.scene, self.cloth) if self._can_render else None
