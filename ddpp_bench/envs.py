@@ -97,9 +97,11 @@ class ManiSkillTaskEnv:
             from mani_skill.utils.wrappers import RecordEpisode
 
             # Videos come from the task's human-view camera, not the 84x84 observation.
+            # render_substeps: tasks whose one action is a long motion (FlipCloth's pick and
+            # place) render their intermediate frames too.
             self.env = RecordEpisode(self.env, output_dir=str(video_dir), save_trajectory=False,
                                      max_steps_per_video=self.env.unwrapped.spec.max_episode_steps,
-                                     avoid_overwriting_video=True, video_fps=10)
+                                     avoid_overwriting_video=True, video_fps=10, render_substeps=True)
         task = self.env.unwrapped
         self.num_actions = task.num_actions
         self.obs_shape = (task.obs_channels, task.image_size, task.image_size)

@@ -2,8 +2,8 @@
 
 ``python -m ddpp_bench.reference --tasks PlanarReach6-v0 PlanarReach15-v0``
 
-- random: uniform random actions for ``random_episodes`` episodes in the task itself (camera
-  off: rewards do not depend on it); mean and std of the episode return.
+- random: uniform random actions for ``random_episodes`` episodes in the task itself; mean
+  and std of the episode return.
 - planner (deterministic reaching tasks only): beam search over the exact kinematics
   (``planar_fk``, which the tests check against the simulated arm). Partial sequences are
   ranked by the return they would get if the arm stopped where it is (return so far minus the
@@ -27,7 +27,7 @@ import gymnasium as gym
 import torch
 import tyro
 
-from ddpp_bench.envs import check_task
+from ddpp_bench.envs import check_task, make_env
 from ddpp_bench.io import atomic_write_csv, read_csv
 from ddpp_bench.tasks.planar_reach import EPISODE_STEPS, INCREMENTS, TARGET_XY, planar_fk
 
@@ -51,7 +51,9 @@ class ReferenceConfig:
 
 
 def random_returns(task: str, episodes: int, seed: int) -> list[float]:
-    env = gym.make(task, obs_mode="none", sim_backend="cpu", render_backend="none")
+    """Returns of uniformly random actions, through the agent-facing env (camera on: the cloth
+    task's reward is computed from the image)."""
+    env = make_env(task, num_envs=1, seed=seed, sim_backend="cpu")
     generator = torch.Generator().manual_seed(seed)
     returns = []
     try:
@@ -59,7 +61,7 @@ def random_returns(task: str, episodes: int, seed: int) -> list[float]:
             env.reset(seed=seed + ep)
             total, done = 0.0, False
             while not done:
-                action = torch.randint(env.unwrapped.num_actions, (1,), generator=generator)
+                action = torch.randint(env.num_actions, (1,), generator=generator)
                 _, reward, terminated, truncated, _ = env.step(action)
                 total += float(reward)
                 done = bool(terminated) or bool(truncated)

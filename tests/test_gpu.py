@@ -9,8 +9,8 @@ pytestmark = pytest.mark.gpu
 GPU_TASKS = [t for t in ("PlanarReach6-v0", "PlanarReach15-v0", "FlipCloth-v0") if t in TASKS]
 
 
-def rollout(task, sim_backend, actions, num_envs):
-    env = make_env(task, num_envs=num_envs, seed=0, sim_backend=sim_backend)
+def rollout(task, sim_backend, actions, num_envs, seed=0):
+    env = make_env(task, num_envs=num_envs, seed=seed, sim_backend=sim_backend)
     obs, _ = env.reset()
     rewards, infos, frames = [], [], [obs.cpu()]
     for a in actions:
@@ -32,7 +32,8 @@ def test_gpu_matches_cpu(task):
     actions = [torch.randint(num_actions, (num_envs,), generator=g) for _ in range(steps)]
     r_gpu, info_gpu, frames_gpu = rollout(task, "gpu", actions, num_envs)
     for i in range(num_envs):
-        r_cpu, info_cpu, frames_cpu = rollout(task, "cpu", [a[i:i + 1] for a in actions], 1)
+        # make_env gives batched env i the episode seed seed + i
+        r_cpu, info_cpu, frames_cpu = rollout(task, "cpu", [a[i:i + 1] for a in actions], 1, seed=i)
         tol = 1e-4 if task.startswith("PlanarReach") else 2e-2  # cloth: float order differs on CUDA
         torch.testing.assert_close(r_gpu[:, i], r_cpu[:, 0], atol=tol, rtol=0)
         if "ee_pos" in info_cpu[0]:
