@@ -10,6 +10,7 @@ import time
 from pathlib import Path
 
 import pytest
+import torch
 
 from ddpp_bench.agents import DDPPConfig, DQNConfig
 from ddpp_bench.leaderboard import FIELDS as LEADERBOARD_FIELDS
@@ -83,6 +84,22 @@ def test_killed_mid_iteration_then_resumed_matches(tmp_path):
     a = read_rows(tmp_path / "a" / "PlanarReach6-v0" / "dqn" / "seed_0" / "metrics.csv")
     b = read_rows(metrics)
     assert without_wall(a) == without_wall(b) and len(b) == 3
+
+
+def test_parallel_collection_keeps_the_schedule(tmp_path):
+    """M = 2 episodes collected by 2 CPU worker envs at once: the same samples and updates
+    per iteration as sequential collection."""
+    seq = train(tiny(tmp_path / "seq", algo="ddpp", iterations=1), progress=False)
+    par = train(tiny(tmp_path / "par", algo="ddpp", iterations=1, num_envs=2), progress=False)
+    assert par[0]["samples"] == seq[0]["samples"] == 20
+    assert par[0]["gradient_steps"] >= 2 * 2  # min_steps per sub-problem, one per episode
+    agent_par = torch.load(tmp_path / "par" / "PlanarReach6-v0" / "ddpp" / "seed_0" / "checkpoint.pt",
+                           weights_only=False)["agent"]
+    agent_seq = torch.load(tmp_path / "seq" / "PlanarReach6-v0" / "ddpp" / "seed_0" / "checkpoint.pt",
+                           weights_only=False)["agent"]
+    # N = 1 sub-problem per episode, 2 episodes, and both memories hold all 20 transitions
+    assert agent_par["counters"]["subproblems"] == agent_seq["counters"]["subproblems"] == 2
+    assert agent_par["counters"]["env_steps"] == agent_seq["counters"]["env_steps"] == 20
 
 
 def test_corrupt_and_mismatched_checkpoints_get_clear_errors(tmp_path):
