@@ -77,9 +77,11 @@ def test_killed_mid_iteration_then_resumed_matches(tmp_path):
     deadline = time.time() + 120
     while not metrics.exists() and proc.poll() is None and time.time() < deadline:
         time.sleep(0.05)
-    time.sleep(0.3)  # somewhere inside iteration 2
+    time.sleep(0.05)  # inside iteration 2 (an iteration takes a few tenths of a second)
     proc.send_signal(signal.SIGKILL)
     proc.wait()
+    assert proc.returncode == -signal.SIGKILL, "the run ended before it could be interrupted"
+    assert len(read_rows(metrics)) < 3
     subprocess.run(cmd + ["--out-root", str(tmp_path / "b"), "--resume"], check=True, capture_output=True, cwd=REPO)
     a = read_rows(tmp_path / "a" / "PlanarReach6-v0" / "dqn" / "seed_0" / "metrics.csv")
     b = read_rows(metrics)
