@@ -14,16 +14,16 @@ until the next sync), target syncs. DQN-family agents are timed over ``steps`` c
 from __future__ import annotations
 
 import copy
-import csv
-import os
 import statistics
 import time
 from dataclasses import dataclass, field
+from pathlib import Path
 
 import torch
 
 from ddpp_bench.agents import AGENTS, DDPPConfig, config_type, make_agent
 from ddpp_bench.agents.base import Agent, make_optimizer, regression_loss
+from ddpp_bench.io import atomic_write_csv, device_name, git_commit
 
 
 @dataclass
@@ -137,21 +137,15 @@ def main(cfg: LearnerBenchConfig) -> None:
             agent_rates.append(_time_agent(agent, cfg.steps))
         agent.check_finite()
         roof_rate, agent_rate = statistics.median(roof_rates), statistics.median(agent_rates)
-        rows.append({"algo": algo, "device": device.type, "threads": torch.get_num_threads(),
+        rows.append({"algo": algo, "device": device.type, "hardware": device_name(device), "threads": torch.get_num_threads(),
                      "channels": cfg.channels, "num_actions": cfg.num_actions, "batch_size": cfg.batch_size,
                      "steps": cfg.steps, "repeats": cfg.repeats, "memory_samples": cfg.memory_samples,
                      "agent_steps_per_s": round(agent_rate, 2), "roof_steps_per_s": round(roof_rate, 2),
-                     "roof_over_agent": round(roof_rate / agent_rate, 3)})
+                     "roof_over_agent": round(roof_rate / agent_rate, 3), "commit": git_commit()})
         r = rows[-1]
         print(f"{algo:10s} agent {r['agent_steps_per_s']:9.1f} steps/s   roof {r['roof_steps_per_s']:9.1f} steps/s"
               f"   roof/agent {r['roof_over_agent']:.2f}", flush=True)
 
-    os.makedirs(cfg.out_dir, exist_ok=True)
-    path = os.path.join(cfg.out_dir, f"learner_{device.type}.csv")
-    tmp = path + ".tmp"
-    with open(tmp, "w", newline="") as f:
-        writer = csv.DictWriter(f, fieldnames=list(rows[0]))
-        writer.writeheader()
-        writer.writerows(rows)
-    os.replace(tmp, path)
+    path = Path(cfg.out_dir) / f"learner_{device.type}.csv"
+    atomic_write_csv(path, rows, list(rows[0]))
     print(f"wrote {path}")
