@@ -8,7 +8,8 @@ Reads ``<runs>/<task>/<algo>/seed_<k>/{metrics.csv,config.json}`` and the refere
 ``<runs>/plots/<task>.png``: mean ± std over seeds of the training and greedy returns per
 episode against samples (the paper's Figs. 5-6), with the random and planner returns as lines.
 
-- ``final_*``: the last iteration's value (all seeds must have run the same number of samples).
+- ``final_*``: the last iteration's value, over the seeds that ran furthest (runs still in
+  progress are left out).
 - ``normalized_score``: (greedy return - R_random) / (R_planner - R_random), per seed.
 - ``auc_train_return``: the training return per episode averaged over the whole run (the area
   under the learning curve divided by its length; higher is better, rewards early learning).
@@ -77,15 +78,21 @@ def collect(cfg: LeaderboardConfig) -> dict[tuple[str, str], list[dict]]:
     return found
 
 
+def longest_runs(seeds: list[dict]) -> list[dict]:
+    """The seeds that ran furthest (a run still in progress or cut short is left out, so every
+    figure of a (task, algo) is over the same samples)."""
+    longest = max(len(s["rows"]) for s in seeds)
+    return [s for s in seeds if len(s["rows"]) == longest]
+
+
 def summarize(found, reference: dict) -> list[dict]:
     table = []
     for (task, algo), seeds in sorted(found.items()):
-        length = min(len(s["rows"]) for s in seeds)
-        seeds_done = [s for s in seeds if len(s["rows"]) == max(len(x["rows"]) for x in seeds)]
+        seeds_done = longest_runs(seeds)
         finals = [s["rows"][-1] for s in seeds_done]
         train = [float(r["train_return_mean"]) for r in finals]
         greedy = [float(r["greedy_return"]) for r in finals if r["greedy_return"] != ""]
-        auc = [statistics.mean(float(r["train_return_mean"]) for r in s["rows"][:length]) for s in seeds_done]
+        auc = [statistics.mean(float(r["train_return_mean"]) for r in s["rows"]) for s in seeds_done]
         row = dict(task=task, algo=algo, seeds=len(seeds_done), samples=int(finals[0]["samples"]))
         row["final_train_return_mean"], row["final_train_return_std"] = _mean_std(train)
         if greedy:
@@ -116,9 +123,9 @@ def plot_task(task: str, found, reference: dict, path: Path) -> None:
         for (t, algo), seeds in sorted(found.items()):
             if t != task:
                 continue
-            length = min(len(s["rows"]) for s in seeds)
-            samples = np.array([float(r["samples"]) for r in seeds[0]["rows"][:length]])
-            values = np.array([[float(r[column]) if r[column] != "" else np.nan for r in s["rows"][:length]]
+            seeds = longest_runs(seeds)
+            samples = np.array([float(r["samples"]) for r in seeds[0]["rows"]])
+            values = np.array([[float(r[column]) if r[column] != "" else np.nan for r in s["rows"]]
                                for s in seeds])
             mean, std = values.mean(0), values.std(0)
             line, = ax.plot(samples, mean, marker="o", ms=3, label=f"{algo} ({len(seeds)} seeds)")
