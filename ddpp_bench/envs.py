@@ -17,6 +17,7 @@ Episodes never auto-reset: call ``reset()`` after a truncation, as the training 
 
 from __future__ import annotations
 
+from dataclasses import dataclass
 from typing import Any
 
 import gymnasium as gym
@@ -25,8 +26,6 @@ import torch
 
 import ddpp_bench.tasks  # noqa: F401  (registers the tasks)
 from ddpp_bench.tasks.common import rgb_to_gray, validate_discrete_actions
-
-from dataclasses import dataclass
 
 
 @dataclass(frozen=True)
