@@ -9,14 +9,18 @@
   the task's metrics (``ee_pos``, ``l1_dist``, ``success``, ``red_fraction``, ...) as tensors;
 - ``num_envs``, ``num_actions``, ``obs_shape``, ``task_id``, ``sim_backend``, ``close()``.
 
-``sim_backend="gpu"`` runs all envs in one ManiSkill process (batched on CUDA). The CPU backend
-simulates one env per process, so ``num_envs > 1`` on CPU runs that many spawn-context worker
-processes through gymnasium's ``AsyncVectorEnv``. ``"auto"`` picks the GPU where CUDA is present.
+``sim_backend="gpu"`` runs all envs in one ManiSkill process (batched on CUDA). ManiSkill's CPU
+backend simulates one env per scene, so ``num_envs > 1`` on CPU spreads the envs over
+``num_workers`` spawn-context worker processes (default: one per core), each stepping its share
+in turn. ``"auto"`` picks the GPU where CUDA is present.
 Episodes never auto-reset: call ``reset()`` after a truncation, as the training loop does.
 """
 
 from __future__ import annotations
 
+import multiprocessing as mp
+import os
+import traceback
 from dataclasses import dataclass
 from typing import Any
 
@@ -128,6 +132,11 @@ class ManiSkillTaskEnv:
         obs, reward, terminated, truncated, info = self.env.step(actions)
         return _image_obs(obs, self.channels), reward, terminated, truncated, _task_info(info)
 
+    def act_and_step(self, policy, obs: torch.Tensor):
+        """``actions = policy(obs)``, then ``step(actions)``; returns (actions, step results)."""
+        actions = policy(obs)
+        return actions, self.step(actions)
+
     def render(self):
         return self.env.render()
 
@@ -135,78 +144,224 @@ class ManiSkillTaskEnv:
         self.env.close()
 
 
-class _CPUWorkerEnv(gym.Wrapper):
-    """One CPU ManiSkill env as a plain gymnasium env with numpy (C, H, W) uint8 observations."""
+def _to_numpy(batch: list[tuple]) -> tuple:
+    """Concatenate per-env results (tensors, or dicts of tensors) along the env axis, as numpy:
+    numpy pickles through a pipe as plain bytes, torch tensors as shared-memory handles."""
+    out = []
+    for parts in zip(*batch):
+        if isinstance(parts[0], dict):
+            out.append({k: torch.cat([p[k] for p in parts]).numpy() for k in parts[0]})
+        else:
+            out.append(torch.cat(parts).numpy())
+    return tuple(out)
 
-    def __init__(self, task_id: str, task_kwargs: dict):
-        torch.set_num_threads(1)  # torch and lavapipe threads otherwise fight over the cores
-        from mani_skill.utils.wrappers import CPUGymWrapper
 
-        env = CPUGymWrapper(_make_maniskill_env(task_id, 1, "cpu", None, task_kwargs))
-        super().__init__(env)
-        task = env.unwrapped
-        self.channels = task.obs_channels
-        shape = (task.obs_channels, task.image_size, task.image_size)
-        self.observation_space = gym.spaces.Box(0, 255, shape, np.uint8)
+def _serve(envs: list[ManiSkillTaskEnv], command: str, data) -> tuple:
+    """Run one command on a share of single-env CPU envs (in a worker, or in the main process)."""
+    if command == "reset":  # data: [(index within the share, episode seed or None), ...]
+        return _to_numpy([envs[i].reset(seed=seed) for i, seed in data])
+    if command == "step":  # data: one action per env of the share
+        return _to_numpy([env.step(torch.tensor([int(a)])) for env, a in zip(envs, data)])
+    raise ValueError(f"unknown command {command!r}")
 
-    def _obs(self, obs) -> np.ndarray:
-        batched = {"sensor_data": {k: {"rgb": torch.as_tensor(v["rgb"])[None]}
-                                   for k, v in obs["sensor_data"].items()}}
-        return _image_obs(batched, self.channels)[0].numpy()
 
-    def reset(self, **kwargs):
-        obs, info = self.env.reset(**kwargs)
-        return self._obs(obs), info
+def _cpu_worker(conn, task_id: str, task_kwargs: dict, count: int, core: int | None):
+    """Worker process: holds ``count`` single-env CPU envs and runs commands on them. Replies
+    ("ok", payload) or ("error", traceback), which the main process raises."""
+    # One core per worker: pinned, rendering in its own thread (lavapipe's LP_NUM_THREADS=0) and
+    # with one torch thread, a worker steps the reaching task ~1.6x faster than when the threads
+    # of lavapipe and torch and the scheduler move work between the cores.
+    torch.set_num_threads(1)
+    os.environ.setdefault("LP_NUM_THREADS", "0")
+    if core is not None:
+        os.sched_setaffinity(0, {core})
+    try:
+        envs = [ManiSkillTaskEnv(task_id, 1, 0, "cpu", **task_kwargs) for _ in range(count)]
+        conn.send(("ok", None))
+    except Exception:
+        conn.send(("error", traceback.format_exc()))
+        return
+    while True:
+        try:
+            command, data = conn.recv()
+        except EOFError:  # the main process is gone
+            break
+        if command == "close":
+            break
+        try:
+            conn.send(("ok", _serve(envs, command, data)))
+        except Exception:
+            conn.send(("error", traceback.format_exc()))
+    for env in envs:
+        env.close()
+    conn.close()
 
-    def step(self, action):
-        obs, reward, terminated, truncated, info = self.env.step(int(action))
-        return self._obs(obs), reward, terminated, truncated, info
+
+def _usable_cores() -> list[int | None]:
+    if hasattr(os, "sched_getaffinity"):
+        return sorted(os.sched_getaffinity(0))
+    return [None] * (os.cpu_count() or 1)  # no affinity API (macOS): unpinned workers
+
+
+def default_cpu_workers(num_envs: int) -> int:
+    """One worker per core besides the main process's: more processes than cores only add
+    context switches to a ~1 ms step (runs/bench/collect_*_cpu.csv)."""
+    return max(0, min(num_envs - 1, len(_usable_cores()) - 1))
 
 
 class CPUVectorTaskEnv:
-    """``num_envs`` CPU ManiSkill envs in spawn-context worker processes (AsyncVectorEnv)."""
+    """``num_envs`` CPU ManiSkill envs in contiguous shares: share 0 in this process, shares
+    1..num_workers in spawn-context worker processes, one core each. A step sends the workers
+    their actions first, steps share 0 meanwhile, then gathers the workers' results."""
 
-    def __init__(self, task_id: str, num_envs: int, seed: int, **task_kwargs):
+    def __init__(self, task_id: str, num_envs: int, seed: int, num_workers: int | None = None, **task_kwargs):
         self.task_id, self.num_envs, self.seed, self.sim_backend = task_id, num_envs, seed, "cpu"
-        probe = gym.make(task_id, obs_mode="none", sim_backend="cpu", render_backend="none", **task_kwargs)
-        task = probe.unwrapped
-        self.num_actions = task.num_actions
-        self.obs_shape = (task.obs_channels, task.image_size, task.image_size)
-        self._info_keys = tuple(task.evaluate().keys())
-        probe.close()
-        fns = [lambda: _CPUWorkerEnv(task_id, task_kwargs) for _ in range(num_envs)]
-        self.env = gym.vector.AsyncVectorEnv(fns, context="spawn", shared_memory=True)
+        self.num_workers = default_cpu_workers(num_envs) if num_workers is None else num_workers
+        if not isinstance(self.num_workers, int) or not 0 <= self.num_workers < num_envs:
+            raise ValueError(f"num_workers must be an integer in 0..num_envs-1={num_envs - 1}, got {num_workers!r}")
+        # Sizes differ by at most one, the main process's share (which also runs the agent) the smaller.
+        shares = self.num_workers + 1
+        sizes = [num_envs // shares + (0 < s <= num_envs % shares) for s in range(shares)]
+        self._bounds = [int(b) for b in np.cumsum([0] + sizes)]
+        ctx = mp.get_context("spawn")
+        self._conns, self._procs, self._local, self._closed = [], [], [], False
+        cores = _usable_cores()
+        for w, size in enumerate(sizes[1:]):
+            parent, child = ctx.Pipe()
+            core = cores[-1 - w % len(cores)]  # from the last core down; the main process usually runs on core 0
+            proc = ctx.Process(target=_cpu_worker, args=(child, task_id, task_kwargs, size, core), daemon=True)
+            proc.start()
+            child.close()
+            self._conns.append(parent)
+            self._procs.append(proc)
+        try:
+            self._local = [ManiSkillTaskEnv(task_id, 1, 0, "cpu", **task_kwargs) for _ in range(sizes[0])]
+            self._collect(range(1, self.num_workers + 1))  # the workers' start-up replies
+        except BaseException:
+            self.close()
+            raise
+        self.num_actions, self.obs_shape = self._local[0].num_actions, self._local[0].obs_shape
+        self._obs = torch.zeros((num_envs, *self.obs_shape), dtype=torch.uint8)
         self._seeded = False
 
-    def _info(self, info: dict) -> dict[str, torch.Tensor]:
-        out = {k: torch.as_tensor(np.asarray(info[k])) for k in self._info_keys if k in info}
-        # CPUGymWrapper hands back numpy float64; match the single-process env's float32.
-        return {k: v.float() if v.is_floating_point() else v for k, v in out.items()}
+    def _share_range(self, share: int) -> range:
+        return range(self._bounds[share], self._bounds[share + 1])
 
-    def reset(self, seed: int | None = None):
+    def _collect(self, shares) -> dict[int, tuple]:
+        """The replies of the given workers' shares; raises, naming every worker that failed."""
+        replies, errors = {}, []
+        for share in shares:
+            try:
+                status, payload = self._conns[share - 1].recv()
+            except EOFError:
+                status, payload = "error", "the process died (see its stderr above)"
+            if status == "ok":
+                replies[share] = payload
+            else:
+                errors.append(f"CPU worker {share} of {self.task_id} failed:\n{payload}")
+        if errors:
+            self.close()
+            raise RuntimeError("\n".join(errors))
+        return replies
+
+    def _exchange(self, requests) -> dict[int, tuple]:
+        """Send each (share, command, data) of ``requests`` as it is produced, then collect the
+        replies by share. Share 0 runs at once in this process, so it should come last."""
+        sent, local = [], {}
+        try:
+            for share, command, data in requests:
+                if share:
+                    self._conns[share - 1].send((command, data))
+                    sent.append(share)
+                else:
+                    local[0] = _serve(self._local, command, data)
+        except BaseException:
+            self._collect(sent)  # no worker may be left owing a reply
+            raise
+        return self._collect(sent) | local
+
+    def reset(self, seed: int | None = None, env_idx: torch.Tensor | None = None):
+        """Reset all envs, or only ``env_idx`` (the others keep their state); env i gets the
+        episode seed ``seed + i``. ``obs`` is the whole batch; ``info`` covers the reset envs."""
         if seed is None and not self._seeded:
-            seed = self.seed
+            seed = self.seed  # the first reset is always seeded, so runs are reproducible
         self._seeded = True
-        obs, info = self.env.reset(seed=None if seed is None else [seed + i for i in range(self.num_envs)])
-        return torch.from_numpy(obs), self._info(info)
+        envs = range(self.num_envs) if env_idx is None else sorted({int(i) for i in torch.as_tensor(env_idx).reshape(-1)})
+        if envs and not 0 <= envs[0] <= envs[-1] < self.num_envs:
+            raise ValueError(f"env_idx must lie in 0..{self.num_envs - 1}, got {list(envs)}")
+        by_share = {}
+        for share in reversed(range(self.num_workers + 1)):  # workers first, share 0 last
+            first = self._bounds[share]
+            mine = [(i - first, None if seed is None else seed + i) for i in envs if i in self._share_range(share)]
+            if mine:
+                by_share[share] = mine
+        replies = self._exchange((share, "reset", data) for share, data in by_share.items())
+        self._obs = self._obs.clone()  # the batch handed out by the last call stays as it was
+        infos = []
+        for share in sorted(by_share):
+            obs, info = replies[share]
+            self._obs[[self._bounds[share] + j for j, _ in by_share[share]]] = torch.from_numpy(obs)
+            infos.append(info)
+        return self._obs, self._cat_infos(infos)
 
     def step(self, actions):
         actions = validate_discrete_actions(actions, self.num_actions, self.num_envs, "cpu")
-        obs, reward, terminated, truncated, info = self.env.step(actions.numpy())
-        return (torch.from_numpy(obs), torch.as_tensor(reward, dtype=torch.float32),
-                torch.as_tensor(terminated), torch.as_tensor(truncated), self._info(info))
+        return self._step_shares(lambda lo, hi: actions[lo:hi])[1]
+
+    def act_and_step(self, policy, obs: torch.Tensor):
+        """``policy`` on each share of ``obs`` in turn, each share sent off as soon as its actions
+        exist: the workers step while the policy runs for the next share and while this process
+        steps share 0. The batch goes through ``policy`` in pieces (a sampling policy draws per
+        piece). Returns (actions, step results)."""
+        return self._step_shares(lambda lo, hi: policy(obs[lo:hi]))
+
+    def _step_shares(self, actions_for):
+        pieces = {}
+
+        def requests():  # workers' shares first, share 0 (stepped right here) last
+            for share in reversed(range(self.num_workers + 1)):
+                lo, hi = self._bounds[share], self._bounds[share + 1]
+                pieces[share] = validate_discrete_actions(actions_for(lo, hi), self.num_actions, hi - lo, "cpu")
+                yield share, "step", pieces[share].numpy()
+
+        replies = self._exchange(requests())
+        obs, reward, terminated, truncated, infos = zip(*(replies[share] for share in sorted(replies)))
+        self._obs = torch.from_numpy(np.concatenate(obs))
+        actions = torch.cat([pieces[share] for share in sorted(pieces)])
+        return actions, (self._obs, torch.from_numpy(np.concatenate(reward)), torch.from_numpy(np.concatenate(terminated)),
+                         torch.from_numpy(np.concatenate(truncated)), self._cat_infos(list(infos)))
+
+    @staticmethod
+    def _cat_infos(infos: list[dict]) -> dict[str, torch.Tensor]:
+        return {k: torch.from_numpy(np.concatenate([i[k] for i in infos])) for k in infos[0]} if infos else {}
 
     def render(self):
         raise NotImplementedError("render() is only available in a single-process env (num_envs=1 on CPU)")
 
     def close(self):
-        self.env.close()
+        if getattr(self, "_closed", True):
+            return
+        self._closed = True
+        for conn in self._conns:
+            try:
+                conn.send(("close", None))
+            except (BrokenPipeError, OSError):
+                pass  # already gone
+        for env in self._local:
+            env.close()
+        for conn, proc in zip(self._conns, self._procs):
+            proc.join(timeout=10)
+            if proc.is_alive():
+                proc.terminate()
+            conn.close()
 
 
 def make_env(task_id: str, num_envs: int = 1, seed: int = 0, sim_backend: str = "auto",
-             render_mode: str | None = None, video_dir=None, **task_kwargs: Any):
+             render_mode: str | None = None, video_dir=None, num_workers: int | None = None,
+             **task_kwargs: Any):
     """Build the batched image env for ``task_id`` (see the module docstring). With
-    ``video_dir``, every episode is recorded there as an mp4 (ManiSkill's RecordEpisode)."""
+    ``video_dir``, every episode is recorded there as an mp4 (ManiSkill's RecordEpisode).
+    ``num_workers`` only applies to the CPU backend with ``num_envs > 1``."""
     check_task(task_id)
     if not isinstance(num_envs, int) or num_envs < 1:
         raise ValueError(f"num_envs must be a positive integer, got {num_envs!r}")
@@ -214,6 +369,6 @@ def make_env(task_id: str, num_envs: int = 1, seed: int = 0, sim_backend: str = 
     if backend == "cpu" and num_envs > 1:
         if render_mode is not None or video_dir is not None:
             raise ValueError("render_mode and video_dir need num_envs=1 on the CPU backend")
-        return CPUVectorTaskEnv(task_id, num_envs, seed, **task_kwargs)
+        return CPUVectorTaskEnv(task_id, num_envs, seed, num_workers, **task_kwargs)
     return ManiSkillTaskEnv(task_id, num_envs, seed, backend, render_mode=render_mode,
                             video_dir=video_dir, **task_kwargs)

@@ -132,8 +132,8 @@ def run_episodes(env, agent, seed: int, steps: int, explore: bool) -> tuple[torc
     returns = torch.zeros(env.num_envs)
     info: dict = {}
     for _ in range(steps):
-        actions = agent.act(obs, explore=explore)
-        next_obs, reward, terminated, truncated, info = env.step(actions)
+        actions, (next_obs, reward, terminated, truncated, info) = env.act_and_step(
+            lambda o: agent.act(o, explore=explore), obs)
         reward = reward.float().cpu()
         returns += reward
         if explore:

@@ -7,7 +7,7 @@ import numpy as np
 import pytest
 import torch
 
-from ddpp_bench.envs import _CPUWorkerEnv, make_env
+from ddpp_bench.envs import make_env
 from ddpp_bench.tasks.planar_reach import INCREMENTS, TARGET_XY, planar_fk
 
 
@@ -147,9 +147,12 @@ def test_parametrised_form_and_gym_make():
 
 
 def test_gymnasium_env_checker():
+    import gymnasium as gym
     from gymnasium.utils.env_checker import check_env
+    from mani_skill.utils.wrappers import CPUGymWrapper
 
-    e = _CPUWorkerEnv("PlanarReach6-v0", {})
+    # The registered task as a plain single-env gymnasium env, the way ManiSkill users wrap it.
+    e = CPUGymWrapper(gym.make("PlanarReach6-v0", obs_mode="rgb", render_backend="cpu"))
     check_env(e, skip_render_check=True, skip_close_check=True)  # close: re-make via spec unsupported by ManiSkill wrappers
     e.close()
 

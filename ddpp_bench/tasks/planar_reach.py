@@ -188,10 +188,11 @@ class PlanarReachEnv(DiscreteTaskEnv):
 
     # ------------------------------------------------------------------ observations / state
     def _get_obs_agent(self):
-        return dict()  # no ManiSkill agent; the joint state is in "extra"
+        # The arm is a plain articulation, not a ManiSkill agent; report its joints as one would.
+        return dict(qpos=self.arm.get_qpos())
 
     def _get_obs_extra(self, info: dict):
-        return dict(qpos=self.arm.get_qpos(), ee_pos=info["ee_pos"])
+        return dict(ee_pos=info["ee_pos"])
 
     def get_state_dict(self):
         return self.scene.get_sim_state()
