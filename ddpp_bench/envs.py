@@ -271,8 +271,11 @@ class CPUVectorTaskEnv:
         try:
             for share, command, data in requests:
                 if share:
-                    self._conns[share - 1].send((command, data))
                     sent.append(share)
+                    try:
+                        self._conns[share - 1].send((command, data))
+                    except (BrokenPipeError, ConnectionResetError):
+                        pass  # a dead worker: _collect reports it
                 else:
                     local[0] = _serve(self._local, command, data)
         except BaseException:

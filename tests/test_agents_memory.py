@@ -154,3 +154,14 @@ def test_dqn_updates_once_per_step_after_warmup_and_syncs_every_C():
     s = agent.stats()
     assert s["gradient_steps"] == 6 and s["target_syncs"] == 2 and s["subproblem_cap_hits"] == 0
     assert torch.equal(next(agent.net.parameters()), next(agent.target_net.parameters()))
+
+
+def test_dqn_keeps_one_gradient_step_per_transition_with_parallel_envs():
+    """Batches of 3 transitions (3 envs): the same gradient steps and syncs per sample as 1 env."""
+    agent = make_agent("dqn", (1, 84, 84), 3, DQNConfig(learning_starts=4, target_update_interval=3, batch_size=2))
+    counts = []
+    for _ in range(3):
+        add_marked(agent, 3, -0.1)
+        agent.on_step_end()
+        counts.append(agent.stats()["gradient_steps"])
+    assert counts == [0, 3, 6] and agent.stats()["target_syncs"] == 2

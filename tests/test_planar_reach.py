@@ -169,19 +169,56 @@ def test_no_network_needed_at_import_or_make(monkeypatch):
     e.close()
 
 
-def test_cpu_vector_env_matches_single_envs():
-    actions = [torch.tensor([4, 9]), torch.tensor([13, 0]), torch.tensor([2, 28])]
-    vec = make_env("PlanarReach6-v0", num_envs=2, seed=0, sim_backend="cpu")
-    obs_v, _ = vec.reset()
+def _single_env_rollout(actions):
+    single = make_env("PlanarReach6-v0", seed=0, sim_backend="cpu")
+    single.reset()
     for a in actions:
-        obs_v, r_v, _, _, info_v = vec.step(a)
-    vec.close()
-    for i in range(2):
-        single = make_env("PlanarReach6-v0", seed=0, sim_backend="cpu")
-        single.reset()
-        for a in actions:
-            obs_s, r_s, _, _, info_s = single.step(a[i:i + 1])
-        single.close()
+        out = single.step(a)
+    single.close()
+    return out
+
+
+def test_cpu_vector_env_matches_single_envs():
+    """3 envs = 1 in this process + 2 in one worker; step and act_and_step agree with single envs,
+    and a partial reset touches only the env it names."""
+    actions = [torch.tensor([4, 9, 17]), torch.tensor([13, 0, 22]), torch.tensor([2, 28, 5])]
+    vec = make_env("PlanarReach6-v0", num_envs=3, seed=0, sim_backend="cpu", num_workers=1)
+    try:
+        assert vec.num_workers == 1 and vec.obs_shape == (1, 84, 84) and vec.num_actions == 30
+        obs_start, _ = vec.reset()
+        for a in actions[:-1]:
+            vec.step(a)
+        seen = []
+
+        def policy(obs_share):  # the last actions, by share: envs 1-2 (worker), env 0 (local)
+            seen.append(len(obs_share))
+            return actions[-1][1:] if len(obs_share) == 2 else actions[-1][:1]
+
+        acted, (obs_v, r_v, _, _, info_v) = vec.act_and_step(policy, obs_start)
+        assert seen == [2, 1], "the worker's share is acted for (and sent) before the local one"
+        assert torch.equal(acted, actions[-1])
+        obs_r, info_r = vec.reset(seed=0, env_idx=torch.tensor([2]))
+        assert torch.equal(obs_r[2], obs_start[2]) and torch.equal(obs_r[:2], obs_v[:2])
+        assert info_r["l1_dist"].shape == (1,)
+        assert not torch.equal(obs_v[2], obs_start[2]), "the partial reset changed the returned step batch"
+    finally:
+        vec.close()
+    for i in range(3):
+        obs_s, r_s, _, _, info_s = _single_env_rollout([a[i:i + 1] for a in actions])
         assert torch.equal(obs_v[i], obs_s[0])
         assert r_v[i].item() == pytest.approx(r_s.item(), abs=1e-6)
         torch.testing.assert_close(info_v["ee_pos"][i], info_s["ee_pos"][0])
+
+
+def test_cpu_vector_env_errors_are_clear():
+    with pytest.raises(ValueError, match="num_workers must be an integer in 0..num_envs-1=1"):
+        make_env("PlanarReach6-v0", num_envs=2, sim_backend="cpu", num_workers=2)
+    vec = make_env("PlanarReach6-v0", num_envs=2, sim_backend="cpu", num_workers=1)
+    vec.reset()
+    with pytest.raises(ValueError, match="bad action shape"):
+        vec.step(torch.tensor([1, 2, 3]))
+    vec._procs[0].kill()  # a worker that crashes (e.g. killed for memory) is named, not waited for
+    vec._procs[0].join()
+    with pytest.raises(RuntimeError, match="CPU worker 1 of PlanarReach6-v0 failed:\n.*died"):
+        vec.step(torch.tensor([1, 2]))
+    vec.close()

@@ -88,20 +88,23 @@ def test_killed_mid_iteration_then_resumed_matches(tmp_path):
     assert without_wall(a) == without_wall(b) and len(b) == 3
 
 
-def test_parallel_collection_keeps_the_schedule(tmp_path):
-    """M = 2 episodes collected by 2 CPU worker envs at once: the same samples and updates
-    per iteration as sequential collection."""
-    seq = train(tiny(tmp_path / "seq", algo="ddpp", iterations=1), progress=False)
-    par = train(tiny(tmp_path / "par", algo="ddpp", iterations=1, num_envs=2), progress=False)
+@pytest.mark.parametrize("algo", ["ddpp", "dqn"])
+def test_parallel_collection_keeps_the_schedule(tmp_path, algo):
+    """M = 2 episodes collected by 2 CPU envs at once (one in a worker process): the same
+    samples and updates per iteration as sequential collection."""
+    seq = train(tiny(tmp_path / "seq", algo=algo, iterations=1), progress=False)
+    par = train(tiny(tmp_path / "par", algo=algo, iterations=1, num_envs=2), progress=False)
     assert par[0]["samples"] == seq[0]["samples"] == 20
-    assert par[0]["gradient_steps"] >= 2 * 2  # min_steps per sub-problem, one per episode
-    agent_par = torch.load(tmp_path / "par" / "PlanarReach6-v0" / "ddpp" / "seed_0" / "checkpoint.pt",
-                           weights_only=False)["agent"]
-    agent_seq = torch.load(tmp_path / "seq" / "PlanarReach6-v0" / "ddpp" / "seed_0" / "checkpoint.pt",
-                           weights_only=False)["agent"]
-    # N = 1 sub-problem per episode, 2 episodes, and both memories hold all 20 transitions
-    assert agent_par["counters"]["subproblems"] == agent_seq["counters"]["subproblems"] == 2
+    agent_par, agent_seq = (torch.load(tmp_path / mode / "PlanarReach6-v0" / algo / "seed_0" / "checkpoint.pt",
+                                       weights_only=False)["agent"] for mode in ("par", "seq"))
     assert agent_par["counters"]["env_steps"] == agent_seq["counters"]["env_steps"] == 20
+    if algo == "ddpp":
+        assert par[0]["gradient_steps"] >= 2 * 2  # min_steps per sub-problem, one per episode
+        # N = 1 sub-problem per episode, 2 episodes, and both memories hold all 20 transitions
+        assert agent_par["counters"]["subproblems"] == agent_seq["counters"]["subproblems"] == 2
+    else:  # one gradient step per transition from learning_starts = 8 on
+        assert par[0]["gradient_steps"] == seq[0]["gradient_steps"] == 20 - 8 + 1
+        assert agent_par["counters"]["target_syncs"] == agent_seq["counters"]["target_syncs"]
 
 
 def test_corrupt_and_mismatched_checkpoints_get_clear_errors(tmp_path):

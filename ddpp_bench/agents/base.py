@@ -171,7 +171,7 @@ class Agent(abc.ABC):
         self.env_steps += obs.shape[0]
 
     def on_step_end(self) -> None:
-        """After each observed transition batch (DQN family)."""
+        """After each observed transition batch (DQN family: one gradient step per transition)."""
 
     def on_episode_end(self, num_episodes: int = 1) -> None:
         """After ``num_episodes`` episodes finished together (DDPP family)."""

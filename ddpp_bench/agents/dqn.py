@@ -1,8 +1,9 @@
 """DQN (Mnih et al. 2015) and Duel DQN (Wang et al. 2016), DDPP.md §4.
 
 Global replay memory of every sample, ε-greedy with a linear schedule, one gradient step per
-observed transition batch after ``learning_starts``, θ⁻ = θ every ``target_update_interval``
-gradient steps.
+observed transition from the ``learning_starts``-th on (a batch of k transitions from k parallel
+envs gets k steps, so the schedule does not depend on num_envs), θ⁻ = θ every
+``target_update_interval`` gradient steps.
 """
 
 from __future__ import annotations
@@ -99,11 +100,12 @@ class DQNAgent(Agent):
         return self.explore(q) if explore else greedy(q)
 
     def on_step_end(self) -> None:
-        if self.env_steps < self.config.learning_starts:
-            return
-        self.fit_minibatch(self.cache_targets)
-        if self.gradient_steps % self.config.target_update_interval == 0:
-            self.sync_target()
+        # Replay ratio 1: gradient step g is due once transition learning_starts + g - 1 is in.
+        due = self.env_steps - self.config.learning_starts + 1 - self.gradient_steps
+        for _ in range(max(due, 0)):
+            self.fit_minibatch(self.cache_targets)
+            if self.gradient_steps % self.config.target_update_interval == 0:
+                self.sync_target()
 
     def stats(self) -> dict[str, float]:
         return {**super().stats(), "epsilon": self.epsilon}
