@@ -84,6 +84,19 @@ def _image_obs(obs: dict, channels: int) -> torch.Tensor:
     return rgb_to_gray(rgb) if channels == 1 else rgb.contiguous()
 
 
+def episode_seeds(seed, num_envs: int) -> list[int] | None:
+    """Per-env episode seeds from a reset's ``seed``: ``seed + i`` for env i of an int, or a
+    sequence of ``num_envs`` seeds as given (None stays None: continue the envs' generators)."""
+    if seed is None:
+        return None
+    if isinstance(seed, (int, np.integer)):
+        return [int(seed) + i for i in range(num_envs)]
+    seeds = [int(s) for s in seed]
+    if len(seeds) != num_envs:
+        raise ValueError(f"reset got {len(seeds)} seeds for {num_envs} envs")
+    return seeds
+
+
 def _task_info(info: dict) -> dict[str, torch.Tensor]:
     return {k: v for k, v in info.items() if k != "elapsed_steps" and isinstance(v, torch.Tensor)}
 
@@ -115,17 +128,17 @@ class ManiSkillTaskEnv:
     def unwrapped(self):
         return self.env.unwrapped
 
-    def reset(self, seed: int | None = None, env_idx: torch.Tensor | None = None):
+    def reset(self, seed: int | list[int] | None = None, env_idx: torch.Tensor | None = None):
         """Reset all envs, or only ``env_idx`` (a partial reset; the others keep their state).
-        Env i of the batch gets the episode seed ``seed + i``."""
+        Env i of the batch gets the episode seed ``seed + i``, or ``seed[i]`` for a list."""
         if seed is None and not self._seeded:
             seed = self.seed  # the first reset is always seeded, so runs are reproducible
         self._seeded = True
-        seeds = None if seed is None else [seed + i for i in range(self.num_envs)]
+        seeds = episode_seeds(seed, self.num_envs)
         options = {} if env_idx is None else {"env_idx": torch.as_tensor(env_idx, device=self.unwrapped.device)}
         if env_idx is not None and seeds is not None:
             seeds = [seeds[int(i)] for i in options["env_idx"]]
-        obs, info = self.env.reset(seed=seeds if self.num_envs > 1 else seed, options=options)
+        obs, info = self.env.reset(seed=seeds if self.num_envs > 1 or seeds is None else seeds[0], options=options)
         return _image_obs(obs, self.channels), _task_info(info)
 
     def step(self, actions):
@@ -133,8 +146,9 @@ class ManiSkillTaskEnv:
         return _image_obs(obs, self.channels), reward, terminated, truncated, _task_info(info)
 
     def act_and_step(self, policy, obs: torch.Tensor):
-        """``actions = policy(obs)``, then ``step(actions)``; returns (actions, step results)."""
-        actions = policy(obs)
+        """``actions = policy(obs, rows)`` for all envs (``rows = range(num_envs)``), then
+        ``step(actions)``; returns (actions, step results)."""
+        actions = policy(obs, range(self.num_envs))
         return actions, self.step(actions)
 
     def render(self):
@@ -283,19 +297,21 @@ class CPUVectorTaskEnv:
             raise
         return self._collect(sent) | local
 
-    def reset(self, seed: int | None = None, env_idx: torch.Tensor | None = None):
+    def reset(self, seed: int | list[int] | None = None, env_idx: torch.Tensor | None = None):
         """Reset all envs, or only ``env_idx`` (the others keep their state); env i gets the
-        episode seed ``seed + i``. ``obs`` is the whole batch; ``info`` covers the reset envs."""
+        episode seed ``seed + i``, or ``seed[i]`` for a list. ``obs`` is the whole batch;
+        ``info`` covers the reset envs."""
         if seed is None and not self._seeded:
             seed = self.seed  # the first reset is always seeded, so runs are reproducible
         self._seeded = True
+        seeds = episode_seeds(seed, self.num_envs)
         envs = range(self.num_envs) if env_idx is None else sorted({int(i) for i in torch.as_tensor(env_idx).reshape(-1)})
         if envs and not 0 <= envs[0] <= envs[-1] < self.num_envs:
             raise ValueError(f"env_idx must lie in 0..{self.num_envs - 1}, got {list(envs)}")
         by_share = {}
         for share in reversed(range(self.num_workers + 1)):  # workers first, share 0 last
             first = self._bounds[share]
-            mine = [(i - first, None if seed is None else seed + i) for i in envs if i in self._share_range(share)]
+            mine = [(i - first, None if seeds is None else seeds[i]) for i in envs if i in self._share_range(share)]
             if mine:
                 by_share[share] = mine
         replies = self._exchange((share, "reset", data) for share, data in by_share.items())
@@ -312,11 +328,11 @@ class CPUVectorTaskEnv:
         return self._step_shares(lambda lo, hi: actions[lo:hi])[1]
 
     def act_and_step(self, policy, obs: torch.Tensor):
-        """``policy`` on each share of ``obs`` in turn, each share sent off as soon as its actions
-        exist: the workers step while the policy runs for the next share and while this process
-        steps share 0. The batch goes through ``policy`` in pieces (a sampling policy draws per
-        piece). Returns (actions, step results)."""
-        return self._step_shares(lambda lo, hi: policy(obs[lo:hi]))
+        """``policy(obs[rows], rows)`` for each share's ``rows`` (a range of env indices) in
+        turn, each share sent off as soon as its actions exist: the workers step while the policy
+        runs for the next share and while this process steps share 0. Returns (actions, step
+        results)."""
+        return self._step_shares(lambda lo, hi: policy(obs[lo:hi], range(lo, hi)))
 
     def _step_shares(self, actions_for):
         pieces = {}

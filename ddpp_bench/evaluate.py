@@ -50,7 +50,7 @@ def evaluate(cfg: EvalConfig) -> list[float]:
         iteration, _, _ = RunFolder(run_cfg).load(agent)
         if iteration == 0:
             raise SystemExit(f"{cfg.run} has no checkpoint to evaluate")
-        returns, finals = evaluate_greedy(env, agent, run_cfg, EVAL_SEED, cfg.episodes)
+        [(returns, finals)] = evaluate_greedy(env, [agent], run_cfg, [EVAL_SEED], cfg.episodes)
     finally:
         env.close()
     metrics = TASK_SPECS[run_cfg.task].episode_metrics

@@ -125,34 +125,54 @@ def resolve_device(device: str) -> torch.device:
     return torch.device(device)
 
 
-def run_episodes(env, agent, seed: int, steps: int, explore: bool) -> tuple[torch.Tensor, dict]:
-    """One round of ``env.num_envs`` simultaneous episodes; returns (returns, final info).
-    With ``explore`` the transitions go to the agent and its per-step hooks run."""
-    obs, _ = env.reset(seed=seed)
+def run_episodes(env, agents: list, seeds: list[int], steps: int, explore: bool) -> tuple[torch.Tensor, dict]:
+    """One round of ``env.num_envs`` simultaneous episodes, env i starting from episode seed
+    ``seeds[i]``; ``agents[j]`` drives envs j·k .. j·k + k − 1 (k = num_envs / len(agents)) as if
+    they were its own env. Returns (returns, final info). With ``explore`` the transitions go to
+    their agent and its per-step hooks run."""
+    k = env.num_envs // len(agents)
+
+    def policy(obs: torch.Tensor, rows: range) -> torch.Tensor:  # obs holds envs rows.start..
+        actions = []
+        for j in range(rows.start // k, (rows.stop - 1) // k + 1):
+            lo, hi = max(rows.start, j * k), min(rows.stop, (j + 1) * k)
+            actions.append(agents[j].act(obs[lo - rows.start:hi - rows.start], explore=explore))
+        return torch.cat(actions)
+
+    obs, _ = env.reset(seed=seeds)
     returns = torch.zeros(env.num_envs)
     info: dict = {}
     for _ in range(steps):
-        actions, (next_obs, reward, terminated, truncated, info) = env.act_and_step(
-            lambda o: agent.act(o, explore=explore), obs)
-        reward = reward.float().cpu()
+        actions, (next_obs, reward, terminated, truncated, info) = env.act_and_step(policy, obs)
+        reward, terminated, truncated = reward.float().cpu(), terminated.cpu(), truncated.cpu()
         returns += reward
         if explore:
-            agent.observe(obs, actions, reward, next_obs, terminated.cpu(), truncated.cpu())
-            agent.on_step_end()
+            for j, agent in enumerate(agents):
+                mine = slice(j * k, (j + 1) * k)
+                agent.observe(obs[mine], actions[mine], reward[mine], next_obs[mine], terminated[mine], truncated[mine])
+                agent.on_step_end()
         obs = next_obs
     return returns, info
 
 
-def evaluate_greedy(env, agent, cfg: RunConfig, base_seed: int, episodes: int) -> tuple[list[float], dict]:
-    """Greedy returns of ``episodes`` episodes and the mean final value of each task metric."""
-    returns, finals = [], {m: [] for m in TASK_SPECS[cfg.task].episode_metrics}
-    for k in range(math.ceil(episodes / env.num_envs)):
-        r, info = run_episodes(env, agent, base_seed + k * env.num_envs, cfg.steps_per_episode, explore=False)
-        returns += r.tolist()
-        for m in finals:
-            finals[m] += info[m].float().cpu().reshape(-1).tolist()
-    returns, finals = returns[:episodes], {m: v[:episodes] for m, v in finals.items()}
-    return returns, {m: sum(v) / len(v) for m, v in finals.items()}
+def evaluate_greedy(env, agents: list, cfg: RunConfig, base_seeds: list[int],
+                    episodes: int) -> list[tuple[list[float], dict]]:
+    """For each agent (driving its k = num_envs / len(agents) envs, see run_episodes): the greedy
+    returns of ``episodes`` episodes, seeded base_seeds[j] + episode, and the mean final value of
+    each task metric."""
+    k = env.num_envs // len(agents)
+    metrics = TASK_SPECS[cfg.task].episode_metrics
+    returns = [[] for _ in agents]
+    finals = [{m: [] for m in metrics} for _ in agents]
+    for rnd in range(math.ceil(episodes / k)):
+        seeds = [base + rnd * k + i for base in base_seeds for i in range(k)]
+        r, info = run_episodes(env, agents, seeds, cfg.steps_per_episode, explore=False)
+        for j in range(len(agents)):
+            returns[j] += r[j * k:(j + 1) * k].tolist()
+            for m in metrics:
+                finals[j][m] += info[m].float().cpu().reshape(-1)[j * k:(j + 1) * k].tolist()
+    return [(rets[:episodes], {m: sum(v[:episodes]) / episodes for m, v in fin.items()} if episodes else {})
+            for rets, fin in zip(returns, finals)]
 
 
 class RunFolder:
@@ -205,57 +225,102 @@ class RunFolder:
 
 def train(cfg: RunConfig, progress: bool = True) -> list[dict]:
     """Run (or resume) training; returns the metric rows."""
+    return train_seeds([cfg], progress)[0]
+
+
+def _check_lockstep(cfgs: list[RunConfig]) -> None:
+    if not cfgs:
+        raise ValueError("train_seeds needs at least one RunConfig")
+    seeds = [c.seed for c in cfgs]
+    if len(set(seeds)) != len(seeds):
+        raise ValueError(f"seeds trained together must differ, got {seeds}")
+    first = dataclasses.replace(cfgs[0], seed=0)
+    for c in cfgs[1:]:
+        if dataclasses.replace(c, seed=0) != first:
+            diff = [f.name for f in dataclasses.fields(RunConfig)
+                    if f.name != "seed" and getattr(c, f.name) != getattr(cfgs[0], f.name)]
+            raise ValueError(f"runs trained together may differ only in seed; seed {c.seed} differs in {', '.join(diff)}")
+
+
+def train_seeds(cfgs: list[RunConfig], progress: bool = True) -> list[list[dict]]:
+    """Train (or resume) runs that differ only in seed, in lockstep in this process: one env of
+    len(cfgs) x num_envs envs, each seed's agent driving its own num_envs of them. Every run
+    gets its own folder and the metrics it would get trained alone (same episode seeds, same
+    agent RNG; on CPU bit for bit, wall_seconds aside: each run is charged the lockstep time).
+    Returns the metric rows of each run."""
+    _check_lockstep(cfgs)
+    cfg = cfgs[0]
     torch.set_num_threads(cfg.torch_threads)
     device = resolve_device(cfg.device)
-    env = make_env(cfg.task, num_envs=cfg.num_envs, seed=cfg.seed, sim_backend=cfg.sim_backend)
+    env = make_env(cfg.task, num_envs=len(cfgs) * cfg.num_envs, seed=cfg.seed, sim_backend=cfg.sim_backend)
     try:
-        agent = make_agent(cfg.algo, env.obs_shape, env.num_actions, cfg.agent_config(), device, cfg.seed)
-        folder = RunFolder(cfg)
-        start, rows, wall = folder.load(agent)
-        folder.write_config(device)
+        agents = [make_agent(c.algo, env.obs_shape, env.num_actions, c.agent_config(), device, c.seed) for c in cfgs]
+        folders = [RunFolder(c) for c in cfgs]
+        loaded = [folder.load(agent) for folder, agent in zip(folders, agents)]
+        starts = {folder.dir: start for folder, (start, _, _) in zip(folders, loaded)}
+        if len(set(starts.values())) > 1:
+            raise SystemExit("runs trained together must be at the same iteration to resume together; "
+                             + ", ".join(f"{d}: {n}" for d, n in starts.items()) + ". Resume them one at a time.")
+        start = loaded[0][0]
+        rows = [r for _, r, _ in loaded]
+        walls = [w for _, _, w in loaded]
+        for folder in folders:
+            folder.write_config(device)
         if start >= cfg.iterations:
-            print(f"{folder.dir}: already finished ({start} iterations)")
+            print(f"{', '.join(str(f.dir) for f in folders)}: already finished ({start} iterations)")
             return rows
         M, T, k = cfg.episodes_per_iteration, cfg.steps_per_episode, cfg.num_envs
-        seed_base = cfg.seed * 100_003
+        seed_bases = [c.seed * 100_003 for c in cfgs]
+        name = f"s{cfg.seed}" if len(cfgs) == 1 else f"seeds {','.join(str(c.seed) for c in cfgs)}"
         bar = tqdm(range(start, cfg.iterations), initial=start, total=cfg.iterations,
-                   desc=f"{cfg.task} {cfg.algo} s{cfg.seed}", disable=not progress)
+                   desc=f"{cfg.task} {cfg.algo} {name}", disable=not progress)
         for it in bar:
             t0 = time.perf_counter()
-            train_returns = []
+            train_returns = [[] for _ in cfgs]
             for rnd in range(M // k):
-                r, _ = run_episodes(env, agent, seed_base + it * M + rnd * k, T, explore=True)
-                train_returns += r.tolist()
-                agent.on_episode_end(k)
+                seeds = [base + it * M + rnd * k + i for base in seed_bases for i in range(k)]
+                r, _ = run_episodes(env, agents, seeds, T, explore=True)
+                for j, (agent, folder) in enumerate(zip(agents, folders)):
+                    train_returns[j] += r[j * k:(j + 1) * k].tolist()
+                    agent.on_episode_end(k)
+                    _check(agent, folder, it)
+            for agent in agents:
+                agent.on_iteration_end()
+            evals = evaluate_greedy(env, agents, cfg, [base + EVAL_SEED_OFFSET + it * cfg.eval_episodes
+                                                       for base in seed_bases], cfg.eval_episodes)
+            elapsed = time.perf_counter() - t0
+            for j, (agent, folder, (greedy, finals)) in enumerate(zip(agents, folders, evals)):
                 _check(agent, folder, it)
-            agent.on_iteration_end()
-            greedy, finals = evaluate_greedy(env, agent, cfg, seed_base + EVAL_SEED_OFFSET + it * cfg.eval_episodes,
-                                             cfg.eval_episodes)
-            _check(agent, folder, it)
-            wall += time.perf_counter() - t0
-            stats = agent.stats()
-            tr = torch.tensor(train_returns)
-            row = dict(iteration=it + 1, samples=(it + 1) * M * T,
-                       train_return_mean=round(tr.mean().item(), 6),
-                       train_return_std=round(tr.std(unbiased=False).item(), 6),
-                       greedy_return=round(sum(greedy) / len(greedy), 6) if greedy else "",
-                       gradient_steps=int(stats["gradient_steps"]),
-                       subproblem_cap_hits=int(stats.get("subproblem_cap_hits", 0)),
-                       wall_seconds=round(wall, 2))
-            row |= {f"greedy_final_{m}": round(v, 6) for m, v in finals.items()}
-            rows.append(row)
-            folder.save(agent, it + 1, rows, wall)
-            bar.set_postfix(samples=row["samples"], ret=f"{row['train_return_mean']:.2f}",
-                            greedy=f"{row['greedy_return']:.2f}" if greedy else "-",
-                            grad=row["gradient_steps"])
+                walls[j] += elapsed
+                rows[j].append(_metric_row(cfg, it, agent, train_returns[j], greedy, finals, walls[j]))
+                folder.save(agent, it + 1, rows[j], walls[j])
+            last = rows[0][-1]
+            bar.set_postfix(samples=last["samples"], ret=f"{last['train_return_mean']:.2f}",
+                            greedy=f"{last['greedy_return']:.2f}" if evals[0][0] else "-",
+                            grad=last["gradient_steps"])
         bar.close()
     finally:
         env.close()
     if cfg.video:
         from ddpp_bench.evaluate import EvalConfig, evaluate
 
-        evaluate(EvalConfig(run=cfg.run_dir, episodes=1, video=True))
+        for c in cfgs:
+            evaluate(EvalConfig(run=c.run_dir, episodes=1, video=True))
     return rows
+
+
+def _metric_row(cfg: RunConfig, it: int, agent, train_returns: list[float], greedy: list[float],
+                finals: dict, wall: float) -> dict:
+    stats = agent.stats()
+    tr = torch.tensor(train_returns)
+    row = dict(iteration=it + 1, samples=(it + 1) * cfg.episodes_per_iteration * cfg.steps_per_episode,
+               train_return_mean=round(tr.mean().item(), 6),
+               train_return_std=round(tr.std(unbiased=False).item(), 6),
+               greedy_return=round(sum(greedy) / len(greedy), 6) if greedy else "",
+               gradient_steps=int(stats["gradient_steps"]),
+               subproblem_cap_hits=int(stats.get("subproblem_cap_hits", 0)),
+               wall_seconds=round(wall, 2))
+    return row | {f"greedy_final_{m}": round(v, 6) for m, v in finals.items()}
 
 
 def _check(agent, folder: RunFolder, iteration: int):

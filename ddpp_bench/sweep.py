@@ -4,7 +4,10 @@
 
 Finished runs (metrics.csv holds every iteration) are skipped, partial ones resumed from their
 checkpoint. Each worker is a spawn-context process with one torch thread (rendering on
-lavapipe needs the other cores). A failed run is reported at the end; the others go on.
+lavapipe needs the other cores). With ``--seeds-per-process S`` a worker trains S seeds of a
+(task, algo) in lockstep, their episodes batched into one env (``run.train_seeds``; the way to
+fill a GPU's batched simulation); each run's metrics are those it gets trained alone. A failed
+job is reported at the end; the others go on.
 """
 
 from __future__ import annotations
@@ -12,6 +15,7 @@ from __future__ import annotations
 import multiprocessing as mp
 import time
 import traceback
+from concurrent.futures import ProcessPoolExecutor, as_completed
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -19,7 +23,7 @@ import tyro
 
 from ddpp_bench.agents import AGENTS, DDPPConfig, DQNConfig, MDQNConfig
 from ddpp_bench.envs import check_task
-from ddpp_bench.run import RunConfig, finished_iterations, train
+from ddpp_bench.run import RunConfig, finished_iterations, train_seeds
 
 
 def parse_seeds(text: str) -> list[int]:
@@ -49,6 +53,9 @@ class SweepConfig:
     """Iterations per run; default: each task's paper value."""
     num_envs: int = 1
     """Envs per run collecting in parallel (see ddpp_bench.run)."""
+    seeds_per_process: int = 1
+    """Seeds of one (task, algo) trained in lockstep by one worker, in one env of
+    seeds_per_process x num_envs envs (GPU: one ManiSkill batch). 1: one run per worker."""
     ddpp: DDPPConfig = field(default_factory=DDPPConfig)
     dqn: DQNConfig = field(default_factory=DQNConfig)
     mdqn: MDQNConfig = field(default_factory=MDQNConfig)
@@ -59,35 +66,52 @@ class SweepConfig:
         for algo in self.algos:
             if algo not in AGENTS:
                 raise ValueError(f"unknown algo '{algo}'; valid: {', '.join(AGENTS)}")
-        if self.workers < 1:
-            raise ValueError(f"workers must be >= 1, got {self.workers}")
+        for name in ("workers", "seeds_per_process"):
+            if getattr(self, name) < 1:
+                raise ValueError(f"{name} must be >= 1, got {getattr(self, name)}")
         return [RunConfig(task=t, algo=a, seed=s, iterations=self.iterations, num_envs=self.num_envs,
                           sim_backend="cpu" if self.workers > 1 else "auto", out_root=self.out_root,
                           resume=True, ddpp=self.ddpp, dqn=self.dqn, mdqn=self.mdqn)
                 for t in self.tasks for a in self.algos for s in parse_seeds(self.seeds)]
 
 
-def _run_job(cfg: RunConfig) -> tuple[str, str]:
+    def groups(self, runs: list[RunConfig]) -> list[list[RunConfig]]:
+        """Runs of the same (task, algo) in chunks of seeds_per_process, trained together."""
+        by_pair: dict[tuple[str, str], list[RunConfig]] = {}
+        for run in runs:
+            by_pair.setdefault((run.task, run.algo), []).append(run)
+        n = self.seeds_per_process
+        return [pair[i:i + n] for pair in by_pair.values() for i in range(0, len(pair), n)]
+
+
+def _run_job(cfgs: list[RunConfig]) -> list[tuple[str, str]]:
     try:
-        rows = train(cfg, progress=False)
-        last = rows[-1]
-        return str(cfg.run_dir), (f"done: greedy {last['greedy_return']}, train {last['train_return_mean']}, "
-                                  f"{last['gradient_steps']} grad steps, {last['wall_seconds']} s")
+        results = []
+        for cfg, rows in zip(cfgs, train_seeds(cfgs, progress=False)):
+            last = rows[-1]
+            results.append((str(cfg.run_dir), f"done: greedy {last['greedy_return']}, train "
+                            f"{last['train_return_mean']}, {last['gradient_steps']} grad steps, {last['wall_seconds']} s"))
+        return results
     except BaseException as err:  # report and go on with the other runs
         detail = str(err) if isinstance(err, SystemExit) else traceback.format_exc(limit=3)
-        return str(cfg.run_dir), f"FAILED: {detail}"
+        return [(str(cfg.run_dir), f"FAILED: {detail}") for cfg in cfgs]
 
 
 def sweep(cfg: SweepConfig) -> dict[str, str]:
     todo = [job for job in cfg.jobs() if finished_iterations(job.run_dir) < job.iterations]
     total = len(cfg.jobs())
-    print(f"{total} runs in the grid, {total - len(todo)} finished, {len(todo)} to run on {cfg.workers} workers")
+    groups = cfg.groups(todo)
+    print(f"{total} runs in the grid, {total - len(todo)} finished, {len(todo)} to run "
+          f"({len(groups)} jobs of up to {cfg.seeds_per_process} seeds) on {cfg.workers} workers")
     results: dict[str, str] = {}
     start = time.perf_counter()
-    with mp.get_context("spawn").Pool(cfg.workers, maxtasksperchild=1) as pool:
-        for run_dir, status in pool.imap_unordered(_run_job, todo):
-            results[run_dir] = status
-            print(f"[{len(results)}/{len(todo)} {time.perf_counter() - start:.0f}s] {run_dir}: {status}", flush=True)
+    # Non-daemonic workers (unlike multiprocessing.Pool's), so a job's CPU vector env can start
+    # its own worker processes.
+    with ProcessPoolExecutor(cfg.workers, mp_context=mp.get_context("spawn")) as pool:
+        for future in as_completed([pool.submit(_run_job, group) for group in groups]):
+            for run_dir, status in future.result():
+                results[run_dir] = status
+                print(f"[{len(results)}/{len(todo)} {time.perf_counter() - start:.0f}s] {run_dir}: {status}", flush=True)
     failed = [d for d, st in results.items() if st.startswith("FAILED")]
     if failed:
         raise SystemExit(f"{len(failed)} run(s) failed: {', '.join(failed)}")

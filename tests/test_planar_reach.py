@@ -190,14 +190,15 @@ def test_cpu_vector_env_matches_single_envs():
             vec.step(a)
         seen = []
 
-        def policy(obs_share):  # the last actions, by share: envs 1-2 (worker), env 0 (local)
-            seen.append(len(obs_share))
-            return actions[-1][1:] if len(obs_share) == 2 else actions[-1][:1]
+        def policy(obs_share, rows):  # the last actions, by share: envs 1-2 (worker), env 0 (local)
+            assert len(obs_share) == len(rows)
+            seen.append(rows)
+            return actions[-1][rows.start:rows.stop]
 
         acted, (obs_v, r_v, _, _, info_v) = vec.act_and_step(policy, obs_start)
-        assert seen == [2, 1], "the worker's share is acted for (and sent) before the local one"
+        assert seen == [range(1, 3), range(0, 1)], "the worker's share is acted for (and sent) first"
         assert torch.equal(acted, actions[-1])
-        obs_r, info_r = vec.reset(seed=0, env_idx=torch.tensor([2]))
+        obs_r, info_r = vec.reset(seed=[7, 7, 0], env_idx=torch.tensor([2]))
         assert torch.equal(obs_r[2], obs_start[2]) and torch.equal(obs_r[:2], obs_v[:2])
         assert info_r["l1_dist"].shape == (1,)
         assert not torch.equal(obs_v[2], obs_start[2]), "the partial reset changed the returned step batch"

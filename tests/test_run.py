@@ -15,7 +15,7 @@ import torch
 from ddpp_bench.agents import DDPPConfig, DQNConfig
 from ddpp_bench.leaderboard import FIELDS as LEADERBOARD_FIELDS
 from ddpp_bench.leaderboard import LeaderboardConfig, build
-from ddpp_bench.run import RunConfig, metric_fields, train
+from ddpp_bench.run import RunConfig, metric_fields, train, train_seeds
 from ddpp_bench.sweep import SweepConfig, parse_seeds, sweep
 
 REPO = Path(__file__).resolve().parent.parent
@@ -107,6 +107,27 @@ def test_parallel_collection_keeps_the_schedule(tmp_path, algo):
         assert agent_par["counters"]["target_syncs"] == agent_seq["counters"]["target_syncs"]
 
 
+@pytest.mark.parametrize("algo", ["ddpp", "dqn"])
+def test_seeds_in_lockstep_match_seeds_trained_alone(tmp_path, algo):
+    """Seeds 0 and 1 in one process (one env of 2 CPU envs, one in a worker): each run folder
+    holds exactly the metrics of that seed trained alone."""
+    together = train_seeds([tiny(tmp_path / "together", algo=algo, seed=s, iterations=2) for s in (0, 1)],
+                           progress=False)
+    for seed, rows in zip((0, 1), together):
+        alone = train(tiny(tmp_path / "alone", algo=algo, seed=seed, iterations=2), progress=False)
+        assert without_wall(rows) == without_wall(alone)
+        saved = read_rows(tmp_path / "together" / "PlanarReach6-v0" / algo / f"seed_{seed}" / "metrics.csv")
+        assert len(saved) == 2
+    assert together[0] != together[1], "the two seeds trained the same run"
+
+
+def test_lockstep_refuses_runs_that_differ_beyond_the_seed(tmp_path):
+    with pytest.raises(ValueError, match="differ only in seed; seed 1 differs in iterations"):
+        train_seeds([tiny(tmp_path, seed=0, iterations=1), tiny(tmp_path, seed=1, iterations=2)])
+    with pytest.raises(ValueError, match="must differ"):
+        train_seeds([tiny(tmp_path, seed=3), tiny(tmp_path, seed=3)])
+
+
 def test_corrupt_and_mismatched_checkpoints_get_clear_errors(tmp_path):
     train(tiny(tmp_path, algo="dqn", iterations=1), progress=False)
     with pytest.raises(SystemExit, match="other settings.*agent"):
@@ -161,8 +182,13 @@ def test_sweep_skips_finished_and_leaderboard(tmp_path):
     assert parse_seeds("0-2,7") == [0, 1, 2, 7]
     with pytest.raises(ValueError, match="bad --seeds"):
         parse_seeds("a-b")
+    grid = SweepConfig(tasks=["PlanarReach6-v0"], algos=["dqn", "mdqn"], seeds="0-4", seeds_per_process=2)
+    assert [[(c.algo, c.seed) for c in g] for g in grid.groups(grid.jobs())] == [
+        [("dqn", 0), ("dqn", 1)], [("dqn", 2), ("dqn", 3)], [("dqn", 4)],
+        [("mdqn", 0), ("mdqn", 1)], [("mdqn", 2), ("mdqn", 3)], [("mdqn", 4)]]
+    # Two seeds per job in lockstep (one env of 2 CPU envs, inside a sweep worker process).
     common = dict(out_root=tmp_path, iterations=2, workers=1, dqn=TINY["dqn"])
-    sweep(SweepConfig(tasks=["PlanarReach6-v0"], algos=["dqn", "duel_dqn"], seeds="0-1", **common))
+    sweep(SweepConfig(tasks=["PlanarReach6-v0"], algos=["dqn", "duel_dqn"], seeds="0-1", seeds_per_process=2, **common))
     status = sweep(SweepConfig(tasks=["PlanarReach6-v0"], algos=["dqn", "duel_dqn"], seeds="0-1", **common))
     assert status == {}  # everything finished: nothing rerun
     ref = tmp_path / "ref.csv"

@@ -47,7 +47,8 @@ class CollectBenchConfig:
 def _time_iteration(env, agent, cfg: CollectBenchConfig, rep: int) -> float:
     start = time.perf_counter()
     for k in range(cfg.episodes // env.num_envs):
-        run_episodes(env, agent, rep * cfg.episodes + k * env.num_envs, cfg.steps_per_episode, explore=False)
+        first = rep * cfg.episodes + k * env.num_envs
+        run_episodes(env, [agent], list(range(first, first + env.num_envs)), cfg.steps_per_episode, explore=False)
     return time.perf_counter() - start
 
 
