@@ -258,6 +258,25 @@ def test_same_seed_same_images(envs):
     assert not torch.equal(runs[0][0], runs[2][0])  # the seed moves the cloth
 
 
+def test_cpu_vector_env_matches_the_single_env(envs):
+    """2 envs on the CPU backend (one in a worker process) = the module's env run on each seed."""
+    agent_env, _ = envs
+    actions = [torch.tensor([FOLD, 13]), torch.tensor([UNFOLD_PLACE, FOLD])]
+    vec = make_env(TASK, num_envs=2, sim_backend="cpu")
+    try:
+        vec.reset(seed=[5, 6])
+        for a in actions:
+            obs_v, r_v, _, _, info_v = vec.step(a)
+    finally:
+        vec.close()
+    for i, seed in enumerate((5, 6)):
+        agent_env.reset(seed=seed)
+        for a in actions:
+            obs_s, r_s, _, _, info_s = agent_env.step(a[i:i + 1])
+        assert torch.equal(obs_v[i], obs_s[0])
+        assert r_v[i].item() == r_s.item() and info_v["red_fraction"][i].item() == info_s["red_fraction"].item()
+
+
 def test_state_dict_round_trip(envs):
     """get_state_dict() carries the cloth: restoring it and repeating an action repeats it."""
     agent_env, _ = envs

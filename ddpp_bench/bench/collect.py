@@ -2,11 +2,13 @@
 
 ``python -m ddpp_bench.bench collect --task PlanarReach6-v0 --num-envs 5``
 
-Times one iteration's collection (M = 5 episodes of T = 30 steps, the agent acting with
-exploration, no updates) with one env played M times, and with ``num_envs`` envs in parallel
-(CPU: spawn-context worker processes; GPU: one batched ManiSkill process). The two alternate,
-and the speed-up is the median of the per-repeat ratios;
-writes ``runs/bench/collect_<task>_<device>.csv`` with the speed-up.
+Times one iteration's collection (M = 5 episodes of T = 30 steps, the agent acting greedily:
+the same forward pass as exploring, no updates) with one env played M times, and with
+``num_envs`` envs in parallel (CPU: a share in this process plus worker processes, see
+``ddpp_bench.envs``; GPU: one batched ManiSkill process). The variants alternate, and each
+speed-up is the median of the per-repeat ratios; writes
+``runs/bench/collect_<task>_<device>.csv``, a row per parallel variant
+(``--num-workers 0 1 2 4`` compares worker counts on CPU; workers = 0 on the GPU).
 """
 
 from __future__ import annotations
@@ -37,9 +39,10 @@ class CollectBenchConfig:
     steps_per_episode: int = 30
     num_envs: int = 5
     """Parallel envs; must divide the episodes."""
-    num_workers: int | None = None
-    """CPU worker processes holding the parallel envs (default: one per core)."""
-    repeats: int = 3
+    num_workers: list[int] | None = None
+    """CPU only: worker processes to compare (one row each, e.g. 0 1 2 4); default: make_env's
+    (one per core besides the main process's)."""
+    repeats: int = 15
     sim_backend: str = "auto"
     out_dir: Path = Path("runs/bench")
 
@@ -52,39 +55,47 @@ def _time_iteration(env, agent, cfg: CollectBenchConfig, rep: int) -> float:
     return time.perf_counter() - start
 
 
-def main(cfg: CollectBenchConfig) -> dict:
+def main(cfg: CollectBenchConfig) -> list[dict]:
     check_task(cfg.task)
     if cfg.episodes % cfg.num_envs:
         raise ValueError(f"num_envs={cfg.num_envs} must divide episodes={cfg.episodes}")
     torch.set_num_threads(1)
     backend = resolve_backend(cfg.sim_backend)
+    if backend == "gpu" and cfg.num_workers:
+        raise ValueError("num_workers applies to the CPU backend only")
     device = "cuda" if backend == "gpu" else "cpu"
-    envs = {}
+    envs = {}  # variant label -> env; "sequential" is the baseline every other variant is timed against
     try:
-        for n in (1, cfg.num_envs):
-            envs[n] = make_env(cfg.task, num_envs=n, sim_backend=backend, num_workers=cfg.num_workers if n > 1 else None)
-        agent = make_agent(cfg.algo, envs[1].obs_shape, envs[1].num_actions, None, device, 0)
-        # Sequential and parallel alternate, so both see the same background load; the first
-        # round warms up (caches, lazy allocations) and is dropped.
-        times = {n: [] for n in envs}
+        envs["sequential"] = make_env(cfg.task, num_envs=1, sim_backend=backend)
+        for workers in cfg.num_workers or [None]:
+            env = make_env(cfg.task, num_envs=cfg.num_envs, sim_backend=backend, num_workers=workers)
+            envs[getattr(env, "num_workers", 0)] = env
+        agent = make_agent(cfg.algo, envs["sequential"].obs_shape, envs["sequential"].num_actions, None, device, 0)
+        # All variants alternate, so they see the same background load; the first round warms
+        # up (caches, lazy allocations) and is dropped.
+        times = {label: [] for label in envs}
         for rep in range(cfg.repeats + 1):
-            for n, env in envs.items():
+            for label, env in envs.items():
                 t = _time_iteration(env, agent, cfg, rep)
                 if rep:
-                    times[n].append(t)
+                    times[label].append(t)
     finally:
         for env in envs.values():
             env.close()
-    seq, par = times[1], times[cfg.num_envs]
-    workers = getattr(envs[cfg.num_envs], "num_workers", 1)
-    row = dict(task=cfg.task, algo=cfg.algo, sim_backend=backend, device=device_name(device),
-               episodes=cfg.episodes, steps_per_episode=cfg.steps_per_episode, repeats=cfg.repeats,
-               sequential_s_median=round(statistics.median(seq), 3), parallel_envs=cfg.num_envs,
-               workers=workers, parallel_s_median=round(statistics.median(par), 3),
-               speedup=round(statistics.median(s / p for s, p in zip(seq, par)), 2), commit=git_commit())
+    seq = times.pop("sequential")
     out = cfg.out_dir / f"collect_{cfg.task}_{'gpu' if backend == 'gpu' else 'cpu'}.csv"
-    atomic_write_csv(out, [row], FIELDS)
-    print(f"{cfg.task} collection of {cfg.episodes}x{cfg.steps_per_episode} steps: sequential "
-          f"{row['sequential_s_median']:.3f} s, {cfg.num_envs} parallel envs in {workers} processes "
-          f"{row['parallel_s_median']:.3f} s, speed-up (median of per-repeat ratios) {row['speedup']}x; wrote {out}")
-    return row
+    rows = []
+    for workers, par in times.items():
+        rows.append(dict(
+            task=cfg.task, algo=cfg.algo, sim_backend=backend, device=device_name(device), episodes=cfg.episodes,
+            steps_per_episode=cfg.steps_per_episode, repeats=cfg.repeats,
+            sequential_s_median=round(statistics.median(seq), 3), parallel_envs=cfg.num_envs, workers=workers,
+            parallel_s_median=round(statistics.median(par), 3),
+            speedup=round(statistics.median(s / p for s, p in zip(seq, par)), 2), commit=git_commit()))
+        print(f"{cfg.task} collection of {cfg.episodes}x{cfg.steps_per_episode} steps: sequential "
+              f"{rows[-1]['sequential_s_median']:.3f} s, {cfg.num_envs} parallel envs with {workers} worker "
+              f"processes {rows[-1]['parallel_s_median']:.3f} s, speed-up (median of per-repeat ratios) "
+              f"{rows[-1]['speedup']}x")
+    atomic_write_csv(out, rows, FIELDS)
+    print(f"wrote {out}")
+    return rows
