@@ -56,3 +56,16 @@ def test_gpu_partial_reset_and_thousands_of_envs():
     assert torch.all(qpos[0::2] == 0)
     torch.testing.assert_close(qpos[1::2, 0], moved[1::2])
     env.close()
+
+
+def test_gpu_training_seeds_in_lockstep(tmp_path):
+    """Two seeds x 5 parallel envs on one GPU batch of 10, agents on CUDA: a full iteration each."""
+    from ddpp_bench.agents import DDPPConfig
+    from ddpp_bench.run import RunConfig, train_seeds
+
+    cfgs = [RunConfig(task="PlanarReach6-v0", algo="duel_ddpp", seed=s, iterations=1, num_envs=5,
+                      sim_backend="gpu", device="cuda", out_root=tmp_path,
+                      ddpp=DDPPConfig(batch_size=8, min_steps=2, max_steps=4)) for s in (0, 1)]
+    rows = train_seeds(cfgs, progress=False)
+    assert [len(r) for r in rows] == [1, 1] and all(r[0]["samples"] == 150 for r in rows)
+    assert all(r[0]["gradient_steps"] >= 5 * 2 for r in rows)  # N = 1 sub-problem per episode, >= min_steps
