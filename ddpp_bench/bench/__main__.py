@@ -1,4 +1,4 @@
-"""``python -m ddpp_bench.bench {env,learner} [--help]``."""
+"""``python -m ddpp_bench.bench {env,learner,collect} [--help]``."""
 
 from __future__ import annotations
 

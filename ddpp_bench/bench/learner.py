@@ -4,9 +4,9 @@ The roof is a bare forward + backward + RMSprop step of a copy of the same netwo
 84×84 uint8 batch, timed in the same run, interleaved with the agent's repeats so that load
 from other processes hits both alike. The agent's number includes everything its update does:
 minibatch sampling and gathering from memory, teaching signals with θ⁻ (cached per sample
-until the next sync), target syncs. DQN-family agents are timed over ``steps`` calls of
-``on_step_end`` (with C = 100 that includes a sync and a full refill of the target cache per
-100 steps); DDPP agents over one sub-problem of exactly ``steps`` gradient steps
+until the next sync), target syncs. DQN-family agents are timed over ``steps`` training steps of
+``observe`` (one transition) + ``on_step_end`` (with C = 100 that includes a sync and a full
+refill of the target cache per 100 steps); DDPP agents over one sub-problem of exactly ``steps`` gradient steps
 (``on_episode_end`` with N = 1, min_steps = max_steps = steps). The memory holds
 ``memory_samples`` random transitions (450 = E·150, a full local memory of the reaching task).
 """
@@ -48,6 +48,10 @@ class LearnerBenchConfig:
     """Random transitions in the agent's memory while it is timed."""
     threads: int = 1
     """torch CPU threads; 0 leaves torch's default."""
+    compile_roof: bool = False
+    """Also time the roof with its network compiled (nn.Module.compile, i.e. torch.compile),
+    to record whether compiling this small CNN pays on the device; writes
+    learner_<device>_compiled.csv."""
 
     def __post_init__(self) -> None:
         for name in ("batch_size", "steps", "repeats", "memory_samples", "num_actions"):
@@ -69,27 +73,32 @@ def _filled_agent(algo: str, cfg: LearnerBenchConfig, device: torch.device) -> A
     if issubclass(ctype, DDPPConfig):
         overrides |= {"num_subproblems": 1, "min_steps": cfg.steps, "max_steps": cfg.steps}
     else:
-        overrides |= {"learning_starts": 1}
+        overrides |= {"learning_starts": cfg.memory_samples}  # updates start once the memory is filled
     agent = make_agent(algo, (cfg.channels, 84, 84), cfg.num_actions, ctype(**overrides), device, seed=0)
     g = torch.Generator().manual_seed(0)
     for start in range(0, cfg.memory_samples, 30):  # episodes of 30 steps
-        n = min(30, cfg.memory_samples - start)
-        obs = torch.randint(0, 256, (n + 1, cfg.channels, 84, 84), dtype=torch.uint8, generator=g)
-        agent.observe(obs[:-1], torch.randint(cfg.num_actions, (n,), generator=g),
-                      -0.05 - 0.25 * torch.rand(n, generator=g), obs[1:], torch.zeros(n, dtype=torch.bool),
-                      torch.arange(n) == n - 1)
+        agent.observe(*_random_transitions(cfg.channels, cfg.num_actions, min(30, cfg.memory_samples - start), g))
     return agent
+
+
+def _random_transitions(channels: int, num_actions: int, n: int, g: torch.Generator) -> tuple:
+    """n consecutive transitions of an episode that ends (truncated) at the last."""
+    obs = torch.randint(0, 256, (n + 1, channels, 84, 84), dtype=torch.uint8, generator=g)
+    return (obs[:-1], torch.randint(num_actions, (n,), generator=g), -0.05 - 0.25 * torch.rand(n, generator=g),
+            obs[1:], torch.zeros(n, dtype=torch.bool), torch.arange(n) == n - 1)
 
 
 def _time_agent(agent: Agent, steps: int) -> float:
     """Gradient steps per second of the agent's own update."""
     before = agent.gradient_steps
+    one = _random_transitions(agent.obs_shape[0], agent.num_actions, 1, torch.Generator().manual_seed(2))
     _sync(agent.device)
     start = time.perf_counter()
     if isinstance(agent.config, DDPPConfig):
         agent.on_episode_end(1)
-    else:
+    else:  # as in training: each step stores a transition, which makes one gradient step due
         for _ in range(steps):
+            agent.observe(*one)
             agent.on_step_end()
     _sync(agent.device)
     return (agent.gradient_steps - before) / (time.perf_counter() - start)
@@ -98,9 +107,11 @@ def _time_agent(agent: Agent, steps: int) -> float:
 class _Roof:
     """forward + backward + optimiser step of a copy of the agent's network, nothing else."""
 
-    def __init__(self, agent: Agent, batch_size: int):
+    def __init__(self, agent: Agent, batch_size: int, compiled: bool = False):
         g = torch.Generator().manual_seed(1)
         self.net = copy.deepcopy(agent.net)
+        if compiled:
+            self.net.compile()
         self.optimizer = make_optimizer(self.net.parameters(), agent.config)
         self.loss = agent.config.loss
         self.obs = torch.randint(0, 256, (batch_size, *agent.obs_shape), dtype=torch.uint8, generator=g).to(agent.device)
@@ -130,22 +141,34 @@ def main(cfg: LearnerBenchConfig) -> None:
     for algo in cfg.algos:
         agent = _filled_agent(algo, cfg, device)
         roof = _Roof(agent, cfg.batch_size)
-        roof.time(cfg.steps), _time_agent(agent, cfg.steps)  # warm-up
-        roof_rates, agent_rates = [], []
+        compiled = _Roof(agent, cfg.batch_size, compiled=True) if cfg.compile_roof else None
+        roof.time(cfg.steps), _time_agent(agent, cfg.steps)  # warm-up (and compilation)
+        if compiled:
+            compiled.time(cfg.steps)
+        roof_rates, agent_rates, compiled_rates = [], [], []
         for _ in range(cfg.repeats):
             roof_rates.append(roof.time(cfg.steps))
             agent_rates.append(_time_agent(agent, cfg.steps))
+            if compiled:
+                compiled_rates.append(compiled.time(cfg.steps))
         agent.check_finite()
         roof_rate, agent_rate = statistics.median(roof_rates), statistics.median(agent_rates)
         rows.append({"algo": algo, "device": device.type, "hardware": device_name(device), "threads": torch.get_num_threads(),
                      "channels": cfg.channels, "num_actions": cfg.num_actions, "batch_size": cfg.batch_size,
                      "steps": cfg.steps, "repeats": cfg.repeats, "memory_samples": cfg.memory_samples,
                      "agent_steps_per_s": round(agent_rate, 2), "roof_steps_per_s": round(roof_rate, 2),
-                     "roof_over_agent": round(roof_rate / agent_rate, 3), "commit": git_commit()})
+                     "roof_over_agent": round(roof_rate / agent_rate, 3)})
+        if compiled:
+            rate = statistics.median(compiled_rates)
+            rows[-1] |= {"compiled_roof_steps_per_s": round(rate, 2),
+                         "compiled_over_eager": round(statistics.median(c / e for c, e in zip(compiled_rates, roof_rates)), 3)}
+        rows[-1]["commit"] = git_commit()
         r = rows[-1]
         print(f"{algo:10s} agent {r['agent_steps_per_s']:9.1f} steps/s   roof {r['roof_steps_per_s']:9.1f} steps/s"
-              f"   roof/agent {r['roof_over_agent']:.2f}", flush=True)
+              f"   roof/agent {r['roof_over_agent']:.2f}"
+              + (f"   compiled roof {r['compiled_roof_steps_per_s']:.1f} steps/s ({r['compiled_over_eager']:.2f}x)"
+                 if compiled else ""), flush=True)
 
-    path = Path(cfg.out_dir) / f"learner_{device.type}.csv"
+    path = Path(cfg.out_dir) / f"learner_{device.type}{'_compiled' if cfg.compile_roof else ''}.csv"
     atomic_write_csv(path, rows, list(rows[0]))
     print(f"wrote {path}")

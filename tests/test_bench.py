@@ -1,0 +1,58 @@
+"""The throughput benchmarks end to end on tiny settings (the GPU check runs these same CLIs)."""
+
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
+
+from ddpp_bench.bench.collect import CollectBenchConfig
+from ddpp_bench.bench.collect import main as collect_main
+from ddpp_bench.bench.env import EnvBenchConfig
+from ddpp_bench.bench.env import main as env_main
+from ddpp_bench.bench.learner import LearnerBenchConfig
+from ddpp_bench.bench.learner import main as learner_main
+from ddpp_bench.io import read_csv
+
+REPO = Path(__file__).resolve().parent.parent
+
+
+def test_env_bench_writes_a_row_per_env_count(tmp_path):
+    rows = env_main(EnvBenchConfig(task="PlanarReach6-v0", num_envs=[1, 2], sim_backend="cpu", repeats=2,
+                                   steps=10, anchor="none", out_dir=tmp_path))
+    saved = read_csv(tmp_path / "env_PlanarReach6-v0_cpu.csv")
+    assert [int(r["num_envs"]) for r in saved] == [1, 2] == [r["num_envs"] for r in rows]
+    assert all(float(r["min_steps_per_s"]) <= float(r["median_steps_per_s"]) <= float(r["max_steps_per_s"])
+               for r in saved)
+    assert all(float(r["median_steps_per_s"]) > 0 for r in saved)
+
+
+def test_collect_bench_compares_worker_counts(tmp_path):
+    rows = collect_main(CollectBenchConfig(task="PlanarReach6-v0", algo="dqn", episodes=2, steps_per_episode=5,
+                                           num_envs=2, num_workers=[0, 1], repeats=2, sim_backend="cpu",
+                                           out_dir=tmp_path))
+    saved = read_csv(tmp_path / "collect_PlanarReach6-v0_cpu.csv")
+    assert [int(r["workers"]) for r in saved] == [0, 1] == [r["workers"] for r in rows]
+    assert all(float(r["speedup"]) > 0 and float(r["parallel_s_median"]) > 0 for r in saved)
+    with pytest.raises(ValueError, match="must divide"):
+        collect_main(CollectBenchConfig(episodes=5, num_envs=2, out_dir=tmp_path))
+
+
+def test_learner_bench_with_the_compiled_roof(tmp_path):
+    learner_main(LearnerBenchConfig(algos=["dqn", "ddpp"], steps=3, repeats=1, memory_samples=60, batch_size=8,
+                                    device="cpu", out_dir=str(tmp_path)))
+    rows = read_csv(tmp_path / "learner_cpu.csv")
+    assert [r["algo"] for r in rows] == ["dqn", "ddpp"] and all(float(r["roof_over_agent"]) > 0 for r in rows)
+    learner_main(LearnerBenchConfig(algos=["dqn"], steps=2, repeats=1, memory_samples=30, batch_size=4,
+                                    device="cpu", out_dir=str(tmp_path), compile_roof=True))
+    (row,) = read_csv(tmp_path / "learner_cpu_compiled.csv")
+    assert float(row["compiled_roof_steps_per_s"]) > 0 and float(row["compiled_over_eager"]) > 0
+    with pytest.raises(ValueError, match="unknown"):
+        LearnerBenchConfig(algos=["ppo"])
+
+
+def test_bench_cli_lists_its_subcommands():
+    out = subprocess.run([sys.executable, "-m", "ddpp_bench.bench", "--help"], capture_output=True, text=True,
+                         cwd=REPO, check=True).stdout
+    for command in ("env", "learner", "collect"):
+        assert command in out
