@@ -237,3 +237,31 @@ def test_compiled_matches_eager():
         out.append(c.pos.clone())
     # same algorithm, different float rounding (fused kernels): the fold ends the same
     assert (out[0] - out[1]).norm(dim=-1).max() < 0.02
+
+
+def test_previews_ignore_the_process_wide_render_settings_maniskill_leaves():
+    """A ManiSkill env switches SAPIEN's camera shader and the Color format (8-bit) for the whole
+    process; the preview camera and take_rgb must draw the same cloth afterwards."""
+    import sapien
+
+    from ddpp_bench.cloth.render import ClothMeshRenderer, make_preview_scene, take_rgb, top_down_camera
+
+    def green_fraction():
+        scene = make_preview_scene()
+        cam = top_down_camera(scene)
+        renderer = ClothMeshRenderer(Cloth(ClothConfig(), num_envs=1)).build(scene)
+        renderer.update()
+        scene.update_render()
+        img = take_rgb(cam)
+        return (img[..., 1].astype(int) > img[..., 0].astype(int) + 40).mean()
+
+    before = green_fraction()
+    shader, color = sapien.render.get_camera_shader_dir(), "r32g32b32a32sfloat"
+    try:
+        sapien.render.set_camera_shader_dir("minimal")
+        sapien.render.set_picture_format("Color", "r8g8b8a8unorm")  # what ManiSkill's minimal setup does
+        after = green_fraction()
+    finally:
+        sapien.render.set_camera_shader_dir(shader)
+        sapien.render.set_picture_format("Color", color)
+    assert abs(before - (SIDE / 0.6) ** 2) < 0.05 and after == pytest.approx(before, abs=0.01)

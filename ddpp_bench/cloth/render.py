@@ -247,11 +247,21 @@ def top_down_camera(scene: sapien.Scene, center=(0.0, 0.0), height: float = 0.6,
     ``RenderCameraComponent``; call ``scene.update_render()`` and ``take_rgb(cam)``."""
     import math
 
-    fovy = 2.0 * math.atan(0.5 * extent / height)
-    cam = scene.add_camera(name, size, size, fovy, 0.01, 10.0)
+    import os
+
+    # SAPIEN's "default" shader by name: scene.add_camera would take the process-wide shader,
+    # which every ManiSkill env built earlier in the process switches (e.g. to "minimal").
+    cam = sapien.render.RenderCameraComponent(size, size, os.path.join(os.path.dirname(sapien.__file__),
+                                                                       "vulkan_shader", "default"))
+    cam.set_fovy(2.0 * math.atan(0.5 * extent / height), compute_x=True)
+    cam.near, cam.far = 0.01, 10.0
+    mount = sapien.Entity()
+    mount.name = name
+    mount.add_component(cam)
     # SAPIEN cameras look along local +x with +z up; pitch down by 90 degrees.
     q = [math.cos(math.pi / 4), 0.0, math.sin(math.pi / 4), 0.0]
-    cam.entity.set_pose(sapien.Pose([center[0], center[1], height], q))
+    mount.set_pose(sapien.Pose([center[0], center[1], height], q))
+    scene.add_entity(mount)
     return cam
 
 
@@ -275,4 +285,6 @@ def take_rgb(cam) -> np.ndarray:
     first)."""
     cam.take_picture()
     rgba = cam.get_picture("Color")
+    if rgba.dtype == np.uint8:  # ManiSkill's "minimal" shader setup switches Color to 8-bit process-wide
+        return np.ascontiguousarray(rgba[..., :3])
     return (np.clip(rgba[..., :3], 0, 1) * 255).astype(np.uint8)
