@@ -7,12 +7,15 @@
 - ``step(actions) -> (obs, reward, terminated, truncated, info)`` for an integer tensor
   (num_envs,); ``reward``/``terminated``/``truncated`` are (num_envs,) tensors and ``info`` holds
   the task's metrics (``ee_pos``, ``l1_dist``, ``success``, ``red_fraction``, ...) as tensors;
+- ``act_and_step(policy, obs) -> (actions, step results)``: ``policy(obs[rows], rows)`` per
+  block of envs, then the step (the CPU vector env overlaps the two);
 - ``num_envs``, ``num_actions``, ``obs_shape``, ``task_id``, ``sim_backend``, ``close()``.
 
 ``sim_backend="gpu"`` runs all envs in one ManiSkill process (batched on CUDA). ManiSkill's CPU
-backend simulates one env per scene, so ``num_envs > 1`` on CPU spreads the envs over
-``num_workers`` spawn-context worker processes (default: one per core), each stepping its share
-in turn. ``"auto"`` picks the GPU where CUDA is present.
+backend simulates one env per scene, so ``num_envs > 1`` on CPU splits the envs into shares:
+one stepped in this process, the others in ``num_workers`` spawn-context worker processes
+(default: one per remaining core; see ``CPUVectorTaskEnv``). ``"auto"`` picks the GPU where
+CUDA is present.
 Episodes never auto-reset: call ``reset()`` after a truncation, as the training loop does.
 """
 
