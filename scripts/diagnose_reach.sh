@@ -3,17 +3,22 @@
 # seeds only (100-104; reported seeds are 0-9), the paper's 14 iterations (2,100 own samples)
 # unless the experiment is about more samples. Each experiment is a resumable sweep under
 # runs/diagnosis/<name>/ (finished runs are skipped, partial ones resumed), so the script can be
-# killed and rerun; SEEDS=103-104 adds seeds to the same folders.
+# killed and rerun; SEEDS=103-104 adds seeds to the same folders, ONLY="gamma99 paper" runs only the
+# experiments named, WORKERS sets the parallel runs.
 set -euo pipefail
 cd "$(dirname "$0")/.."
 PY=${PY:-.venv/bin/python}
 OUT=${OUT:-runs/diagnosis}
 SEEDS=${SEEDS:-100-102}
-run() { name=$1; shift; $PY -m ddpp_bench.sweep --tasks PlanarReach6-v1 --seeds "$SEEDS" --workers 2 --protocol custom \
+WORKERS=${WORKERS:-2}
+run() { name=$1; shift
+        if [[ -n "${ONLY:-}" && " $ONLY " != *" $name "* ]]; then return; fi
+        $PY -m ddpp_bench.sweep --tasks PlanarReach6-v1 --seeds "$SEEDS" --workers "$WORKERS" --protocol custom \
           --out-root "$OUT/$name" "$@"; }
 ALL="--algos ddpp duel_ddpp dqn duel_dqn mdqn"
 DDPP="--algos ddpp duel_ddpp"
 REPLAY="--algos dqn duel_dqn mdqn"
+GAMMA99="--ddpp.gamma 0.99 --dqn.gamma 0.99 --mdqn.gamma 0.99"
 HOLD="--ddpp.exploration-hold zeta --dqn.exploration-hold zeta --mdqn.exploration-hold zeta"
 
 # Good data and exploration.
@@ -25,11 +30,12 @@ run demos_first5 $ALL --demos.episodes-per-iteration 1 --demos.iterations 5 # a 
 # Perception vs RL: the true joint angles, an MLP body.
 run joint_angles $ALL --agent-obs joint_angles
 # The agents' own knobs.
-run gamma99 $ALL --ddpp.gamma 0.99 --dqn.gamma 0.99 --mdqn.gamma 0.99
+run gamma99 $ALL $GAMMA99
 run eta10 $DDPP --ddpp.eta 10
 run eta30 $DDPP --ddpp.eta 30
 run subproblems2 $DDPP --ddpp.num-subproblems 2
 run cap200 $DDPP --ddpp.max-steps 200 --ddpp.threshold 0.02                 # a threshold that is reached
 run replay_ratio $REPLAY --dqn.replay-ratio 1.67 --mdqn.replay-ratio 1.67   # DDPP's 3,500 steps per 2,100 samples
-# More samples: 10x the paper's budget, one seed per agent.
-SEEDS=100 run samples_21k $ALL --iterations 140 --dqn.memory-capacity 25000 --mdqn.memory-capacity 25000
+# More samples: 10x the paper's budget, one seed per agent, with the best setting found without
+# demonstrations (gamma99: the only one under which an agent beat never-move on every seed).
+SEEDS=100 run samples_21k $ALL $GAMMA99 --iterations 140 --dqn.memory-capacity 25000 --mdqn.memory-capacity 25000
