@@ -6,7 +6,8 @@ Reads every ``<runs>/<experiment>/<task>/<algo>/seed_<k>/metrics.csv`` (the swee
 ``scripts/diagnose_reach.sh``) and writes ``<runs>/summary.csv``: over the finished seeds of each
 (experiment, task, algo), the final greedy return (mean, std, min, max), how many seeds beat
 never moving (the return of holding the start pose, 30 x -0.317 = -9.51 on PlanarReach), the
-best greedy return of any iteration, the closest any training episode came to the target, and
+mean greedy return of its last 5 iterations (the tuner's objective: a greedy policy can jump
+between iterations), the best greedy return of any iteration, the closest any training episode came to the target, and
 the final start-state value against the planner's return-to-go. Runs still in progress are
 left out (``seeds_running``).
 """
@@ -20,14 +21,15 @@ from pathlib import Path
 
 import tyro
 
-from ddpp_bench.envs import TASK_SPECS
 from ddpp_bench.io import atomic_write_csv, read_csv
+from ddpp_bench.run_folder import exploration_field
 from ddpp_bench.tasks.planar_reach import EPISODE_STEPS, TARGET_XY
 
 NEVER_MOVE_RETURN = -EPISODE_STEPS * (abs(1.0 - TARGET_XY[0]) + abs(TARGET_XY[1]))  # the arm straight along +x
 
 FIELDS = ["experiment", "task", "algo", "seeds", "seeds_running", "samples", "greedy_final_mean", "greedy_final_std",
-          "greedy_final_min", "greedy_final_max", "seeds_beating_never_move", "greedy_best_iteration_mean",
+          "greedy_final_min", "greedy_final_max", "seeds_beating_never_move", "greedy_last5_mean",
+          "seeds_last5_beating_never_move", "greedy_best_iteration_mean",
           "train_return_final_mean", "closest_l1_dist_mean", "start_value_final_mean", "planner_start_value",
           "start_policy_entropy_final_mean", "gradient_steps", "wall_seconds_mean", "commits"]
 
@@ -58,10 +60,12 @@ def summarize(cfg: DiagnosisConfig) -> list[dict]:
             continue
         final = [rows[-1] for rows, _ in done]
         greedy = [float(r["greedy_return"]) for r in final]
+        last5 = [statistics.mean(float(r["greedy_return"]) for r in rows[-5:]) for rows, _ in done]
         row = dict(experiment=experiment, task=task, algo=algo, seeds=len(done), seeds_running=len(runs) - len(done),
                    samples=int(final[0]["samples"]), greedy_final_mean=_mean(greedy),
                    greedy_final_std=round(statistics.pstdev(greedy), 4), greedy_final_min=min(greedy),
                    greedy_final_max=max(greedy),
+                   greedy_last5_mean=_mean(last5),
                    greedy_best_iteration_mean=_mean([max(float(r["greedy_return"]) for r in rows) for rows, _ in done]),
                    train_return_final_mean=_mean([float(r["train_return_mean"]) for r in final]),
                    start_value_final_mean=_mean([float(r["start_value"]) for r in final]),
@@ -72,8 +76,8 @@ def summarize(cfg: DiagnosisConfig) -> list[dict]:
                    commits=" ".join(sorted({c["commit"] for _, c in done})))
         if task.startswith("PlanarReach"):
             row["seeds_beating_never_move"] = sum(g > NEVER_MOVE_RETURN + 1e-6 for g in greedy)
-            key, best = TASK_SPECS[task].exploration_metric
-            row["closest_l1_dist_mean"] = _mean([min(float(r[f"train_{best}_{key}"]) for r in rows) for rows, _ in done])
+            row["seeds_last5_beating_never_move"] = sum(g > NEVER_MOVE_RETURN + 1e-6 for g in last5)
+            row["closest_l1_dist_mean"] = _mean([min(float(r[exploration_field(task)]) for r in rows) for rows, _ in done])
         table.append(row)
     out = cfg.runs / "summary.csv"
     atomic_write_csv(out, table, FIELDS)

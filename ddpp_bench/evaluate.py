@@ -19,9 +19,12 @@ import torch
 import tyro
 
 from ddpp_bench.agents import make_agent
-from ddpp_bench.envs import TASK_SPECS, make_env
+from ddpp_bench.envs import make_env
 from ddpp_bench.io import atomic_write_csv
-from ddpp_bench.run import RunFolder, evaluate_greedy, load_run_config, resolve_device
+from ddpp_bench.rollout import evaluate_greedy, resolve_device
+from ddpp_bench.run_folder import RunFolder, load_run_config, read_checkpoint
+from ddpp_bench.task_env import SimBackend
+from ddpp_bench.tasks import task_class
 
 EVAL_SEED = 2_000_000  # disjoint from the training and per-iteration evaluation seeds
 
@@ -34,27 +37,30 @@ class EvalConfig:
     """Greedy episodes to play."""
     video: bool = False
     """Record the episodes as mp4 under <run>/videos/ (single env, CPU or GPU backend)."""
-    sim_backend: str = "auto"
+    sim_backend: SimBackend = "auto"
 
 
 def evaluate(cfg: EvalConfig) -> list[float]:
     if cfg.episodes < 1:
         raise SystemExit(f"--episodes must be >= 1, got {cfg.episodes}")
     run_cfg = load_run_config(cfg.run)
-    run_cfg.resume, run_cfg.out_root = True, Path(cfg.run).parent.parent.parent
+    folder = RunFolder(run_cfg, cfg.run)
+    if not folder.checkpoint.exists():
+        raise SystemExit(f"{cfg.run} has no checkpoint to evaluate")
     torch.set_num_threads(run_cfg.torch_threads)
     device = resolve_device(run_cfg.device)
     video_dir = Path(cfg.run) / "videos" if cfg.video else None
     earlier_videos = set(video_dir.glob("*.mp4")) if video_dir is not None else set()
     env = make_env(run_cfg.task, num_envs=1, seed=run_cfg.seed, sim_backend=cfg.sim_backend, video_dir=video_dir,
                    agent_obs=run_cfg.agent_obs)
-    folder = RunFolder(run_cfg)
+    metrics = task_class(run_cfg.task).episode_metrics
     try:
         agent = make_agent(run_cfg.algo, env.obs_shape, env.num_actions, run_cfg.agent_config(), device, run_cfg.seed)
-        iteration, _, _ = folder.load(agent)
-        if iteration == 0:
-            raise SystemExit(f"{cfg.run} has no checkpoint to evaluate")
-        [(returns, finals)] = evaluate_greedy(env, [agent], run_cfg, [EVAL_SEED], cfg.episodes)
+        state = read_checkpoint(folder.checkpoint, device)
+        agent.load_state_dict(state["agent"])
+        iteration = state["iteration"]
+        [(returns, finals)] = evaluate_greedy(env, [agent], [EVAL_SEED], cfg.episodes, run_cfg.steps_per_episode,
+                                              metrics)
     finally:
         env.close()  # writes the last video
     if video_dir is not None:
@@ -62,7 +68,6 @@ def evaluate(cfg: EvalConfig) -> list[float]:
         for video in sorted(set(video_dir.glob("*.mp4")) - earlier_videos, key=lambda p: p.stat().st_mtime):
             folder.log_video(video, samples)
         folder.close()
-    metrics = TASK_SPECS[run_cfg.task].episode_metrics
     rows = [dict(episode=i, greedy_return=round(r, 6)) for i, r in enumerate(returns)]
     atomic_write_csv(Path(cfg.run) / "eval.csv", rows, ["episode", "greedy_return"])
     std = statistics.pstdev(returns)

@@ -50,10 +50,11 @@ import numpy as np
 import tyro
 from rliable import library, metrics, plot_utils
 
-from ddpp_bench.agents import AGENTS
-from ddpp_bench.envs import TASKS
+from ddpp_bench.agents import AlgoName
+from ddpp_bench.choices import check_choice
 from ddpp_bench.io import atomic_write_csv, read_csv
 from ddpp_bench.reference import load_reference
+from ddpp_bench.tasks import TaskId
 
 # Per-seed scores with an IQM and its interval in the leaderboard: (raw name, normalized name).
 SCORES = {"final_greedy_return": "normalized_score", "auc_greedy_return": "normalized_auc"}
@@ -92,9 +93,9 @@ CLAIM_FIELDS = ["claim", "task", "score", "seeds_better", "seeds_worse", "probab
 class LeaderboardConfig:
     runs: Path = Path("runs")
     """Folder of runs (<runs>/<task>/<algo>/seed_<k>/)."""
-    tasks: list[str] | None = None
+    tasks: list[TaskId] | None = None
     """Only these tasks (default: every task found)."""
-    algos: list[str] | None = None
+    algos: list[AlgoName] | None = None
     """Only these algos (default: every algo found)."""
     reference: Path = Path("runs/reference_returns.csv")
     plots: bool = True
@@ -114,10 +115,12 @@ def _mean_std(values: list[float]) -> tuple[float, float]:
 
 def collect(cfg: LeaderboardConfig) -> dict[tuple[str, str], list[dict]]:
     """{(task, algo): [per-seed {"rows": metrics rows, "config": config.json}]}."""
-    for name, wanted, valid in (("task", cfg.tasks, TASKS), ("algo", cfg.algos, tuple(AGENTS))):
-        for w in wanted or []:
-            if w not in valid:
-                raise SystemExit(f"unknown {name} '{w}'; valid: {', '.join(valid)}")
+    try:
+        for what, wanted, choices in (("task", cfg.tasks, TaskId), ("algo", cfg.algos, AlgoName)):
+            for value in wanted or []:
+                check_choice(value, choices, what)
+    except ValueError as err:  # this CLI reports every bad input as an exit message
+        raise SystemExit(str(err)) from None
     if not cfg.runs.is_dir():
         raise SystemExit(f"no runs folder {cfg.runs}; train first (python -m ddpp_bench.run ...)")
     found: dict[tuple[str, str], list[dict]] = defaultdict(list)

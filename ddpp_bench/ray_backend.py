@@ -30,9 +30,9 @@ from typing import Iterator
 import ray
 from ray.util.scheduling_strategies import NodeAffinitySchedulingStrategy
 
+from ddpp_bench.config import RayConfig, RunConfig
 from ddpp_bench.io import atomic_write_bytes
-from ddpp_bench.run import RunConfig
-from ddpp_bench.sweep import SweepConfig, run_job
+from ddpp_bench.run import run_job
 
 # Written last, in this order (RunFolder.save's): a reader that sees a run's metrics.csv (which
 # the sweep counts finished iterations by) also sees its checkpoint and events.
@@ -89,19 +89,21 @@ def train_on_node(cfgs: list[RunConfig], store, shared_root: str | None) -> list
         shutil.rmtree(scratch, ignore_errors=True)
 
 
-def run_on_ray(cfg: SweepConfig, groups: list[list[RunConfig]]) -> Iterator[list[tuple[str, str]]]:
+def run_on_ray(groups: list[list[RunConfig]], cfg: RayConfig, workers: int,
+               out_root: Path) -> Iterator[list[tuple[str, str]]]:
     """Submit every job as a Ray task; yield each job's statuses as it ends. Uses this process's
-    Ray connection if it has one, else connects to --ray-address or starts a local cluster."""
+    Ray connection if it has one, else connects to --ray-address or starts a local cluster of
+    ``workers`` CPUs; results go to ``out_root`` (see the module docstring)."""
     started = not ray.is_initialized()
     if started:
-        ray.init(address=cfg.ray.ray_address, num_cpus=cfg.workers if cfg.ray.ray_address is None else None)
+        ray.init(address=cfg.ray_address, num_cpus=workers if cfg.ray_address is None else None)
     try:
         resources = ray.cluster_resources()
-        gpus = cfg.ray.ray_gpus_per_run
+        gpus = cfg.ray_gpus_per_run
         if gpus is None:
             gpus = 1.0 if resources.get("GPU", 0) > 0 else 0.0
-        out_root = cfg.out_root.resolve()  # the workers' working folders differ from the driver's
-        if cfg.ray.ray_shared_out_root:
+        out_root = Path(out_root).resolve()  # the workers' working folders differ from the driver's
+        if cfg.ray_shared_out_root:
             store, shared_root = None, str(out_root)
             where = f"written straight into the shared {out_root}"
         else:
@@ -111,7 +113,7 @@ def run_on_ray(cfg: SweepConfig, groups: list[list[RunConfig]]) -> Iterator[list
             where = f"sent back to this node's {out_root} after every iteration"
         print(f"ray backend: cluster of {resources.get('CPU', 0):g} CPUs, {resources.get('GPU', 0):g} GPUs; "
               f"each job asks for 1 CPU, {gpus:g} GPUs; results {where}", flush=True)
-        options = dict(num_cpus=1, num_gpus=gpus, max_retries=cfg.ray.ray_max_retries, retry_exceptions=False)
+        options = dict(num_cpus=1, num_gpus=gpus, max_retries=cfg.ray_max_retries, retry_exceptions=False)
         task = ray.remote(train_on_node)
         pending = {}
         for group in groups:

@@ -43,9 +43,9 @@ import gymnasium as gym
 import torch
 import tyro
 
-from ddpp_bench.envs import check_task, make_env
+from ddpp_bench.envs import make_env
 from ddpp_bench.io import atomic_write_csv, read_csv
-from ddpp_bench.tasks import flip_cloth
+from ddpp_bench.tasks import TaskId, flip_cloth, task_class
 from ddpp_bench.tasks.planar_reach import EPISODE_STEPS, INCREMENTS, TARGET_XY, planar_fk
 
 FIELDS = ["task", "policy", "episodes", "return_mean", "return_std", "settings"]
@@ -55,7 +55,7 @@ Policy = Literal["random", "never_move", "planner"]
 
 @dataclass
 class ReferenceConfig:
-    tasks: list[str] = field(default_factory=lambda: ["PlanarReach6-v1", "PlanarReach15-v1"])
+    tasks: list[TaskId] = field(default_factory=lambda: ["PlanarReach6-v1", "PlanarReach15-v1"])
     policies: list[Policy] = field(default_factory=lambda: ["random", "never_move", "planner"])
     """Reference policies to compute; the table's rows of the others are kept."""
     random_episodes: int = 1000
@@ -285,7 +285,7 @@ def reach_planner_row(task: str, cfg: ReferenceConfig) -> dict:
 
 def check_config(cfg: ReferenceConfig) -> None:
     for task in cfg.tasks:
-        check_task(task)
+        task_class(task)  # raises on an unknown task
     if cfg.random_episodes < 1 or cfg.beam_width < 1 or cfg.torch_threads < 1:
         raise SystemExit("random_episodes, beam_width and torch_threads must be >= 1")
     cloth = ("cloth_planner_episodes", "cloth_lookahead_depth", "cloth_lookahead_width", "cloth_planner_workers")

@@ -16,18 +16,19 @@ from __future__ import annotations
 
 import multiprocessing as mp
 import time
-import traceback
 from concurrent.futures import ProcessPoolExecutor, as_completed
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Annotated, Callable, Iterator, Literal
+from typing import Annotated, Iterator, Literal
 
 import tyro
 
-from ddpp_bench.agents import AGENTS
-from ddpp_bench.envs import AgentObs, check_task
-from ddpp_bench.run import (CONFIG_FIELDS, AgentConfigGroups, DemoConfig, ProtocolName, RunConfig, finished_iterations,
-                            train_seeds)
+from ddpp_bench.agents import AGENTS, AlgoName
+from ddpp_bench.config import CONFIG_FIELDS, AgentConfigGroups, DemoConfig, ProtocolName, RayConfig, RunConfig
+from ddpp_bench.run import run_job
+from ddpp_bench.run_folder import finished_iterations
+from ddpp_bench.task_env import AgentObs
+from ddpp_bench.tasks import TaskId
 
 
 def parse_seeds(text: str) -> list[int]:
@@ -45,28 +46,9 @@ def parse_seeds(text: str) -> list[int]:
 
 
 @dataclass
-class RayConfig:
-    """Options of --backend ray."""
-
-    ray_address: str | None = None
-    """Ray cluster to run on: 'auto' (the cluster this machine joined with `ray start`) or the
-    head's HOST:PORT; default: start a local cluster of --workers CPUs."""
-    ray_shared_out_root: bool = False
-    """--out-root is on storage that every node mounts at the same path (NFS, ...): runs write
-    their folders there directly. Default: each run trains in a scratch folder on its node and
-    sends its files to the driver, which writes them into --out-root, after every iteration."""
-    ray_max_retries: int = 3
-    """Times Ray reruns a run whose worker process or node died; the rerun resumes from the
-    run's last checkpoint."""
-    ray_gpus_per_run: float | None = None
-    """GPUs each job asks for (fractions share a GPU); default: 1 where the cluster has GPUs,
-    else 0. Jobs without a GPU simulate and learn on the CPU."""
-
-
-@dataclass
 class SweepConfig(AgentConfigGroups):
-    tasks: list[str] = field(default_factory=lambda: ["PlanarReach6-v1", "PlanarReach15-v1"])
-    algos: list[str] = field(default_factory=lambda: list(AGENTS))
+    tasks: list[TaskId] = field(default_factory=lambda: ["PlanarReach6-v1", "PlanarReach15-v1"])
+    algos: list[AlgoName] = field(default_factory=lambda: list(AGENTS))
     seeds: str = "0-4"
     """Seeds as a range '0-4' or a list '0,2,7'."""
     workers: int = 2
@@ -85,7 +67,7 @@ class SweepConfig(AgentConfigGroups):
     """Seeds of one (task, algo) trained in lockstep by one worker, in one env of
     seeds_per_process x num_envs envs (GPU: one ManiSkill batch). 1: one run per worker."""
     protocol: ProtocolName = "paper"
-    """The named condition of every run (ddpp_bench.run.PROTOCOLS); "custom": --agent-obs and --demos.*."""
+    """The named condition of every run (ddpp_bench.config.PROTOCOLS); "custom": --agent-obs and --demos.*."""
     agent_obs: AgentObs = "pixels"
     """What agents observe (see ddpp_bench.run)."""
     demos: DemoConfig = field(default_factory=DemoConfig)
@@ -96,11 +78,6 @@ class SweepConfig(AgentConfigGroups):
     ray: Annotated[RayConfig, tyro.conf.OmitArgPrefixes] = field(default_factory=RayConfig)
 
     def jobs(self) -> list[RunConfig]:
-        for task in self.tasks:
-            check_task(task)
-        for algo in self.algos:
-            if algo not in AGENTS:
-                raise ValueError(f"unknown algo '{algo}'; valid: {', '.join(AGENTS)}")
         for name in ("workers", "seeds_per_process"):
             if getattr(self, name) < 1:
                 raise ValueError(f"{name} must be >= 1, got {getattr(self, name)}")
@@ -133,22 +110,6 @@ def worker_pool(workers: int) -> ProcessPoolExecutor:
     return ProcessPoolExecutor(workers, mp_context=mp.get_context("spawn"))
 
 
-def run_job(cfgs: list[RunConfig], root: Path | None = None,
-            on_saved: Callable[[], None] | None = None) -> list[tuple[str, str]]:
-    """Train one job's runs (see train_seeds for root and on_saved); returns (run folder under
-    out_root, status line) for each run. Failures are reported, not raised."""
-    try:
-        results = []
-        for cfg, rows in zip(cfgs, train_seeds(cfgs, progress=False, root=root, on_saved=on_saved)):
-            last = rows[-1]
-            results.append((str(cfg.run_dir), f"done: greedy {last['greedy_return']}, train "
-                            f"{last['train_return_mean']}, {last['gradient_steps']} grad steps, {last['wall_seconds']} s"))
-        return results
-    except BaseException as err:  # report and go on with the other runs
-        detail = str(err) if isinstance(err, SystemExit) else traceback.format_exc(limit=3)
-        return [(str(cfg.run_dir), f"FAILED: {detail}") for cfg in cfgs]
-
-
 def run_local(cfg: SweepConfig, groups: list[list[RunConfig]]) -> Iterator[list[tuple[str, str]]]:
     """Each job in one of --workers spawn-context processes; yields each job's statuses as it ends."""
     print(f"local backend: {cfg.workers} worker processes")
@@ -176,8 +137,9 @@ def sweep(cfg: SweepConfig) -> dict[str, str]:
           f"({len(groups)} jobs of up to {cfg.seeds_per_process} seeds)")
     results: dict[str, str] = {}
     start = time.perf_counter()
-    backend = _ray_backend().run_on_ray if cfg.backend == "ray" else run_local
-    for statuses in backend(cfg, groups) if groups else ():
+    statuses_by_job = (_ray_backend().run_on_ray(groups, cfg.ray, cfg.workers, cfg.out_root) if cfg.backend == "ray"
+                       else run_local(cfg, groups))  # generators: nothing runs before the loop
+    for statuses in statuses_by_job if groups else ():
         for run_dir, status in statuses:
             results[run_dir] = status
             print(f"[{len(results)}/{len(todo)} {time.perf_counter() - start:.0f}s] {run_dir}: {status}", flush=True)

@@ -42,11 +42,13 @@ import optuna
 import tyro
 from optuna.trial import FrozenTrial, TrialState
 
-from ddpp_bench.agents import AgentConfig, AugDDPPConfig, DDPPConfig, DQNConfig, DrQConfig, MDQNConfig, config_type
-from ddpp_bench.envs import TASK_SPECS, check_task
+from ddpp_bench.agents import AgentConfig, AlgoName, AugDDPPConfig, DDPPConfig, DQNConfig, DrQConfig, MDQNConfig, config_type
+from ddpp_bench.config import CONFIG_FIELDS, AgentConfigGroups, RunConfig
 from ddpp_bench.io import atomic_write_csv, read_csv
-from ddpp_bench.run import CONFIG_FIELDS, AgentConfigGroups, RunConfig, RunDiverged, finished_iterations, train
+from ddpp_bench.run import RunDiverged, train
+from ddpp_bench.run_folder import finished_iterations
 from ddpp_bench.sweep import parse_seeds, worker_pool
+from ddpp_bench.tasks import TaskId, task_class
 
 FIRST_TUNING_SEED = 100  # seeds below are reported ones (0-9) or kept for them
 
@@ -134,10 +136,10 @@ def search_space(algo: str) -> dict[str, Param]:
 class TuneConfig(AgentConfigGroups):
     """The algorithm's group (--ddpp.*, ...) holds its fixed, untuned settings."""
 
-    task: str = "PlanarReach6-v1"
+    task: TaskId = "PlanarReach6-v1"
     """Task to tune on (reaching: PlanarReach6-v1, whose settings PlanarReach15-v1 reuses)."""
-    algo: str = "duel_ddpp"
-    """Algorithm whose search space is sampled: ddpp, duel_ddpp, dqn, duel_dqn, mdqn, drq or duel_ddpp_aug."""
+    algo: AlgoName = "duel_ddpp"
+    """Algorithm whose search space is sampled."""
     trials: int = 12
     """Finished trials the study ends with (a rerun adds only the missing ones). Give every
     algorithm the same number: >= 12 on reaching, >= 6 on the cloth (runs/TUNING.md)."""
@@ -163,13 +165,13 @@ class TuneConfig(AgentConfigGroups):
     best: bool = False
     """Print the best trial's settings as ddpp_bench.sweep flags and exit (trains nothing)."""
     protocol: Literal["paper", "planner_demos"] = "paper"
-    """The protocol the settings are tuned for (ddpp_bench.run.PROTOCOLS)."""
+    """The protocol the settings are tuned for (ddpp_bench.config.PROTOCOLS)."""
 
     def __post_init__(self):
-        check_task(self.task)
+        task = task_class(self.task)  # raises on an unknown task
         config_type(self.algo)  # raises on an unknown algo
         if self.iterations is None:
-            self.iterations = TASK_SPECS[self.task].iterations
+            self.iterations = task.paper_iterations
         for name in ("trials", "iterations", "episodes_per_iteration", "steps_per_episode", "workers"):
             if getattr(self, name) < 1:
                 raise ValueError(f"{name} must be >= 1, got {getattr(self, name)}")

@@ -14,8 +14,11 @@ import torch
 from ddpp_bench.agents import DDPPConfig, DQNConfig, MDQNConfig, make_agent
 from ddpp_bench.agents.policies import ActionHolds, entropy, epsilon_greedy_probs
 from ddpp_bench.envs import make_env
+from ddpp_bench.config import DemoConfig, RunConfig
+from ddpp_bench.diagnosis import NEVER_MOVE_RETURN, DiagnosisConfig, summarize
+from ddpp_bench.io import atomic_write_csv, atomic_write_json
 from ddpp_bench.reference import plan_return_to_go, planner_plan
-from ddpp_bench.run import DemoConfig, RunConfig, train
+from ddpp_bench.run import train
 from ddpp_bench.tasks.planar_reach import TARGET_XY, planar_fk
 
 torch.set_num_threads(1)
@@ -219,7 +222,8 @@ def test_joint_angle_agents_train_on_an_mlp_body(tmp_path):
 def test_protocols_set_the_conditions_and_refuse_contradictions(tmp_path):
     import tyro
 
-    from ddpp_bench.run import PROTOCOLS, load_run_config
+    from ddpp_bench.config import PROTOCOLS
+    from ddpp_bench.run_folder import load_run_config
 
     cfg = tyro.cli(RunConfig, args=["--protocol", "planner_demos", "--out-root", str(tmp_path)])
     assert cfg.demos == PROTOCOLS["planner_demos"].demos and cfg.demos.episodes_per_iteration > 0
@@ -256,3 +260,28 @@ def test_a_demonstration_episode_leaves_the_envs_n_step_windows_alone():
     with pytest.raises(ValueError, match="whole episode"):
         memory.add_episode(steps, torch.tensor([0, 1, 2]), torch.zeros(3), steps, torch.zeros(3, dtype=torch.bool),
                            torch.zeros(3, dtype=torch.bool))
+
+
+# --- the summary of runs/DIAGNOSIS.md -------------------------------------------------------
+def _diagnosis_run(root: Path, seed: int, greedy: list[float], iterations: int | None = None):
+    folder = root / "expt" / "PlanarReach6-v1" / "dqn" / f"seed_{seed}"
+    rows = [dict(iteration=i + 1, samples=150 * (i + 1), greedy_return=g, train_return_mean=-10.0, start_value=-3.0,
+                 planner_start_value=-3.9, start_policy_entropy=0.6, gradient_steps=10 * (i + 1), wall_seconds=1.0,
+                 train_min_l1_dist=0.3 - 0.01 * i) for i, g in enumerate(greedy)]
+    atomic_write_csv(folder / "metrics.csv", rows, list(rows[0]))
+    atomic_write_json(folder / "config.json", dict(iterations=iterations or len(greedy), commit="abc1234"))
+
+
+def test_summary_counts_seeds_beating_never_move_at_the_end_and_over_the_last_five(tmp_path):
+    above, below = NEVER_MOVE_RETURN + 1.0, NEVER_MOVE_RETURN - 1.0
+    _diagnosis_run(tmp_path, 0, [below] * 5 + [above])  # last iteration above, its last five mostly below
+    _diagnosis_run(tmp_path, 1, [below] + [above] * 5)
+    _diagnosis_run(tmp_path, 2, [above] * 3, iterations=14)  # still running: left out
+    (row,) = summarize(DiagnosisConfig(runs=tmp_path))
+    assert (row["seeds"], row["seeds_running"], row["samples"]) == (2, 1, 900)
+    assert row["greedy_final_mean"] == pytest.approx(above) and row["seeds_beating_never_move"] == 2
+    assert row["greedy_last5_mean"] == pytest.approx(((4 * below + above) / 5 + above) / 2, abs=1e-4)
+    assert row["seeds_last5_beating_never_move"] == 1
+    assert row["closest_l1_dist_mean"] == pytest.approx(0.25) and row["commits"] == "abc1234"
+    assert read_rows(tmp_path / "summary.csv")[0]["seeds_last5_beating_never_move"] == "1"
+

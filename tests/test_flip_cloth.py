@@ -14,7 +14,8 @@ import sapien
 import torch
 
 from ddpp_bench import reference
-from ddpp_bench.envs import TASK_SPECS, make_env
+from ddpp_bench.envs import make_env
+from ddpp_bench.tasks import task_class
 from ddpp_bench.io import atomic_write_csv, read_csv
 from ddpp_bench.robots import Nextage, NextageKinematics
 from ddpp_bench.tasks import flip_cloth as fc
@@ -92,8 +93,8 @@ def test_spaces_obs_and_spec(envs):
     rgb = obs["sensor_data"][Nextage.HEAD_CAMERA_UID]["rgb"]
     assert rgb.dtype == torch.uint8 and tuple(rgb.shape) == (1, 84, 84, 3)
     assert tuple(video_env.render().shape) == (1, 64, 64, 3)
-    spec = TASK_SPECS[TASK]
-    assert spec.iterations == 16 and not spec.deterministic and spec.episode_metrics == ("red_fraction",)
+    spec = task_class(TASK)
+    assert spec.paper_iterations == 16 and not spec.deterministic and spec.episode_metrics == ("red_fraction",)
 
 
 def test_bad_actions_raise(envs):

@@ -3,10 +3,10 @@
 import pytest
 import torch
 
-from ddpp_bench.envs import TASKS, make_env
+from ddpp_bench.envs import make_env
 
 pytestmark = pytest.mark.gpu
-GPU_TASKS = [t for t in ("PlanarReach6-v1", "PlanarReach15-v1", "FlipCloth-v0") if t in TASKS]
+GPU_TASKS = ["PlanarReach6-v1", "PlanarReach15-v1", "FlipCloth-v0"]
 
 
 def rollout(task, sim_backend, actions, num_envs, seed=0):
@@ -61,7 +61,8 @@ def test_gpu_partial_reset_and_thousands_of_envs():
 def test_gpu_training_seeds_in_lockstep(tmp_path):
     """Two seeds x 5 parallel envs on one GPU batch of 10, agents on CUDA: a full iteration each."""
     from ddpp_bench.agents import DDPPConfig
-    from ddpp_bench.run import RunConfig, train_seeds
+    from ddpp_bench.config import RunConfig
+    from ddpp_bench.run import train_seeds
 
     cfgs = [RunConfig(task="PlanarReach6-v1", algo="duel_ddpp", seed=s, iterations=1, num_envs=5,
                       sim_backend="gpu", device="cuda", out_root=tmp_path,

@@ -8,7 +8,7 @@ import pytest
 
 from ddpp_bench.io import atomic_write_csv, read_csv
 from ddpp_bench.leaderboard import CLAIM_FIELDS, FIELDS, LeaderboardConfig, build, iqm_interval
-from ddpp_bench.run import metric_fields
+from ddpp_bench.run_folder import metric_fields
 
 REACH, CLOTH = "PlanarReach6-v1", "FlipCloth-v0"
 # The IQM drops the lowest and highest quarter: (2 + 3 + 4 + 5) / 4 = 3.5 here (the mean is 2.5).

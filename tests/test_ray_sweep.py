@@ -18,9 +18,10 @@ from tensorboard.backend.event_processing.event_file_loader import EventFileLoad
 
 import ddpp_bench
 from ddpp_bench.agents import DDPPConfig, DQNConfig
+from ddpp_bench.config import RayConfig
 from ddpp_bench.io import read_csv
 from ddpp_bench.run import train
-from ddpp_bench.sweep import RayConfig, SweepConfig, sweep
+from ddpp_bench.sweep import SweepConfig, sweep
 
 # Tiny runs: 1 episode of 3 steps per iteration, small memories (small checkpoints to send back).
 TINY = dict(tasks=["PlanarReach6-v1"], episodes_per_iteration=1, steps_per_episode=3,

@@ -14,9 +14,11 @@ import torch
 from tensorboard.backend.event_processing.event_accumulator import EventAccumulator
 
 from ddpp_bench.agents import DDPPConfig, DQNConfig, DrQConfig
+from ddpp_bench.config import RunConfig
 from ddpp_bench.leaderboard import FIELDS as LEADERBOARD_FIELDS
 from ddpp_bench.leaderboard import LeaderboardConfig, build
-from ddpp_bench.run import RunConfig, metric_fields, train, train_seeds
+from ddpp_bench.run import train, train_seeds
+from ddpp_bench.run_folder import metric_fields
 from ddpp_bench.sweep import SweepConfig, parse_seeds, sweep
 
 REPO = Path(__file__).resolve().parent.parent
@@ -203,7 +205,8 @@ def test_cli_help_documents_fields():
                  "--drq.augment-pad", "--ddpp-aug.augment-pad", "Greedy evaluation"):
         assert text in out
     bad = subprocess.run([sys.executable, "-m", "ddpp_bench.run", "--algo", "ppo"], capture_output=True, text=True, cwd=REPO)
-    assert bad.returncode != 0 and "unknown algo 'ppo'" in bad.stderr
+    # tyro checks the typed choices itself, naming the valid ones.
+    assert bad.returncode != 0 and "invalid choice 'ppo' for argument '--algo'" in bad.stderr and "'duel_ddpp_aug'" in bad.stderr
 
 
 def test_sweep_skips_finished_and_leaderboard(tmp_path):

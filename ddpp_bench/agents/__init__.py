@@ -5,7 +5,11 @@
 
 from __future__ import annotations
 
+from typing import Literal, get_args
+
 import torch
+
+from ddpp_bench.choices import check_choice
 
 from .base import Agent, AgentConfig, DivergenceError
 from .ddpp import DDPPAgent, DDPPConfig, DuelDDPPAgent
@@ -13,7 +17,8 @@ from .dqn import DQNAgent, DQNConfig, DuelDQNAgent
 from .drq import AugDDPPConfig, DrQAgent, DrQConfig, DuelDDPPAugAgent
 from .mdqn import MDQNAgent, MDQNConfig
 
-AGENTS: dict[str, type[Agent]] = {
+AlgoName = Literal["dqn", "duel_dqn", "ddpp", "duel_ddpp", "mdqn", "drq", "duel_ddpp_aug"]
+AGENTS: dict[AlgoName, type[Agent]] = {
     "dqn": DQNAgent,
     "duel_dqn": DuelDQNAgent,
     "ddpp": DDPPAgent,
@@ -24,10 +29,11 @@ AGENTS: dict[str, type[Agent]] = {
 }
 
 
+assert tuple(AGENTS) == get_args(AlgoName)
+
+
 def _agent_class(name: str) -> type[Agent]:
-    if name not in AGENTS:
-        raise ValueError(f"unknown algo {name!r}; valid: {', '.join(AGENTS)}")
-    return AGENTS[name]
+    return AGENTS[check_choice(name, AlgoName, "algo")]
 
 
 def config_type(name: str) -> type[AgentConfig]:
@@ -42,5 +48,5 @@ def make_agent(name: str, obs_shape: tuple[int, int, int], num_actions: int, con
     return _agent_class(name)(obs_shape, num_actions, config, device, seed)
 
 
-__all__ = ["AGENTS", "Agent", "AgentConfig", "AugDDPPConfig", "DDPPConfig", "DQNConfig", "DivergenceError",
+__all__ = ["AGENTS", "Agent", "AlgoName", "AgentConfig", "AugDDPPConfig", "DDPPConfig", "DQNConfig", "DivergenceError",
            "DrQConfig", "MDQNConfig", "config_type", "make_agent"]

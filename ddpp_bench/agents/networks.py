@@ -13,6 +13,8 @@ from typing import Literal
 import torch
 from torch import nn
 
+from ddpp_bench.choices import check_choice
+
 
 class NatureCNN(nn.Module):
     """Mnih et al. (2015) body: 32×8×8/4, 64×4×4/2, 64×3×3/1, all ReLU, then flatten."""
@@ -82,19 +84,17 @@ class DuelingHead(nn.Module):
         return value + torch.log_softmax(self.eta * adv, dim=1) / self.eta  # Eq. 15
 
 
-def build_network(obs_shape: tuple[int, ...], num_actions: int,
-                  head: Literal["plain", "dueling_q", "dueling_dpp"], eta: float = 1.0) -> nn.Module:
+Head = Literal["plain", "dueling_q", "dueling_dpp"]
+
+
+def build_network(obs_shape: tuple[int, ...], num_actions: int, head: Head, eta: float = 1.0) -> nn.Module:
     """Nature CNN body (images) or MLP body (state vectors) with the requested head; ``eta`` is
     used by the Duel DDPP head only."""
     if len(obs_shape) not in (1, 3):
         raise ValueError(f"observations must be images (C, H, W) or vectors (d,), got shape {tuple(obs_shape)}")
     body = NatureCNN(obs_shape) if len(obs_shape) == 3 else MLPTorso(obs_shape)
-    if head == "plain":
-        top: nn.Module = PlainHead(body.out_features, num_actions)
-    elif head == "dueling_q":
-        top = DuelingHead(body.out_features, num_actions, "mean")
-    elif head == "dueling_dpp":
-        top = DuelingHead(body.out_features, num_actions, "log_softmax", eta)
-    else:
-        raise ValueError(f"unknown head {head!r}; valid: plain, dueling_q, dueling_dpp")
+    heads = {"plain": lambda: PlainHead(body.out_features, num_actions),
+             "dueling_q": lambda: DuelingHead(body.out_features, num_actions, "mean"),
+             "dueling_dpp": lambda: DuelingHead(body.out_features, num_actions, "log_softmax", eta)}
+    top = heads[check_choice(head, Head, "head")]()
     return nn.Sequential(body, top)

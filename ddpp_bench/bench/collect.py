@@ -20,10 +20,12 @@ from pathlib import Path
 
 import torch
 
-from ddpp_bench.agents import make_agent
-from ddpp_bench.envs import check_task, make_env, resolve_backend
+from ddpp_bench.agents import AlgoName, make_agent
+from ddpp_bench.envs import make_env
 from ddpp_bench.io import atomic_write_csv, device_name, git_commit
-from ddpp_bench.run import run_episodes
+from ddpp_bench.rollout import run_episodes
+from ddpp_bench.task_env import SimBackend, resolve_backend
+from ddpp_bench.tasks import TaskId, task_class
 
 FIELDS = ["task", "algo", "sim_backend", "device", "episodes", "steps_per_episode", "repeats",
           "sequential_s_median", "parallel_envs", "workers", "parallel_s_median", "speedup", "commit"]
@@ -31,8 +33,8 @@ FIELDS = ["task", "algo", "sim_backend", "device", "episodes", "steps_per_episod
 
 @dataclass
 class CollectBenchConfig:
-    task: str = "PlanarReach6-v1"
-    algo: str = "duel_ddpp"
+    task: TaskId = "PlanarReach6-v1"
+    algo: AlgoName = "duel_ddpp"
     """Agent whose policy acts (its act() cost is part of collection)."""
     episodes: int = 5
     """M, episodes per iteration."""
@@ -43,7 +45,7 @@ class CollectBenchConfig:
     """CPU only: worker processes to compare (one row each, e.g. 0 1 2 4); default: make_env's
     (one per core besides the main process's)."""
     repeats: int = 15
-    sim_backend: str = "auto"
+    sim_backend: SimBackend = "auto"
     out_dir: Path = Path("runs/bench")
 
 
@@ -56,7 +58,7 @@ def _time_iteration(env, agent, cfg: CollectBenchConfig, rep: int) -> float:
 
 
 def main(cfg: CollectBenchConfig) -> list[dict]:
-    check_task(cfg.task)
+    task_class(cfg.task)  # raises on an unknown task
     if cfg.episodes % cfg.num_envs:
         raise ValueError(f"num_envs={cfg.num_envs} must divide episodes={cfg.episodes}")
     torch.set_num_threads(1)

@@ -18,7 +18,9 @@ from pathlib import Path
 import gymnasium as gym
 import torch
 
-from ddpp_bench.envs import check_task, make_env, resolve_backend
+from ddpp_bench.envs import make_env
+from ddpp_bench.task_env import SimBackend, resolve_backend
+from ddpp_bench.tasks import TaskId, task_class
 from ddpp_bench.io import atomic_write_csv, device_name, git_commit
 
 FIELDS = ["task", "num_envs", "sim_backend", "device", "repeats", "steps_per_repeat",
@@ -28,12 +30,11 @@ FIELDS = ["task", "num_envs", "sim_backend", "device", "repeats", "steps_per_rep
 
 @dataclass
 class EnvBenchConfig:
-    task: str = "PlanarReach6-v1"
+    task: TaskId = "PlanarReach6-v1"
     """ddpp-bench task to measure."""
     num_envs: list[int] = field(default_factory=lambda: [1])
     """Env counts to measure (several CPU envs run in worker processes; GPU envs in one process)."""
-    sim_backend: str = "auto"
-    """auto, cpu or gpu."""
+    sim_backend: SimBackend = "auto"
     repeats: int = 5
     """Timed repeats per setting; the median is reported."""
     steps: int = 200
@@ -104,7 +105,7 @@ def _bench_anchor(anchor: str, num_envs: int, backend: str, cfg: EnvBenchConfig,
 
 
 def main(cfg: EnvBenchConfig) -> list[dict]:
-    check_task(cfg.task)
+    task_class(cfg.task)  # raises on an unknown task
     torch.set_num_threads(1)
     backend = resolve_backend(cfg.sim_backend)
     use_cuda = backend == "gpu"

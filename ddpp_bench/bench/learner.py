@@ -24,14 +24,15 @@ from pathlib import Path
 
 import torch
 
-from ddpp_bench.agents import AGENTS, DDPPConfig, config_type, make_agent
+from ddpp_bench.agents import AGENTS, AlgoName, DDPPConfig, config_type, make_agent
 from ddpp_bench.agents.base import Agent, make_optimizer, regression_loss
+from ddpp_bench.config import TorchDevice
 from ddpp_bench.io import atomic_write_csv, device_name, git_commit
 
 
 @dataclass
 class LearnerBenchConfig:
-    algos: list[str] = field(default_factory=lambda: list(AGENTS))
+    algos: list[AlgoName] = field(default_factory=lambda: list(AGENTS))
     """Agents to time."""
     batch_size: int = 32
     """Minibatch size of every update (agent and roof)."""
@@ -39,7 +40,7 @@ class LearnerBenchConfig:
     """Gradient steps per timed repeat (DDPP: the length of the timed sub-problem)."""
     repeats: int = 5
     """Timed repeats per agent (after one untimed warm-up); the median is reported."""
-    device: str = "auto"
+    device: TorchDevice = "auto"
     """"auto" (cuda if available, else cpu), "cpu" or "cuda"."""
     out_dir: str = "runs/bench"
     """The CSV goes to <out_dir>/learner_<device>.csv."""
@@ -60,9 +61,10 @@ class LearnerBenchConfig:
         for name in ("batch_size", "steps", "repeats", "memory_samples", "num_actions"):
             if getattr(self, name) < 1:
                 raise ValueError(f"LearnerBenchConfig.{name}={getattr(self, name)}: must be >= 1")
-        unknown = [a for a in self.algos if a not in AGENTS]
-        if unknown or not self.algos:
-            raise ValueError(f"LearnerBenchConfig.algos: unknown {unknown}; valid: {', '.join(AGENTS)}")
+        if not self.algos:
+            raise ValueError("LearnerBenchConfig.algos: name at least one agent")
+        for algo in self.algos:
+            config_type(algo)  # raises on an unknown algo
 
 
 def _sync(device: torch.device) -> None:

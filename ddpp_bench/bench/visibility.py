@@ -17,7 +17,7 @@ import numpy as np
 import torch
 
 import ddpp_bench.tasks  # noqa: F401  (registers the tasks)
-from ddpp_bench.envs import check_task
+from ddpp_bench.tasks import TaskId, task_class
 from ddpp_bench.io import atomic_write_csv, git_commit
 from ddpp_bench.tasks.planar_reach import EPISODE_STEPS, INCREMENTS
 
@@ -27,7 +27,7 @@ FIELDS = ["task", "poses", "nonzero_moves", "invisible_moves", "invisible_share"
 
 @dataclass
 class VisibilityBenchConfig:
-    tasks: list[str] = field(default_factory=lambda: ["PlanarReach6-v0", "PlanarReach6-v1",
+    tasks: list[TaskId] = field(default_factory=lambda: ["PlanarReach6-v0", "PlanarReach6-v1",
                                                       "PlanarReach15-v0", "PlanarReach15-v1"])
     """Reaching tasks to check."""
     random_poses: int = 10
@@ -51,7 +51,7 @@ def random_poses(n_links: int, count: int, seed: int) -> list[torch.Tensor]:
 def unseen_moves(task_id: str, count: int, seed: int = 0) -> tuple[list[tuple[int, int]], list[tuple[int, int]], int]:
     """(invisible non-zero moves, zero moves that changed the image, non-zero moves tried), the
     moves as (pose index, action)."""
-    check_task(task_id)
+    task_class(task_id)  # raises on an unknown task
     env = gym.make(task_id, obs_mode="rgb", sim_backend="cpu", render_backend="cpu")
     task = env.unwrapped
     env.reset(seed=seed)

@@ -50,6 +50,16 @@ class DiscreteTaskEnv(BaseEnv):
 
     num_actions: int
     image_size = 84
+    # What the training loop needs to know of a task beyond its env:
+    paper_iterations: int  # the paper's iterations of M = 5 episodes x T = 30 steps
+    deterministic: bool  # no randomness at reset or step: one greedy evaluation episode tells everything
+    episode_metrics: tuple[str, ...]  # info keys logged at the end of each greedy evaluation episode
+    # (info key, "min" or "max"): its best value over an iteration's training steps is logged as
+    # train_<min|max>_<key> (how close does exploration ever get?).
+    exploration_metric: tuple[str, str]
+    # The robot's joint angles are the whole state, so agents may observe them instead of the
+    # image (agent_obs="joint_angles": perception taken out of the problem).
+    joint_angles_are_state = False
 
     def __init__(self, *args, **kwargs):
         super().__init__(*args, **kwargs)

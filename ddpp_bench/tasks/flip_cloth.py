@@ -169,6 +169,10 @@ class FlipClothEnv(DiscreteTaskEnv):
 
     obs_channels = 3
     num_actions = 36
+    paper_iterations = 16
+    deterministic = False  # the cloth's placement is jittered at every reset
+    episode_metrics = ("red_fraction",)
+    exploration_metric = ("red_fraction", "max")
     reward_scale = REWARD_SCALE
     success_threshold = SUCCESS_RED_FRACTION
     pick_inset = PICK_INSET

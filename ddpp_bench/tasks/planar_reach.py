@@ -114,6 +114,11 @@ class PlanarReachEnv(DiscreteTaskEnv):
     link_height = 0.01
     success_threshold = 0.05  # m of L1 distance
     obs_channels = 1  # agents see the grayscale image (the paper's 84x84x1 input)
+    paper_iterations = 14
+    deterministic = True
+    episode_metrics = ("l1_dist", "success")
+    exploration_metric = ("l1_dist", "min")
+    joint_angles_are_state = True
 
     def __init__(self, *args, n_links: int = 6, observation: Observation = "drawn", robot_uids="none", **kwargs):
         if not isinstance(n_links, (int, np.integer)) or n_links < 1:

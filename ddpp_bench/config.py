@@ -1,0 +1,184 @@
+"""What a training run is: ``RunConfig`` (the CLI of ``python -m ddpp_bench.run``), the
+per-algorithm hyperparameter groups, planner demonstrations and the named protocols; and
+``RayConfig``, how a sweep's runs go to a Ray cluster."""
+
+from __future__ import annotations
+
+import dataclasses
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Literal
+
+from ddpp_bench.agents import AlgoName, AugDDPPConfig, DDPPConfig, DQNConfig, DrQConfig, MDQNConfig, config_type
+from ddpp_bench.choices import check_choice
+from ddpp_bench.task_env import AgentObs, SimBackend
+from ddpp_bench.tasks import TaskId, task_class
+
+TorchDevice = Literal["auto", "cpu", "cuda"]
+# Which RunConfig field holds each algorithm's hyperparameters (the CLI groups --ddpp.*, ...).
+CONFIG_FIELDS = {DDPPConfig: "ddpp", DQNConfig: "dqn", MDQNConfig: "mdqn", DrQConfig: "drq",
+                 AugDDPPConfig: "ddpp_aug"}
+
+
+@dataclass
+class DemoConfig:
+    """Planner demonstrations: the planner's episode (its plan in ``RunConfig.reference``,
+    replayed in the env) stored in the agent's memory beside its own samples, at the start of
+    an iteration. They are not the agent's samples: they count as no env steps and so move no
+    schedule (ε decay, gradient steps per sample, the samples axis). DDPP's local memory drops
+    them with their iteration, as it does its own samples."""
+
+    episodes_per_iteration: int = 0
+    """Planner episodes stored per demonstration iteration (0: none, the paper's protocol). The
+    reaching tasks are deterministic, so every copy holds the same 30 transitions."""
+    iterations: int | None = None
+    """How many iterations, from the first, get them (None: every iteration)."""
+
+    def __post_init__(self):
+        if self.episodes_per_iteration < 0 or (self.iterations is not None and self.iterations < 0):
+            raise ValueError(f"demos: episodes_per_iteration and iterations must be >= 0, got {self}")
+
+    def episodes_at(self, iteration: int) -> int:
+        """Demonstration episodes stored at the start of ``iteration`` (0-based)."""
+        return self.episodes_per_iteration if self.iterations is None or iteration < self.iterations else 0
+
+
+@dataclass(frozen=True)
+class Protocol:
+    """A named experimental condition that runs are reported under: what agents get besides
+    the task and their own samples (runs/DIAGNOSIS.md has the evidence behind each)."""
+
+    description: str
+    agent_obs: AgentObs = "pixels"
+    demos: DemoConfig = field(default_factory=DemoConfig)
+
+
+PROTOCOLS = {
+    "paper": Protocol("The paper's: the task's image, the agent's own samples only."),
+    "planner_demos": Protocol("The paper's, plus the planner's episode in the memory at the start of every "
+                              "iteration (30 transitions each, 420 in a 2,100-sample run, not the agent's samples).",
+                              demos=DemoConfig(episodes_per_iteration=1)),
+}
+ProtocolName = Literal["paper", "planner_demos", "custom"]
+
+
+@dataclass
+class AgentConfigGroups:
+    """The per-algorithm hyperparameter groups (CLI: --ddpp.*, --dqn.*, ...), declared once for
+    every CLI that trains (run, sweep, tune); CONFIG_FIELDS maps each config type to its group."""
+
+    ddpp: DDPPConfig = field(default_factory=DDPPConfig)
+    """Hyperparameters of ddpp and duel_ddpp."""
+    dqn: DQNConfig = field(default_factory=DQNConfig)
+    """Hyperparameters of dqn and duel_dqn."""
+    mdqn: MDQNConfig = field(default_factory=MDQNConfig)
+    """Hyperparameters of mdqn."""
+    drq: DrQConfig = field(default_factory=DrQConfig)
+    """Hyperparameters of drq (DrQ(ε))."""
+    ddpp_aug: AugDDPPConfig = field(default_factory=AugDDPPConfig)
+    """Hyperparameters of duel_ddpp_aug (Duel DDPP on DrQ-augmented minibatches)."""
+
+
+@dataclass
+class RunConfig(AgentConfigGroups):
+    task: TaskId = "PlanarReach6-v1"
+    """Task id."""
+    algo: AlgoName = "duel_ddpp"
+    """Agent."""
+    seed: int = 0
+    """Seed of the agent (init, exploration, minibatches) and of the env's episodes."""
+    iterations: int | None = None
+    """Iterations to run; default: the paper's (14 for reaching, 16 for the cloth task)."""
+    episodes_per_iteration: int = 5
+    """M, episodes per iteration (paper: 5)."""
+    steps_per_episode: int = 30
+    """T, steps per episode (paper: 30; the tasks truncate there)."""
+    eval_episodes: int | None = None
+    """Greedy evaluation episodes after each iteration; default 1 for deterministic tasks
+    (one episode says everything), 3 for the others."""
+    num_envs: int = 1
+    """Envs collecting in parallel (1 = sequential, as in the paper). Must divide M; with k envs,
+    an iteration is M/k rounds of k simultaneous episodes and agents update per round."""
+    sim_backend: SimBackend = "auto"
+    """Simulation backend: auto (GPU where CUDA is present), cpu or gpu."""
+    device: TorchDevice = "auto"
+    """Torch device of the agent: auto (CUDA where present), cpu or cuda."""
+    torch_threads: int = 1
+    """torch CPU threads. 1 by default: lavapipe's render threads share the cores."""
+    out_root: Path = Path("runs")
+    """Runs are written to <out-root>/<task>/<algo>/seed_<seed>/."""
+    resume: bool = False
+    """Continue from the run folder's checkpoint (required when the folder already has one)."""
+    video: bool = False
+    """After training, record a greedy episode with ManiSkill's RecordEpisode under videos/."""
+    reference: Path = Path("runs/reference_returns.csv")
+    """Reference returns (python -m ddpp_bench.reference): the planner's plan behind the
+    planner_start_value column (left blank when the table has no plan for the task)."""
+    protocol: ProtocolName = "paper"
+    """The named condition (PROTOCOLS) that sets agent_obs and demos; "custom": the
+    --agent-obs and --demos.* given (the diagnosis experiments)."""
+    agent_obs: AgentObs = "pixels"
+    """What agents observe: the task's image (the paper), or "joint_angles" (reaching only; an
+    MLP body replaces the CNN), which takes perception out of the problem. Set by --protocol."""
+    demos: DemoConfig = field(default_factory=DemoConfig)
+    """Planner demonstrations in the agent's memory (none in the paper). Set by --protocol."""
+
+    def __post_init__(self):
+        task = task_class(self.task)
+        check_choice(self.algo, AlgoName, "algo")
+        check_choice(self.protocol, ProtocolName, "protocol")
+        if self.iterations is None:
+            self.iterations = task.paper_iterations
+        if self.eval_episodes is None:
+            self.eval_episodes = 1 if task.deterministic else 3
+        for name in ("iterations", "episodes_per_iteration", "steps_per_episode", "num_envs", "torch_threads"):
+            if getattr(self, name) < 1:
+                raise ValueError(f"{name} must be >= 1, got {getattr(self, name)}")
+        if self.eval_episodes < 0:
+            raise ValueError(f"eval_episodes must be >= 0, got {self.eval_episodes}")
+        if self.episodes_per_iteration % self.num_envs:
+            raise ValueError(f"num_envs={self.num_envs} must divide episodes_per_iteration="
+                             f"{self.episodes_per_iteration}")
+        if self.protocol != "custom":
+            preset = PROTOCOLS[self.protocol]
+            if (self.agent_obs, self.demos) not in ((preset.agent_obs, preset.demos), ("pixels", DemoConfig())):
+                raise ValueError(f"protocol {self.protocol!r} sets agent_obs={preset.agent_obs!r} and demos="
+                                 f"{preset.demos}; pass --protocol custom to choose them yourself")
+            self.agent_obs, self.demos = preset.agent_obs, dataclasses.replace(preset.demos)
+
+    @property
+    def run_subdir(self) -> Path:
+        """The run folder relative to out_root."""
+        return Path(self.task) / self.algo / f"seed_{self.seed}"
+
+    @property
+    def run_dir(self) -> Path:
+        return self.out_root / self.run_subdir
+
+    def agent_config(self):
+        return getattr(self, CONFIG_FIELDS[config_type(self.algo)])
+
+    def identity(self) -> dict:
+        """Settings that must match for a checkpoint to be resumed into this run."""
+        keys = ("task", "algo", "seed", "episodes_per_iteration", "steps_per_episode", "num_envs", "agent_obs")
+        return ({k: getattr(self, k) for k in keys} | {"agent": dataclasses.asdict(self.agent_config())}
+                | {"demos": dataclasses.asdict(self.demos)})
+
+
+@dataclass
+class RayConfig:
+    """Options of --backend ray."""
+
+    ray_address: str | None = None
+    """Ray cluster to run on: 'auto' (the cluster this machine joined with `ray start`) or the
+    head's HOST:PORT; default: start a local cluster of --workers CPUs."""
+    ray_shared_out_root: bool = False
+    """--out-root is on storage that every node mounts at the same path (NFS, ...): runs write
+    their folders there directly. Default: each run trains in a scratch folder on its node and
+    sends its files to the driver, which writes them into --out-root, after every iteration."""
+    ray_max_retries: int = 3
+    """Times Ray reruns a run whose worker process or node died; the rerun resumes from the
+    run's last checkpoint."""
+    ray_gpus_per_run: float | None = None
+    """GPUs each job asks for (fractions share a GPU); default: 1 where the cluster has GPUs,
+    else 0. Jobs without a GPU simulate and learn on the CPU."""

@@ -1,0 +1,166 @@
+"""A run's folder: ``config.json``, ``metrics.csv`` (its schema), ``checkpoint.pt`` (its format,
+read purely by :func:`read_checkpoint`; the resume policy is :meth:`RunFolder.resume`) and
+TensorBoard event files. Written by training, read by evaluation, sweeps, tuning and the
+leaderboard."""
+
+from __future__ import annotations
+
+import dataclasses
+import json
+import math
+import numbers
+from pathlib import Path
+
+import numpy as np
+import torch
+from torch.utils.tensorboard import SummaryWriter
+
+from ddpp_bench.config import CONFIG_FIELDS, DemoConfig, RunConfig
+from ddpp_bench.io import (atomic_torch_save, atomic_write_csv, atomic_write_json, device_name, git_commit,
+                           package_versions, read_csv)
+from ddpp_bench.tasks import task_class
+
+CHECKPOINT_FORMAT = 1
+
+
+def exploration_field(task: str) -> str:
+    key, best = task_class(task).exploration_metric
+    return f"train_{best}_{key}"
+
+
+def metric_fields(task: str) -> list[str]:
+    """The columns of a run's metrics.csv, one row per iteration."""
+    return (["iteration", "samples", "train_return_mean", "train_return_std", "greedy_return"]
+            + [f"greedy_final_{m}" for m in task_class(task).episode_metrics]
+            + ["gradient_steps", "subproblem_cap_hits", "subproblems_converged", "subproblem_end_loss",
+               "start_value", "planner_start_value", "start_policy_entropy", exploration_field(task),
+               "wall_seconds"])
+
+
+def finished_iterations(run_dir: Path) -> int:
+    """Iterations recorded in a run folder's metrics.csv (0 if there is none)."""
+    path = Path(run_dir) / "metrics.csv"
+    return len(read_csv(path)) if path.exists() else 0
+
+
+def read_checkpoint(path: Path, device: torch.device | str = "cpu") -> dict:
+    """A checkpoint's contents: ``identity`` (RunConfig.identity() of its run), ``iteration``
+    (iterations done), ``metrics`` (their rows), ``wall_seconds`` and ``agent`` (the agent's
+    state_dict). Raises SystemExit naming the file if it is not a readable ddpp-bench checkpoint."""
+    try:
+        state = torch.load(path, map_location=device, weights_only=False)
+        assert isinstance(state, dict) and state.get("format") == CHECKPOINT_FORMAT
+    except Exception as err:
+        raise SystemExit(f"checkpoint {path} is corrupt or not a ddpp-bench checkpoint "
+                         f"({type(err).__name__}: {err}); remove the run folder to start over") from None
+    return state
+
+
+def load_run_config(run_dir: Path) -> RunConfig:
+    """The RunConfig a run folder's config.json records."""
+    path = Path(run_dir) / "config.json"
+    if not path.exists():
+        raise SystemExit(f"{run_dir} is not a run folder (no config.json)")
+    record = json.loads(path.read_text())
+    fields = {f.name for f in dataclasses.fields(RunConfig)}
+    kwargs = {k: v for k, v in record.items() if k in fields}
+    for cls, name in CONFIG_FIELDS.items():
+        if name in kwargs:  # a group added after the run was made keeps its defaults
+            kwargs[name] = cls(**kwargs[name])
+    kwargs["demos"] = DemoConfig(**kwargs.get("demos", {}))  # runs made before demonstrations existed have none
+    if "protocol" not in kwargs:  # runs made before protocols were named
+        plain = kwargs["demos"] == DemoConfig() and kwargs.get("agent_obs", "pixels") == "pixels"
+        kwargs["protocol"] = "paper" if plain else "custom"
+    kwargs["out_root"] = Path(kwargs["out_root"])
+    if "reference" in kwargs:
+        kwargs["reference"] = Path(kwargs["reference"])
+    return RunConfig(**kwargs)
+
+
+class RunFolder:
+    """The files of one run, all written atomically, and its TensorBoard event files. ``dir``
+    defaults to cfg.run_dir (a Ray worker's scratch copy, or a run folder moved since, lies
+    elsewhere); config.json still records cfg as given."""
+
+    def __init__(self, cfg: RunConfig, dir: Path | None = None):
+        self.cfg = cfg
+        self.dir = cfg.run_dir if dir is None else Path(dir)
+        self.checkpoint = self.dir / "checkpoint.pt"
+        self.metrics = self.dir / "metrics.csv"
+        self._tensorboard: SummaryWriter | None = None
+
+    def resume(self, agent) -> tuple[int, list[dict], float]:
+        """(iterations done, metric rows, wall seconds) from the checkpoint, loaded into
+        ``agent``, or a fresh start (0, [], 0.0). A checkpoint is continued only with
+        cfg.resume and only into the settings that made it."""
+        if not self.checkpoint.exists():
+            if self.metrics.exists():  # e.g. a committed run whose checkpoint stayed elsewhere
+                raise SystemExit(f"{self.dir} holds metrics but no checkpoint to resume from; "
+                                 "move the folder away to train it again, or choose another --out-root/--seed")
+            return 0, [], 0.0
+        if not self.cfg.resume:
+            raise SystemExit(f"{self.dir} already holds a checkpoint; pass --resume to continue it, "
+                             "or choose another --out-root/--seed")
+        state = read_checkpoint(self.checkpoint, agent.device)
+        if state["identity"] != self.cfg.identity():
+            diff = sorted(k for k in self.cfg.identity() if state["identity"].get(k) != self.cfg.identity()[k])
+            raise SystemExit(f"checkpoint {self.checkpoint} was made with other settings ({', '.join(diff)} "
+                             "differ); resume with the run's own settings, or start a new run folder")
+        agent.load_state_dict(state["agent"])
+        return state["iteration"], state["metrics"], state["wall_seconds"]
+
+    def write_config(self, device: torch.device):
+        record = dataclasses.asdict(self.cfg) | {
+            "agent_config": dataclasses.asdict(self.cfg.agent_config()),
+            "versions": package_versions(), "commit": git_commit(),
+            "hardware": device_name(device), "torch_device": str(device),
+        }
+        atomic_write_json(self.dir / "config.json", record)
+
+    def save(self, agent, iteration: int, rows: list[dict], wall: float):
+        # Events, then checkpoint, then metrics: a crash in between leaves a checkpoint that
+        # already holds the rows (--resume rewrites metrics.csv from it), or events past the
+        # checkpoint, which the resumed run's purge_step drops.
+        self.log_scalars(rows[-1])
+        atomic_torch_save(self.checkpoint, dict(
+            format=CHECKPOINT_FORMAT, identity=self.cfg.identity(), iteration=iteration,
+            metrics=rows, wall_seconds=wall, agent=agent.state_dict()))
+        atomic_write_csv(self.metrics, rows, metric_fields(self.cfg.task))
+
+    def tensorboard(self, purge_step: int | None = None) -> SummaryWriter:
+        """This process's event writer (one new event file per process). With purge_step,
+        TensorBoard drops the events of earlier files at that step or later: what a run killed
+        after its last checkpoint had logged, and now logs again."""
+        if self._tensorboard is None:
+            self._tensorboard = SummaryWriter(str(self.dir), purge_step=purge_step)
+        return self._tensorboard
+
+    def log_scalars(self, row: dict):
+        """Every numeric field of a metrics row, at global step = samples; columns added to the
+        rows later show up without changes here."""
+        step = int(row["samples"])
+        writer = self.tensorboard(purge_step=step)
+        for name, value in row.items():
+            if isinstance(value, numbers.Real):  # "" (no greedy episodes) is not logged
+                writer.add_scalar(name, value, step)
+        writer.flush()  # live in `tensorboard --logdir`, and on disk before the checkpoint
+
+    def log_video(self, video: Path, step: int, max_side: int = 256):
+        """A recorded mp4 as a TensorBoard video under greedy_video/<name>, subsampled to at most
+        ``max_side`` pixels a side: TensorBoard stores videos as GIFs, and a FlipCloth episode
+        (~550 frames of the 512x512 camera) would take ~16 MB at full size."""
+        import imageio.v2 as imageio
+
+        with imageio.get_reader(video) as reader:
+            fps = reader.get_meta_data().get("fps", 10)
+            frames = np.stack([frame for frame in reader.iter_data()])  # (T, H, W, C) uint8
+        stride = math.ceil(max(frames.shape[1:3]) / max_side)
+        frames = torch.from_numpy(frames[:, ::stride, ::stride]).permute(0, 3, 1, 2)
+        writer = self.tensorboard()
+        writer.add_video(f"greedy_video/{video.stem}", frames[None], step, fps=fps)
+        writer.flush()
+
+    def close(self):
+        if self._tensorboard is not None:
+            self._tensorboard.close()
+            self._tensorboard = None

@@ -1,0 +1,144 @@
+"""The batched task env of one ManiSkill process, and what every batched task env shares.
+
+See ``ddpp_bench.envs`` for the interface; ``ddpp_bench.cpu_vector_env`` spreads CPU envs over
+processes.
+"""
+
+from __future__ import annotations
+
+from typing import Literal
+
+import gymnasium as gym
+import numpy as np
+import torch
+
+import ddpp_bench.tasks  # noqa: F401  (registers the tasks)
+from ddpp_bench.choices import check_choice
+from ddpp_bench.tasks import task_class
+from ddpp_bench.tasks.common import rgb_to_gray
+
+AgentObs = Literal["pixels", "joint_angles"]
+SimBackend = Literal["auto", "cpu", "gpu"]
+
+
+def resolve_backend(sim_backend: SimBackend) -> Literal["cpu", "gpu"]:
+    """"auto" -> the GPU where CUDA is present, else the CPU; "gpu" needs CUDA."""
+    check_choice(sim_backend, SimBackend, "sim_backend")
+    if sim_backend == "auto":
+        return "gpu" if torch.cuda.is_available() else "cpu"
+    if sim_backend == "gpu" and not torch.cuda.is_available():
+        raise ValueError("sim_backend='gpu' needs a CUDA device, and torch sees none")
+    return sim_backend
+
+
+def episode_seeds(seed, num_envs: int) -> list[int] | None:
+    """Per-env episode seeds from a reset's ``seed``: ``seed + i`` for env i of an int, or a
+    sequence of ``num_envs`` seeds as given (None stays None: continue the envs' generators)."""
+    if seed is None:
+        return None
+    if isinstance(seed, (int, np.integer)):
+        return [int(seed) + i for i in range(num_envs)]
+    seeds = [int(s) for s in seed]
+    if len(seeds) != num_envs:
+        raise ValueError(f"reset got {len(seeds)} seeds for {num_envs} envs")
+    return seeds
+
+
+class TaskEnv:
+    """Base of the batched task envs: their attributes (``task_id``, ``num_envs``, ``seed``,
+    ``sim_backend``, ``num_actions``, ``obs_shape``), gymnasium's vector-env spaces, and seeding:
+    the first reset is always seeded (with ``seed``), so runs are reproducible."""
+
+    def __init__(self, task_id: str, num_envs: int, seed: int, sim_backend: str):
+        self.task_id, self.num_envs, self.seed, self.sim_backend = task_id, num_envs, seed, sim_backend
+        self._seeded = False
+
+    def _set_shapes(self, num_actions: int, obs_shape: tuple[int, ...]) -> None:
+        self.num_actions, self.obs_shape = num_actions, obs_shape
+        if len(obs_shape) == 3:
+            self.single_observation_space = gym.spaces.Box(0, 255, obs_shape, np.uint8)
+        else:  # joint angles (rad; unbounded: the reaching joints have no limits)
+            self.single_observation_space = gym.spaces.Box(-np.inf, np.inf, obs_shape, np.float32)
+        self.single_action_space = gym.spaces.Discrete(num_actions)
+        self.observation_space = gym.vector.utils.batch_space(self.single_observation_space, self.num_envs)
+        self.action_space = gym.vector.utils.batch_space(self.single_action_space, self.num_envs)
+
+    def _reset_seeds(self, seed) -> list[int] | None:
+        """The episode seeds of a reset (see episode_seeds); the first reset uses ``self.seed``."""
+        if seed is None and not self._seeded:
+            seed = self.seed
+        self._seeded = True
+        return episode_seeds(seed, self.num_envs)
+
+    def act_and_step(self, policy, obs: torch.Tensor):
+        """``actions = policy(obs, rows)`` for all envs (``rows = range(num_envs)``), then
+        ``step(actions)``; returns (actions, step results)."""
+        actions = policy(obs, range(self.num_envs))
+        return actions, self.step(actions)
+
+
+def _agent_obs(obs: dict, channels: int, kind: AgentObs) -> torch.Tensor:
+    """The agent's observation from a ManiSkill rgb observation dict: (B, C, H, W) uint8
+    images, or (B, n) float32 joint angles."""
+    if kind == "joint_angles":
+        return obs["agent"]["qpos"].float()
+    (camera,) = obs["sensor_data"].values()  # every ddpp-bench task has exactly one sensor
+    rgb = camera["rgb"].permute(0, 3, 1, 2)
+    return rgb_to_gray(rgb) if channels == 1 else rgb.contiguous()
+
+
+def _task_info(info: dict) -> dict[str, torch.Tensor]:
+    return {k: v for k, v in info.items() if k != "elapsed_steps" and isinstance(v, torch.Tensor)}
+
+
+class ManiSkillTaskEnv(TaskEnv):
+    """All envs in one ManiSkill process: the GPU backend, or the CPU backend with one env."""
+
+    def __init__(self, task_id: str, num_envs: int, seed: int, sim_backend: Literal["cpu", "gpu"],
+                 render_mode=None, video_dir=None, agent_obs: AgentObs = "pixels", **task_kwargs):
+        super().__init__(task_id, num_envs, seed, sim_backend)
+        check_choice(agent_obs, AgentObs, "agent_obs")
+        if agent_obs == "joint_angles" and not task_class(task_id).joint_angles_are_state:
+            raise ValueError(f"agent_obs='joint_angles' needs a task whose joint angles are its whole state; "
+                             f"{task_id}'s are not")
+        self.agent_obs = agent_obs
+        self.env = gym.make(task_id, num_envs=num_envs, obs_mode="rgb", sim_backend=sim_backend,
+                            render_backend="gpu" if torch.cuda.is_available() else "cpu",
+                            render_mode="rgb_array" if video_dir else render_mode, **task_kwargs)
+        if video_dir is not None:
+            from mani_skill.utils.wrappers import RecordEpisode
+
+            # Videos come from the task's human-view camera, not the 84x84 observation.
+            # render_substeps: tasks whose one action is a long motion (FlipCloth's pick and
+            # place) render their intermediate frames too.
+            self.env = RecordEpisode(self.env, output_dir=str(video_dir), save_trajectory=False,
+                                     max_steps_per_video=self.env.unwrapped.spec.max_episode_steps,
+                                     avoid_overwriting_video=True, video_fps=10, render_substeps=True)
+        task = self.env.unwrapped
+        self.channels = task.obs_channels
+        self._set_shapes(task.num_actions, (task.num_actions // 5,) if agent_obs == "joint_angles"  # 5 increments per joint
+                         else (task.obs_channels, task.image_size, task.image_size))
+
+    @property
+    def unwrapped(self):
+        return self.env.unwrapped
+
+    def reset(self, seed: int | list[int] | None = None, env_idx: torch.Tensor | None = None):
+        """Reset all envs, or only ``env_idx`` (a partial reset; the others keep their state).
+        Env i of the batch gets the episode seed ``seed + i``, or ``seed[i]`` for a list."""
+        seeds = self._reset_seeds(seed)
+        options = {} if env_idx is None else {"env_idx": torch.as_tensor(env_idx, device=self.unwrapped.device)}
+        if env_idx is not None and seeds is not None:
+            seeds = [seeds[int(i)] for i in options["env_idx"]]
+        obs, info = self.env.reset(seed=seeds if self.num_envs > 1 or seeds is None else seeds[0], options=options)
+        return _agent_obs(obs, self.channels, self.agent_obs), _task_info(info)
+
+    def step(self, actions):
+        obs, reward, terminated, truncated, info = self.env.step(actions)
+        return _agent_obs(obs, self.channels, self.agent_obs), reward, terminated, truncated, _task_info(info)
+
+    def render(self):
+        return self.env.render()
+
+    def close(self):
+        self.env.close()

@@ -1,0 +1,67 @@
+"""The package's structure: no import cycles, and the typed CLI choices match what is registered."""
+
+from __future__ import annotations
+
+import ast
+from pathlib import Path
+from typing import get_args
+
+from mani_skill.utils.registration import REGISTERED_ENVS
+
+from ddpp_bench.agents import AGENTS, AlgoName, config_type
+from ddpp_bench.config import CONFIG_FIELDS
+from ddpp_bench.tasks import DiscreteTaskEnv, TaskId
+
+PACKAGE = Path(__file__).resolve().parent.parent / "ddpp_bench"
+
+
+def _module_name(path: Path) -> str:
+    parts = path.relative_to(PACKAGE.parent).with_suffix("").parts
+    return ".".join(parts[:-1] if parts[-1] == "__init__" else parts)
+
+
+def _imports(path: Path, modules: set[str]) -> set[str]:
+    """The package modules ``path`` imports anywhere (function-level imports included)."""
+    here = _module_name(path)
+    package = here if path.name == "__init__.py" else here.rpartition(".")[0]
+    found = set()
+    for node in ast.walk(ast.parse(path.read_text())):
+        if isinstance(node, ast.Import):
+            names = [alias.name for alias in node.names]
+        elif isinstance(node, ast.ImportFrom):
+            base = node.module or ""
+            if node.level:
+                base = ".".join(package.split(".")[:len(package.split(".")) - node.level + 1] + ([base] if base else []))
+            names = [base] + [f"{base}.{alias.name}" for alias in node.names]
+        else:
+            continue
+        found |= {name for name in names if name in modules and name != here}
+    return found
+
+
+def test_no_import_cycles():
+    files = {_module_name(p): p for p in PACKAGE.rglob("*.py")}
+    graph = {name: _imports(path, set(files)) for name, path in files.items()}
+    # A package's __init__ importing its own submodules is how packages work, not a cycle.
+    for name in graph:
+        graph[name] = {dep for dep in graph[name] if not name.startswith(dep + ".")}
+    state: dict[str, str] = {}
+
+    def visit(name: str, trail: list[str]):
+        state[name] = "open"
+        for dep in sorted(graph[name]):
+            assert state.get(dep) != "open", "import cycle: " + " -> ".join(trail[trail.index(dep):] + [dep])
+            if dep not in state:
+                visit(dep, trail + [dep])
+        state[name] = "done"
+
+    for name in sorted(graph):
+        if name not in state:
+            visit(name, [name])
+
+
+def test_typed_choices_match_the_registries():
+    tasks = {env_id for env_id, spec in REGISTERED_ENVS.items() if issubclass(spec.cls, DiscreteTaskEnv)}
+    assert set(get_args(TaskId)) == tasks
+    assert tuple(AGENTS) == get_args(AlgoName)
+    assert all(config_type(algo) in CONFIG_FIELDS for algo in AGENTS)
