@@ -105,8 +105,6 @@ class ClothConfig:
     """Allowed relative excess over the rest distance before an attachment pulls (0 pulls
     the lying cloth in as soon as the gripper moves: it crumples; 0.3 keeps drops within
     ~2 cm and a corner-over-corner fold a clean triangle)."""
-    lra_every_sweep: bool = False
-    """Project the attachments after every sweep (else once, after the last one)."""
     self_collision: bool = True
     collision_radius: float = 0.8
     """Radius of a particle's collision disk, as a fraction of the grid spacing (> 0.71 so
@@ -127,10 +125,6 @@ class ClothConfig:
     """Height above the table the gripper carries the grasped particle at [m]."""
     release_height: float = 0.02
     """Height above the table (of the grasped particle) where it is released [m]."""
-    transport_dt: Optional[float] = None
-    """Substep used while lifting and moving (None = ``dt``): a longer substep makes the
-    same number of substeps a slower, more quasi-static transport.  Lowering and settling
-    always use ``dt``."""
     lift_substeps: int = 16
     move_substeps: int = 45
     lower_substeps: int = 16
@@ -284,7 +278,6 @@ class Cloth:
                         _Group(fam_struct, local, B, N, cfg.relaxation, dev)]
         self._struct_edges = torch.cat([e for e, _ in fam_struct]).to(dev)
         self._struct_rest = self._groups[1].rest[:-1]
-        self.n_structural = len(self._struct_edges)
 
         # ---- neighbours for vertex normals (clamped at the border): +x, -x, +y, -y ----
         def flat(a, b):
@@ -589,7 +582,6 @@ class Cloth:
         ``gripb`` ``(3, B, 1)`` gripper, ``pin`` ``(1, B, N)`` bool, ``wf`` its float
         complement, ``frozen`` ``(1, B, 1)`` bool (envs at rest are left untouched)."""
         cfg = self.cfg
-        B, N, K = self.B, self.N, self._K
         dt = float(dt)
         # 1. damping, gravity, prediction, pin
         v = torch.sub(v * math.exp(-cfg.damping * dt), self._gvec, alpha=dt)
@@ -609,8 +601,7 @@ class Cloth:
             if it < cfg.soft_iterations:
                 x = self._jacobi(x, soft, end_w[0], cfg.soft_max_correction)
             x = self._jacobi(x, struct, end_w[1])
-            if cfg.long_range_attachment and has_pin and (
-                    it == cfg.iterations - 1 or cfg.lra_every_sweep):
+            if cfg.long_range_attachment and has_pin and it == cfg.iterations - 1:
                 dp = x - gripb
                 scale = (lra * torch.rsqrt((dp * dp).sum(0, keepdim=True) + 1e-20)).clamp_max(1.0)
                 x = torch.addcmul(gripb, dp, scale)
@@ -639,11 +630,9 @@ class Cloth:
             v = v.masked_fill(frozen, 0.0)
         return x, v
 
-    def _substep(self, grip: torch.Tensor, dt: Optional[float] = None,
-                 frozen: Optional[torch.Tensor] = None):
+    def _substep(self, grip: torch.Tensor, frozen: Optional[torch.Tensor] = None):
         """One substep with the gripper at ``grip`` ``(B, 3)`` (assumed above the table)."""
         cfg = self.cfg
-        dt = cfg.dt if dt is None else dt
         if cfg.self_collision and self._steps_since_rebuild >= cfg.collision_rebuild_every:
             self._nbr, self._nbr_valid = self._rebuild_fn(self._x)
             self._steps_since_rebuild = 0
@@ -655,7 +644,7 @@ class Cloth:
             has_pin = has_frozen = True
         self._x, self._v = self._substep_fn(
             self._x, self._v, grip.t().unsqueeze(2), self._pin, self._wf, self._end_w,
-            self._lra, self._nbr, self._nbr_valid, fr, dt, has_pin, has_frozen)
+            self._lra, self._nbr, self._nbr_valid, fr, cfg.dt, has_pin, has_frozen)
         self._steps_since_rebuild += 1
 
     @torch.no_grad()
@@ -678,11 +667,6 @@ class Cloth:
             self._x = self._jacobi(self._x, self._groups[1], self._end_w[1])
         self._x = torch.maximum(self._x, self._floor)
 
-    @torch.no_grad()
-    def settle(self, n_substeps: Optional[int] = None):
-        """Simulate ``n_substeps`` (default ``settle_substeps``) with the gripper still."""
-        self.step(None, self.cfg.settle_substeps if n_substeps is None else n_substeps)
-
     # ---------------------------------------------------------- pick and place ----
     @torch.no_grad()
     def pick_and_place(
@@ -691,7 +675,6 @@ class Cloth:
         place_xy: torch.Tensor,
         lift: Optional[float] = None,
         env_mask: EnvIdx = None,
-        max_grasp_dist: Optional[float] = None,
         callback: Optional[Callable[[torch.Tensor, str, int], None]] = None,
         record_path: bool = False,
     ) -> PickPlaceResult:
@@ -707,8 +690,7 @@ class Cloth:
         decision is per env, so a batch equals the same envs run one by one.  Returns the
         grasped particles and gripper way points (for driving a robot arm along the path).
 
-        ``env_mask``: envs that act (others only settle); ``max_grasp_dist``: an env whose
-        nearest particle is farther than this (xy) grasps nothing; ``callback(gripper_pos
+        ``env_mask``: envs that act (others only settle); ``callback(gripper_pos
         (B, 3), phase, k)`` is called at every reported gripper position (phase in
         "approach", "lift", "move", "lower", "settle"); ``record_path`` returns them all.
         """
@@ -721,8 +703,6 @@ class Cloth:
         idx = self.nearest_particle(pick_xy)
         ar = torch.arange(B, device=dev)
         p0 = self.pos[ar, idx].clone()
-        if max_grasp_dist is not None:
-            act = act & ((p0[:, :2] - pick_xy).norm(dim=-1) <= max_grasp_dist)
         # gripper key points
         z_top = torch.full((B,), cfg.table_height + lift, device=dev)
         z_rel = torch.full((B,), cfg.rest_z + cfg.release_height, device=dev)
@@ -743,19 +723,18 @@ class Cloth:
                 path.append(g.clone())
                 phases.append(phase)
 
-        def segment(a, b, n, phase, physics=True, dt=None):
+        def segment(a, b, n, phase, physics=True):
             for k in range(1, n + 1):
                 g = a + (b - a) * _smoothstep(k / n)
                 if physics:
-                    self._substep(g, dt)
+                    self._substep(g)
                 report(g, phase, k)
 
         segment(above_pick, grasp_pt, cfg.approach_points, "approach", physics=False)
         self.gripper = grasp_pt.clone()
         self.grasp(act, idx)
-        tdt = cfg.transport_dt or cfg.dt
-        segment(grasp_pt, lifted, cfg.lift_substeps, "lift", dt=tdt)
-        segment(lifted, above_place, cfg.move_substeps, "move", dt=tdt)
+        segment(grasp_pt, lifted, cfg.lift_substeps, "lift")
+        segment(lifted, above_place, cfg.move_substeps, "move")
         segment(above_place, release_pt, cfg.lower_substeps, "lower")
         self.release(act)
         # settle: the gripper retreats (reported ``approach_points`` times) while the cloth

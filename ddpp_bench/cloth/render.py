@@ -92,15 +92,6 @@ class ClothMeshRenderer:
             self._bodies.append(None)
         return self
 
-    def meshes(self, b: int = 0):
-        """Vertex arrays ``(green_vertices, red_vertices, normals)`` (numpy float32) of env
-        ``b`` as they would be drawn."""
-        cloth = self.cloth
-        p = cloth.pos[b].detach().to("cpu", torch.float32)
-        n = cloth.vertex_normals()[b].detach().to("cpu", torch.float32)
-        off = n * self.offset
-        return (p + off).numpy(), (p - off).numpy(), n.numpy()
-
     def update(self, cloth: Optional[Cloth] = None):
         """Rebuild the meshes from the cloth's current particles (all sub-scenes)."""
         if cloth is not None:

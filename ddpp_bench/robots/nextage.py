@@ -39,7 +39,6 @@ from __future__ import annotations
 
 import numpy as np
 import sapien
-import torch
 
 from mani_skill.agents.base_agent import BaseAgent, Keyframe
 from mani_skill.agents.controllers import PassiveControllerConfig, PDJointPosControllerConfig
@@ -102,8 +101,6 @@ class Nextage(BaseAgent):
     ]
 
     TOOL_TIP_LINKS = {"left": "LARM_tool_tip", "right": "RARM_tool_tip"}
-    HAND_LINKS = {"left": "LARM_JOINT5_Link", "right": "RARM_JOINT5_Link"}
-    HEAD_CAMERA_MOUNTS = {"left": "CAMERA_HEAD_L_mount", "right": "CAMERA_HEAD_R_mount"}
     HEAD_CAMERA_MOUNT = "CAMERA_HEAD_R_mount"
     HEAD_CAMERA_UID = "head_camera"
     HEAD_CAMERA_SIZE = (84, 84)  # width, height
@@ -225,7 +222,4 @@ class Nextage(BaseAgent):
     def tool_tip_pose(self, side: str):
         """World pose (ManiSkill ``Pose``, batched) of the ``"left"`` / ``"right"`` tool tip."""
         return self.tool_tips[side].pose
-
-    def is_static(self, threshold: float = 0.2):
-        return torch.max(torch.abs(self.robot.get_qvel()), 1)[0] <= threshold
 

@@ -171,8 +171,6 @@ class FlipClothEnv(DiscreteTaskEnv):
     num_actions = 36
     reward_scale = REWARD_SCALE
     success_threshold = SUCCESS_RED_FRACTION
-    pick_inset = PICK_INSET
-    head_pitch = HEAD_PITCH
 
     def __init__(self, *args, robot_uids="nextage", control_mode="passive",
                  cloth_config: Optional[ClothConfig] = None,
