@@ -31,6 +31,7 @@ from typing import Optional, Sequence, Union
 import numpy as np
 import sapien
 import torch
+from mani_skill.utils.geometry.rotation_conversions import matrix_to_quaternion
 
 from .colors import GREEN_RGBA, RED_RGBA
 from .pbd import Cloth
@@ -126,24 +127,6 @@ class ClothMeshRenderer:
         self._entities, self._bodies = [], []
 
 
-def _rotmat_to_quat_wxyz(m: torch.Tensor) -> torch.Tensor:
-    """``(..., 3, 3)`` rotation matrices -> ``(..., 4)`` unit quaternions (w, x, y, z)."""
-    m00, m01, m02 = m[..., 0, 0], m[..., 0, 1], m[..., 0, 2]
-    m10, m11, m12 = m[..., 1, 0], m[..., 1, 1], m[..., 1, 2]
-    m20, m21, m22 = m[..., 2, 0], m[..., 2, 1], m[..., 2, 2]
-    q = torch.stack([
-        1.0 + m00 + m11 + m22,
-        1.0 + m00 - m11 - m22,
-        1.0 - m00 + m11 - m22,
-        1.0 - m00 - m11 + m22,
-    ], -1).clamp_min(0.0).sqrt() * 0.5  # |w|, |x|, |y|, |z|
-    x = torch.copysign(q[..., 1], m21 - m12)
-    y = torch.copysign(q[..., 2], m02 - m20)
-    z = torch.copysign(q[..., 3], m10 - m01)
-    out = torch.stack([q[..., 0], x, y, z], -1)
-    return out / out.norm(dim=-1, keepdim=True).clamp_min(1e-12)
-
-
 def cell_poses(cloth: Cloth) -> tuple[torch.Tensor, torch.Tensor]:
     """Pose of every grid cell: ``p`` ``(B, F, 3)`` centres and ``q`` ``(B, F, 4)`` (wxyz),
     ``F = (R-1)^2``, row-major over cells.  Local x follows the cell's column direction,
@@ -161,7 +144,7 @@ def cell_poses(cloth: Cloth) -> tuple[torch.Tensor, torch.Tensor]:
     ex = ex / ex.norm(dim=-1, keepdim=True).clamp_min(1e-12)
     ey = torch.linalg.cross(ez, ex, dim=-1)
     rot = torch.stack([ex, ey, ez], dim=-1)  # columns = local axes
-    q = _rotmat_to_quat_wxyz(rot)
+    q = matrix_to_quaternion(rot)
     F = (R - 1) ** 2
     return centre.reshape(B, F, 3), q.reshape(B, F, 4)
 
