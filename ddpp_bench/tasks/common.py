@@ -1,4 +1,5 @@
-"""Pieces shared by the ddpp-bench tasks: discrete-action validation and image conversion."""
+"""Pieces shared by the ddpp-bench tasks: discrete-action validation, image conversion and
+kinematic pose writes on the GPU backend."""
 
 from __future__ import annotations
 
@@ -40,6 +41,19 @@ def rgb_to_gray(rgb: torch.Tensor) -> torch.Tensor:
     arithmetic: (77 R + 150 G + 29 B + 128) >> 8."""
     r, g, b = rgb.to(torch.int32).unbind(-3)
     return ((77 * r + 150 * g + 29 * b + 128) >> 8).unsqueeze(-3).to(torch.uint8)
+
+
+def push_qpos_to_gpu(env: BaseEnv, qvel: bool = False):
+    """After ``set_qpos`` (and ``set_qvel`` with ``qvel``) outside ManiSkill's step/reset: on the
+    GPU backend the write only reached the batched buffers, so apply it to PhysX, recompute the
+    link poses and read them back (link poses and renders then see it). No-op on CPU."""
+    if not env.gpu_sim_enabled:
+        return
+    env.scene.px.gpu_apply_articulation_qpos()
+    if qvel:
+        env.scene.px.gpu_apply_articulation_qvel()
+    env.scene.px.gpu_update_articulation_kinematics()
+    env.scene._gpu_fetch_all()
 
 
 class DiscreteTaskEnv(BaseEnv):

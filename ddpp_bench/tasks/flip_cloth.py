@@ -21,7 +21,7 @@ from mani_skill.utils.structs.types import SimConfig
 from ddpp_bench.cloth import Cloth, ClothConfig, is_red
 from ddpp_bench.cloth.render import make_cloth_renderer
 from ddpp_bench.robots import Nextage, NextageKinematics
-from ddpp_bench.tasks.common import DiscreteTaskEnv, validate_discrete_actions
+from ddpp_bench.tasks.common import DiscreteTaskEnv, push_qpos_to_gpu, validate_discrete_actions
 
 EPISODE_STEPS = 30
 
@@ -292,15 +292,12 @@ class FlipClothEnv(DiscreteTaskEnv):
         self._state_changed()
 
     def _write_qpos(self, qpos: torch.Tensor, push: bool = True):
-        """Kinematic robot pose write (batched); on the GPU backend push it to PhysX, update
-        the link poses and read them back (see ``_sync_cloth_drawing`` for the cloth)."""
+        """Kinematic robot pose write (batched), pushed to PhysX on the GPU backend (see
+        ``_sync_cloth_drawing`` for the cloth)."""
         self.agent.robot.set_qpos(qpos)
         self.agent.robot.set_qvel(torch.zeros_like(qpos))
-        if push and self.gpu_sim_enabled:
-            self.scene.px.gpu_apply_articulation_qpos()
-            self.scene.px.gpu_apply_articulation_qvel()
-            self.scene.px.gpu_update_articulation_kinematics()
-            self.scene._gpu_fetch_all()
+        if push:
+            push_qpos_to_gpu(self, qvel=True)
 
     def _state_changed(self):
         """The cloth or the robot moved: the drawing and the cached observation are stale."""

@@ -14,7 +14,7 @@ from mani_skill.utils.building import actors
 from mani_skill.utils.registration import register_env
 from mani_skill.utils.structs.types import SimConfig
 
-from ddpp_bench.tasks.common import DiscreteTaskEnv, validate_discrete_actions
+from ddpp_bench.tasks.common import DiscreteTaskEnv, push_qpos_to_gpu, validate_discrete_actions
 
 # Joint increments of the paper, in rad; action a moves joint a // 5 by INCREMENTS[a % 5].
 INCREMENTS = (-0.0875, -0.0175, 0.0, 0.0175, 0.0875)
@@ -218,11 +218,7 @@ class PlanarReachEnv(DiscreteTaskEnv):
         rows = torch.arange(self.num_envs, device=self.device)
         qpos[rows, actions // len(INCREMENTS)] += self._increments[actions % len(INCREMENTS)]
         self.arm.set_qpos(qpos)
-        if self.gpu_sim_enabled:
-            # Push the batched write to PhysX and recompute link poses, then read them back.
-            self.scene.px.gpu_apply_articulation_qpos()
-            self.scene.px.gpu_update_articulation_kinematics()
-            self.scene._gpu_fetch_all()
+        push_qpos_to_gpu(self)
         return actions
 
     # ------------------------------------------------------------------ task signals
@@ -230,6 +226,8 @@ class PlanarReachEnv(DiscreteTaskEnv):
         """End-effector (tip) position (B, 2), read from the simulated last link's pose: its
         origin plus link_length along its x axis (first column of the quaternion's rotation)."""
         pose = self.tip_link.pose
+        # written out: rotation_conversions.quaternion_to_matrix divides by |q|^2, which is not
+        # exactly 1 in float32, and so would change ee_pos and the reward in the last bits
         w, x, y, z = pose.q.unbind(-1)
         x_axis = torch.stack([1 - 2 * (y * y + z * z), 2 * (x * y + w * z)], dim=-1)
         return pose.p[:, :2] + self.link_length * x_axis
