@@ -252,6 +252,8 @@ class FlipClothEnv(DiscreteTaskEnv):
         table.initial_pose = sapien.Pose([(TABLE_X[0] + TABLE_X[1]) / 2, 0, TABLE_TOP_Z])
         self.table = table.build_static(name="table")
 
+        # the cloth is built here, not in _after_reconfigure: its drawing (built from it) is
+        # actors, which must be in the scene before ManiSkill sets the scene up
         compile_cloth = self._compile_request
         if compile_cloth is None:
             compile_cloth = torch.device(self.device).type == "cpu" and _have_cxx_compiler()
@@ -260,7 +262,8 @@ class FlipClothEnv(DiscreteTaskEnv):
         self._can_render = render_utils.can_render(self._render_device)
         self.cloth_renderer = make_cloth_renderer(self.scene, self.cloth) if self._can_render else None
 
-        # constants on the env's device
+    def _after_reconfigure(self, options: dict):
+        """The action grids and poses as tensors on the env's device, and the arm IK."""
         with torch.device(self.device):
             self._place_xy = torch.tensor([[x, y] for x in PLACE_X for y in PLACE_Y])
             f_lo, f_hi = PICK_INSET, 1.0 - PICK_INSET
@@ -270,9 +273,9 @@ class FlipClothEnv(DiscreteTaskEnv):
             self._root = torch.tensor([0.0, 0.0, ROOT_Z])
             self._observe_qpos = torch.as_tensor(
                 Nextage.qpos_from_joints({"HEAD_JOINT1": HEAD_PITCH}, base="observe"))
-        if getattr(self, "kin", None) is None or self.kin.device != torch.device(self.device):
+        if self.kin is None or self.kin.device != torch.device(self.device):
             self.kin = NextageKinematics(device=self.device)
-            for side in ("left", "right"):  # builds the IK seed tables (~0.5 s per arm) now
+            for side in ("left", "right"):  # build the IK seed tables now, not on the first action
                 self._ik(torch.tensor([[0.3, 0.0, TABLE_TOP_Z + 0.05]], device=self.device), side)
         self._arm_idx = {s: torch.tensor(Nextage.arm_qpos_index(s), device=self.device)
                          for s in ("left", "right")}
