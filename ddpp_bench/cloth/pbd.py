@@ -39,9 +39,10 @@ Physics per substep (``dt`` = 1/120 s; 1/60 s did not hold a fold in earlier wor
    it never undoes constraint corrections, which would freeze a stretched cloth); cloth-cloth
    contacts lose ``contact_damping`` of their velocity.
 
-No Python loop runs over particles or constraints: a substep is ~165 tensor ops whatever
-``B`` (eager torch on a 2-core CPU: ~0.5-1 ms at B=1; ``compile=True`` fuses it into one
-kernel, ~3x faster after a ~30 s first call).
+No Python loop runs over particles or constraints: a substep is a fixed sequence of small
+tensor ops whatever ``B``, so at small ``B`` on CPU per-op overhead dominates, which
+``compile=True`` removes by fusing the substep into one kernel (after a compile on the first
+call); timings: ``python -m ddpp_bench.bench cloth`` and the README's benchmarks.
 
 ``pick_and_place`` is the action primitive (approach, grasp, lift, move, lower, release,
 settle); all envs run the same fixed number of substeps per phase, so a batch gives the
@@ -142,7 +143,7 @@ class ClothConfig:
     """Gripper way points reported (callback only, no physics) while descending to the
     pick point, and while retreating during the settle."""
     compile: bool = False
-    """torch.compile the substep (opt-in: ~30-60 s first-call cost on a 2-core CPU)."""
+    """torch.compile the substep (opt-in: the first call pays the compile)."""
 
     @property
     def spacing(self) -> float:

@@ -7,7 +7,7 @@ Two routes, one interface (``build(scene)`` once from the task's ``_load_scene``
   ``RenderBodyComponent`` holding two triangle meshes built from the particles, a green one
   offset +``offset`` along the vertex normals and a red one with reversed winding offset
   -``offset``.  SAPIEN 3.0.3 cannot rewrite a mesh's vertices, so ``update`` replaces the
-  component (about 0.15 ms).  The mesh is lit from both sides correctly because each colour
+  component (cheap next to the render).  The mesh is lit from both sides correctly because each colour
   faces its own side; seen from above, whichever layer is on top wins the depth test.
   Works with a ``ManiSkillScene`` on the CPU backend or with bare ``sapien.Scene`` objects.
   It cannot work on the GPU backend: batched rendering there only draws bodies that have a

@@ -7,7 +7,8 @@ URDF is the single source of truth:
   ``WAIST -> CHEST_JOINT0 -> *ARM_JOINT0..5 -> *ARM_tool_tip``).
 * :meth:`NextageKinematics.ik` is a batched damped-least-squares solver. Its inner loop uses a
   lean re-implementation of the same chain (constants taken from the pytorch_kinematics chain,
-  float64) because pytorch_kinematics' generic ``jacobian`` costs ~5 ms per call at B=256.
+  float64) because pytorch_kinematics' generic ``jacobian`` is general-purpose and slow inside
+  an iterative solver's loop.
 
 Conventions
 -----------
@@ -357,7 +358,7 @@ class NextageKinematics:
 
     # Seeds: tool-down solutions on a 5 cm grid around the table area, all on the branch that
     # the solver reaches from the home pose; unreachable cells hold their nearest reachable
-    # neighbour's solution. Built once per arm on first use (~0.5 s), then an O(1) lookup.
+    # neighbour's solution. Built once per arm on first use, then an O(1) lookup.
     SEED_GRID_X = (0.10, 0.65)
     SEED_GRID_Y_OWN = (-0.30, 0.55)  # for the left arm; mirrored for the right
     SEED_GRID_Z = (-0.30, 0.20)

@@ -58,12 +58,12 @@ RARM_JOINT_NAMES = [f"RARM_JOINT{i}" for i in range(6)]
 # goes towards -z). 0.96 rad (55 deg, limit 70 deg) puts the head camera's optical axis on the
 # table top (WAIST z -0.195) at x ~0.39 m, y ~0, the middle of the x 0.25..0.55 m work area.
 HEAD_PITCH_TABLE = 0.96
-# Head camera fov (vertical = horizontal on a square image). From the pitched head the work area
-# x 0.25..0.55, |y| <= 0.25 on the table top spans tan-angles of about +-0.33 across (its near
-# edge is widest) and -0.17..+0.18 up/down. The vendor fov 0.5777 rad (33 deg, meant for the
-# vertical of a 640x480 image) would crop the near corners (0.25, +-0.25) on a square image;
-# 0.70 rad (40 deg) keeps all four corners in view with ~4 px margin at 84x84: they land at
-# u ~5..80 px, rows ~22 (x 0.55) .. ~62 (x 0.25); above is more table, below the pedestal top.
+# The vendor model's VisionSensor fieldOfView (VRML: the smaller image angle, the vertical of
+# its 640x480 image), in rad.
+VENDOR_HEAD_CAMERA_FOV = 0.5777
+# Default head camera fov (vertical = horizontal on a square image): wider than the vendor's,
+# which on a square image would crop the near corners (0.25, +-0.25) of the work area seen from
+# HEAD_PITCH_TABLE; this keeps all four in view.
 HEAD_CAMERA_FOV = 0.70
 HEAD_CAMERA_NEAR = 0.05  # vendor value; also keeps the head's own box out of the picture
 
@@ -105,6 +105,7 @@ class Nextage(BaseAgent):
     HEAD_CAMERA_UID = "head_camera"
     HEAD_CAMERA_SIZE = (84, 84)  # width, height
     HEAD_CAMERA_FOV = HEAD_CAMERA_FOV
+    VENDOR_HEAD_CAMERA_FOV = VENDOR_HEAD_CAMERA_FOV
     HEAD_PITCH_TABLE = HEAD_PITCH_TABLE
 
     HOME_JOINTS = {

@@ -57,17 +57,12 @@ from the release height up to the carrying height."""
 
 # ---- robot ---------------------------------------------------------------------------------- #
 HEAD_PITCH = 1.04
-"""HEAD_JOINT1 [rad] while observing (positive = down, limit 70 deg): the head camera's optical
-axis meets the table top at x ~0.32 m, so the cloth (x ~0.17..0.43 at rest) and the drop area
-are in the middle of the 84x84 view, which spans x ~0.10..0.59 m on the table (|y| <= 0.22 m
-at the near edge, 0.26 m at the far edge). The arms are in the vendor off pose (folded up),
-out of view."""
-HEAD_CAMERA_FOV = 0.5777
-"""Head camera fov [rad] on the square 84x84 image: the vendor model's VisionSensor
-``fieldOfView`` (which VRML defines as the smaller of the two image angles, i.e. the
-vertical of its 640x480 image), narrower than the robot package's generic 0.70 so the cloth
-fills more of the picture (~28% of the pixels when flat). Override with
-``sensor_configs=dict(head_camera=dict(fov=...))``."""
+"""HEAD_JOINT1 [rad] while observing, arms in the off pose: pitched further down than the
+robot's ``observe`` keyframe, so that the cloth and the drop area are in the middle of the view
+(the table x ~0.10..0.59 m)."""
+HEAD_CAMERA_FOV = Nextage.VENDOR_HEAD_CAMERA_FOV
+"""The vendor's fov, narrower than the robot's default, so that the cloth fills more of the
+image. Override with ``sensor_configs=dict(head_camera=dict(fov=...))``."""
 TOOL_DOWN_TOL = 0.005  # m, IK residual accepted as "reached"
 
 # ---- reward --------------------------------------------------------------------------------- #
@@ -103,64 +98,26 @@ class _Plan:
 class FlipClothEnv(DiscreteTaskEnv):
     """
     **Task Description:**
-    The NEXTAGE OPEN humanoid (``robot_uids="nextage"``, fixed root, WAIST 0.97 m above the
-    floor, kinematic ``passive`` control) stands at a table whose top is 0.775 m above the
-    floor (WAIST z -0.195), spanning x 0.12..0.82 m and y -0.45..0.45 m in front of the waist
-    axis. A square handkerchief of side 0.25 m, green on top and red underneath (the batched
-    PBD cloth of ``ddpp_bench.cloth`` with its default 16x16 particles, drawn two-sided), lies
-    flat, green side up, centred near (0.30, 0). The robot should turn as much of it as it can
-    red side up. (Only a 0.25 m deep strip of the table, x 0.20..0.45 m, is in tool-down reach,
-    hence the side and the place of the cloth.)
-
-    The observation is the 84x84 RGB image (``obs_channels = 3``) of the head camera
-    (``CAMERA_HEAD_R``, the vendor fov 0.5777 rad, head pitched down by 1.04 rad: table x
-    ~0.10..0.59 m and |y| <= 0.22..0.26 m in view), taken with both arms folded up in the vendor
-    off pose, out of the picture. The 512x512 human-render camera shows robot, table and cloth.
-
-    Actions: ``Discrete(36)``, ``a = 6 * pick + place``. Both 2x3 grids are numbered in reading
-    order of the camera image, index = 3 row + col (row 0 far = image top, row 1 near; col 0
-    the robot's left = image left, col 2 its right):
-
-    - pick points: over the cloth's *current* bounding box on the table (its particles' xy
-      extent widened by half a grid spacing), at 90% / 10% of the box's x extent (rows) and
-      90% / 50% / 10% of its y extent (cols), i.e. 10% in from its sides, clamped into
-      x 0.15..0.45, |y| <= 0.25 m. The cloth particle nearest the point (the top-most layer
-      there) is grasped. On the flat, un-jittered cloth they are x (0.407, 0.193),
-      y (0.107, 0.0, -0.107): the corner picks grasp the particle one grid step in from a corner.
-    - place points (fixed): x (0.40, 0.22), y (0.11, 0.0, -0.11) m; both arms reach all six.
-
-    E.g. ``a = 30`` (pick 5, near-right corner -> place 0, far-left) folds the flat cloth along
-    its diagonal (~6% of the image turns red) and ``a = 5`` (pick 0 -> place 5) unfolds it.
-
-    The arm on the pick's side (grasp point y >= 0: left) acts; where it cannot reach the grasp
-    point (and the point 0.12 m above it) tool down within 5 mm but the other arm can, the
-    other arm acts; where neither can, nothing is grasped. The arm follows tool-down IK
-    (``NextageKinematics``, batched): approach from above -> grasp -> lift 0.12 m -> move ->
-    lower -> release 0.02 m above the table -> retreat upwards -> back to the off pose. The
-    grasped particle is pinned to the tool tip; the cloth settles before the image is taken.
-    Training needs only the kinematic state at the observation (arms in the off pose), so the
-    arm is only moved along the path with ``render_mode="rgb_array"``: each action then calls
-    ``_after_simulation_step`` at ~18 intermediate poses, which
-    ``RecordEpisode(..., render_substeps=True)`` turns into video frames.
-
-    Speed (CPU, 2 shared cores, one env per process): ~50 ms per action with the cloth substep
-    compiled (the default on the CPU backend where a C++ compiler exists, ``compile_cloth``),
-    ~2x that eager; the first action of a process pays the compile (~25 s cold, ~4 s cached).
+    The NEXTAGE OPEN humanoid stands at a table with a square handkerchief on it, green on top
+    and red underneath, and should turn as much of it as it can red side up. It sees the 84x84
+    RGB image of its head camera (arms folded up, out of view). ``Discrete(36)`` actions
+    ``a = 6 * pick + place`` pick the particle under one of a 2x3 grid over the cloth's current
+    bounding box and drop it on one of 2x3 fixed table points (both grids in the image's
+    reading order; see ``PICK_INSET`` and ``PLACE_X``); the arm on the pick's side does it with
+    tool-down IK, the other where that one cannot reach, neither where both cannot. The arm is
+    drawn moving along its path only in videos (``render_mode="rgb_array"``).
 
     **Randomizations:**
     - the cloth's centre is jittered uniformly by +-1.5 cm in x and in y, and its yaw by
-      +-10 deg, per episode from the episode seed. Nothing else is random: the cloth physics
-      and the arm are deterministic.
+      +-10 deg, per episode. The cloth physics and the arm are deterministic.
 
     **Success Conditions:**
     - none in the paper; ``success = red_fraction > 0.05`` (about a diagonal fold) is reported
-      in ``info`` only. Episodes never terminate; they are truncated after 30 actions.
+      in ``info`` only. Episodes are truncated after 30 actions.
 
-    **Reward:** ``5 * red_fraction`` (``reward_mode="dense"``, the default): ``red_fraction``
-    (``info``, shape (B,)) is the fraction of the observation's pixels that are red by
-    ``ddpp_bench.cloth.is_red`` (R > 120, R > 2 G and R > 2 B on 0..255 RGB). ``"sparse"``
-    gives ``success`` as 0/1. Without a render backend (``render_backend="none"``) there is no
-    image and ``red_fraction`` is NaN.
+    **Reward:** ``5 * red_fraction``, the share of the image's pixels that ``is_red``
+    (``reward_mode="dense"``); ``"sparse"`` gives ``success`` as 0/1. Without a render
+    backend ``red_fraction`` is NaN.
     """
 
     SUPPORTED_ROBOTS = ["nextage"]
@@ -177,8 +134,8 @@ class FlipClothEnv(DiscreteTaskEnv):
                  compile_cloth: Optional[bool] = None, **kwargs):
         """``cloth_config``: the cloth (default :meth:`default_cloth_config`; its
         ``table_height`` is set to the table's). ``compile_cloth``: ``torch.compile`` the cloth
-        substep: ~2x faster actions on CPU, after a compile on the first action of a process
-        (~25 s the first time on a machine, ~4 s once torch's on-disk cache has it). ``None``
+        substep (faster actions on CPU, where a substep is bound by per-op overhead, after a
+        compile on the first action of a process; figures in the README's benchmarks). ``None``
         (default): compile on the CPU backend where a C++ compiler is found (inductor needs
         one), not on the GPU backend (untested there); ``cloth_config.compile`` also forces it."""
         if robot_uids != "nextage":

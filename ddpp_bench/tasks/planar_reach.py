@@ -91,8 +91,8 @@ class PlanarReachEnv(DiscreteTaskEnv):
     draws the links as 2-px-wide anti-aliased capsules whose pixel values are their covered
     fraction (:func:`draw_segments`, batched torch on the env's device), so that every non-zero
     increment changes the image: the smallest one (the last joint by 0.0175 rad at n = 15)
-    moves the tip by 0.05 px, which SAPIEN's top camera (``"camera"``, v0) rarely shows; the
-    camera's 2-px links left about one move in eight invisible. The SAPIEN scene stays for the
+    moves the tip by 0.05 px, which SAPIEN's top camera (``"camera"``, v0) does not always show
+    (counts: ``python -m ddpp_bench.bench visibility``, README). The SAPIEN scene stays for the
     videos (``render_camera``) and v0. The target is never in the observation.
 
     **Randomizations:**
