@@ -1,8 +1,8 @@
 """Time one pick-and-place action of the cloth (physics, and optionally one 84x84 render).
 
-    python -m ddpp_bench.cloth.bench                 # B=1 and B=16, eager
-    python -m ddpp_bench.cloth.bench --compile       # also torch.compile (slow first call)
-    python -m ddpp_bench.cloth.bench --envs 1 --reps 9 --render
+    python -m ddpp_bench.bench cloth                  # B=1 and B=16, eager
+    python -m ddpp_bench.bench cloth --compile        # also torch.compile (slow first call)
+    python -m ddpp_bench.bench cloth --envs 1 --reps 9 --render
 
 Actions are random picks inside the cloth's bounding box and random places over the table
 region [-0.25, 0.25]^2 (fixed seed), so the timing includes the usual mix of distances.
@@ -11,24 +11,38 @@ Reports the median and min over ``reps`` actions (after one warm-up action).
 
 from __future__ import annotations
 
-import argparse
 import os
 import time
+from dataclasses import dataclass, field
 
 import torch
+
+from ddpp_bench.cloth import Cloth, ClothConfig
+
+
+@dataclass
+class ClothBenchConfig:
+    envs: list[int] = field(default_factory=lambda: [1, 16])
+    """Batch sizes (cloths per batch) to time."""
+    reps: int = 7
+    """Timed actions per batch size."""
+    compile: bool = False
+    """Also time the torch.compile'd substep."""
+    render: bool = False
+    """Add one 84x84 render (env 0) to every action."""
+    device: str = "cpu"
+    threads: int = 1
+    """torch threads."""
 
 
 def time_actions(num_envs: int, reps: int, compile: bool = False, render: bool = False,
                  device: str = "cpu", seed: int = 0, **cfg_kw) -> dict:
-    from .pbd import Cloth, ClothConfig
-
     g = torch.Generator().manual_seed(seed)
     t0 = time.perf_counter()
     cloth = Cloth(ClothConfig(compile=compile, **cfg_kw), num_envs=num_envs, device=device)
     renderer = scene = cam = None
     if render:
-        import ddpp_bench  # noqa: F401
-        from .render import ClothMeshRenderer, make_preview_scene, take_rgb, top_down_camera
+        from ddpp_bench.cloth.render import ClothMeshRenderer, make_preview_scene, take_rgb, top_down_camera
 
         scene = make_preview_scene()
         cam = top_down_camera(scene, size=84)
@@ -59,24 +73,12 @@ def time_actions(num_envs: int, reps: int, compile: bool = False, render: bool =
             "min_ms": ts[0], "max_ms": ts[-1], "first_call_s": first}
 
 
-def main():
-    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("--envs", type=int, nargs="*", default=[1, 16])
-    ap.add_argument("--reps", type=int, default=7)
-    ap.add_argument("--compile", action="store_true", help="also time torch.compile")
-    ap.add_argument("--render", action="store_true", help="add one 84x84 render (env 0)")
-    ap.add_argument("--device", default="cpu")
-    ap.add_argument("--threads", type=int, default=1)
-    args = ap.parse_args()
-    torch.set_num_threads(args.threads)
-    print(f"torch {torch.__version__}, {args.threads} thread(s), load {os.getloadavg()[0]:.2f}")
-    for comp in ([False, True] if args.compile else [False]):
-        for b in args.envs:
-            r = time_actions(b, args.reps, compile=comp, render=args.render, device=args.device)
-            print(f"B={b:3d} {'compiled' if comp else 'eager   '} render={args.render!s:5s} "
+def main(cfg: ClothBenchConfig) -> None:
+    torch.set_num_threads(cfg.threads)
+    print(f"torch {torch.__version__}, {cfg.threads} thread(s), load {os.getloadavg()[0]:.2f}")
+    for comp in ([False, True] if cfg.compile else [False]):
+        for b in cfg.envs:
+            r = time_actions(b, cfg.reps, compile=comp, render=cfg.render, device=cfg.device)
+            print(f"B={b:3d} {'compiled' if comp else 'eager   '} render={cfg.render!s:5s} "
                   f"median {r['median_ms']:7.1f} ms  min {r['min_ms']:7.1f}  max {r['max_ms']:7.1f}"
                   f"  (first call incl. setup {r['first_call_s']:.1f} s)")
-
-
-if __name__ == "__main__":
-    main()
