@@ -32,11 +32,14 @@ What this model is:
 
 from __future__ import annotations
 
-import argparse
 import csv
 import math
 import sys
+from dataclasses import dataclass
 from pathlib import Path
+from typing import Annotated
+
+import tyro
 
 import numpy as np
 
@@ -295,11 +298,14 @@ def build() -> str:
     return "\n".join(out) + "\n"
 
 
-def main(argv=None) -> int:
-    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("--check", action="store_true", help="fail if nextage.urdf differs from a fresh build")
-    ap.add_argument("-o", "--output", type=Path, default=URDF_OUT)
-    args = ap.parse_args(argv)
+@dataclass
+class BuildUrdfConfig:
+    check: bool = False
+    """Fail if the URDF differs from a fresh build (write nothing)."""
+    output: Annotated[Path, tyro.conf.arg(aliases=["-o"])] = URDF_OUT
+
+
+def main(args: BuildUrdfConfig) -> int:
     text = build()
     if args.check:
         current = args.output.read_text() if args.output.exists() else ""
@@ -314,4 +320,4 @@ def main(argv=None) -> int:
 
 
 if __name__ == "__main__":
-    sys.exit(main())
+    sys.exit(main(tyro.cli(BuildUrdfConfig, description=__doc__.splitlines()[0])))
