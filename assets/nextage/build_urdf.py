@@ -30,8 +30,6 @@ What this model is:
     and the hand cameras are not modelled.
 """
 
-from __future__ import annotations
-
 import csv
 import math
 import sys
