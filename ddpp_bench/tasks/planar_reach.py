@@ -14,7 +14,7 @@ from mani_skill.utils.building import actors
 from mani_skill.utils.registration import register_env
 from mani_skill.utils.structs.types import SimConfig
 
-from ddpp_bench.tasks.common import DiscreteTaskEnv, validate_discrete_actions
+from ddpp_bench.tasks.common import DiscreteTaskEnv, push_qpos_to_gpu, validate_discrete_actions
 
 # Joint increments of the paper, in rad; action a moves joint a // 5 by INCREMENTS[a % 5].
 INCREMENTS = (-0.0875, -0.0175, 0.0, 0.0175, 0.0875)
@@ -91,8 +91,8 @@ class PlanarReachEnv(DiscreteTaskEnv):
     draws the links as 2-px-wide anti-aliased capsules whose pixel values are their covered
     fraction (:func:`draw_segments`, batched torch on the env's device), so that every non-zero
     increment changes the image: the smallest one (the last joint by 0.0175 rad at n = 15)
-    moves the tip by 0.05 px, which SAPIEN's top camera (``"camera"``, v0) rarely shows; the
-    camera's 2-px links left about one move in eight invisible. The SAPIEN scene stays for the
+    moves the tip by 0.05 px, which SAPIEN's top camera (``"camera"``, v0) does not always show
+    (counts: ``python -m ddpp_bench.bench visibility``, README). The SAPIEN scene stays for the
     videos (``render_camera``) and v0. The target is never in the observation.
 
     **Randomizations:**
@@ -223,11 +223,7 @@ class PlanarReachEnv(DiscreteTaskEnv):
         rows = torch.arange(self.num_envs, device=self.device)
         qpos[rows, actions // len(INCREMENTS)] += self._increments[actions % len(INCREMENTS)]
         self.arm.set_qpos(qpos)
-        if self.gpu_sim_enabled:
-            # Push the batched write to PhysX and recompute link poses, then read them back.
-            self.scene.px.gpu_apply_articulation_qpos()
-            self.scene.px.gpu_update_articulation_kinematics()
-            self.scene._gpu_fetch_all()
+        push_qpos_to_gpu(self)
         return actions
 
     # ------------------------------------------------------------------ task signals
@@ -235,6 +231,8 @@ class PlanarReachEnv(DiscreteTaskEnv):
         """End-effector (tip) position (B, 2), read from the simulated last link's pose: its
         origin plus link_length along its x axis (first column of the quaternion's rotation)."""
         pose = self.tip_link.pose
+        # written out: rotation_conversions.quaternion_to_matrix divides by |q|^2, which is not
+        # exactly 1 in float32, and so would change ee_pos and the reward in the last bits
         w, x, y, z = pose.q.unbind(-1)
         x_axis = torch.stack([1 - 2 * (y * y + z * z), 2 * (x * y + w * z)], dim=-1)
         return pose.p[:, :2] + self.link_length * x_axis
