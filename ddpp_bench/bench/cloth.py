@@ -18,6 +18,8 @@ from dataclasses import dataclass, field
 import torch
 
 from ddpp_bench.cloth import Cloth, ClothConfig
+from ddpp_bench.config import TorchDevice
+from ddpp_bench.rollout import resolve_device
 
 
 @dataclass
@@ -30,13 +32,15 @@ class ClothBenchConfig:
     """Also time the torch.compile'd substep."""
     render: bool = False
     """Add one 84x84 render (env 0) to every action."""
-    device: str = "cpu"
+    device: TorchDevice = "cpu"
+    """"auto" (cuda if available, else cpu), "cpu" or "cuda"."""
     threads: int = 1
     """torch threads."""
 
 
 def time_actions(num_envs: int, reps: int, compile: bool = False, render: bool = False,
-                 device: str = "cpu", seed: int = 0, **cfg_kw) -> dict:
+                 device: torch.device | str = "cpu", seed: int = 0, **cfg_kw) -> dict:
+    device = torch.device(device)
     g = torch.Generator().manual_seed(seed)
     t0 = time.perf_counter()
     cloth = Cloth(ClothConfig(compile=compile, **cfg_kw), num_envs=num_envs, device=device)
@@ -58,7 +62,7 @@ def time_actions(num_envs: int, reps: int, compile: bool = False, render: bool =
             renderer.update()
             scene.update_render()
             take_rgb(cam)
-        if device != "cpu":
+        if device.type == "cuda":
             torch.cuda.synchronize()
 
     action()  # warm-up (includes torch.compile's first call)
@@ -78,7 +82,7 @@ def main(cfg: ClothBenchConfig) -> None:
     print(f"torch {torch.__version__}, {cfg.threads} thread(s), load {os.getloadavg()[0]:.2f}")
     for comp in ([False, True] if cfg.compile else [False]):
         for b in cfg.envs:
-            r = time_actions(b, cfg.reps, compile=comp, render=cfg.render, device=cfg.device)
+            r = time_actions(b, cfg.reps, compile=comp, render=cfg.render, device=resolve_device(cfg.device))
             print(f"B={b:3d} {'compiled' if comp else 'eager   '} render={cfg.render!s:5s} "
                   f"median {r['median_ms']:7.1f} ms  min {r['min_ms']:7.1f}  max {r['max_ms']:7.1f}"
                   f"  (first call incl. setup {r['first_call_s']:.1f} s)")
