@@ -203,7 +203,7 @@ def test_joint_angle_observation_matches_the_arm():
     env.close()
     with pytest.raises(ValueError, match="FlipCloth-v0's are not"):
         make_env("FlipCloth-v0", sim_backend="cpu", agent_obs="joint_angles")
-    with pytest.raises(ValueError, match="agent_obs must be one of"):
+    with pytest.raises(ValueError, match="unknown agent_obs .depth.; valid: pixels, joint_angles"):
         make_env("PlanarReach6-v1", sim_backend="cpu", agent_obs="depth")
 
 

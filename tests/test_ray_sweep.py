@@ -99,7 +99,9 @@ def test_killed_worker_is_retried_and_resumes_from_checkpoint(tmp_path, ray_clus
     driver = threading.Thread(target=lambda: results.update(sweep(cfg)))
     driver.start()
     metrics = job.run_dir / "metrics.csv"
-    deadline = time.time() + 300
+    # Hang guards only, generous: Ray runs its workers niced, so on a loaded machine the
+    # killed run's retry takes minutes (the assertions are on the results, never on time).
+    deadline = time.time() + 900
     while not (metrics.exists() and read_csv(metrics)) and driver.is_alive() and time.time() < deadline:
         time.sleep(0.02)
     workers = [p for p in psutil.Process().children(recursive=True)
@@ -107,7 +109,8 @@ def test_killed_worker_is_retried_and_resumes_from_checkpoint(tmp_path, ray_clus
     assert len(workers) == 1, "no running Ray task to kill"
     killed_after = len(read_csv(metrics))
     os.kill(workers[0].pid, signal.SIGKILL)
-    driver.join(timeout=300)
+    driver.join(timeout=1800)
+    assert not driver.is_alive(), "the sweep did not finish within 30 min"
     assert killed_after < 6, "the run finished before it could be killed"
     assert list(results.values())[0].startswith("done"), results
 
