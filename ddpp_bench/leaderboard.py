@@ -15,6 +15,9 @@ Reads ``<runs>/<task>/<algo>/seed_<k>/{metrics.csv,config.json}`` and the refere
 
 Leaderboard columns:
 
+- ``protocol``: the condition the runs were made under (``ddpp_bench.config.PROTOCOLS``). A
+  task's runs in one folder must share it, so each protocol is reported from its own ``--runs``
+  folder (e.g. ``runs/`` for the paper's, ``runs/planner_demos/``); claims carry it too.
 - ``final_*``: the last iteration's value, over the seeds that ran furthest (runs still in
   progress are left out). ``*_mean``/``*_std`` over seeds.
 - ``auc_*``: the value averaged over every iteration of a run (the area under its learning
@@ -54,12 +57,13 @@ from ddpp_bench.agents import AlgoName
 from ddpp_bench.choices import check_choice
 from ddpp_bench.io import atomic_write_csv, read_csv
 from ddpp_bench.reference import load_reference
+from ddpp_bench.run_folder import recorded_protocol
 from ddpp_bench.tasks import TaskId
 
 # Per-seed scores with an IQM and its interval in the leaderboard: (raw name, normalized name).
 SCORES = {"final_greedy_return": "normalized_score", "auc_greedy_return": "normalized_auc"}
 REFERENCE_POLICIES = ("random", "never_move", "planner")
-FIELDS = (["task", "algo", "seeds", "samples", "final_train_return_mean", "final_train_return_std",
+FIELDS = (["task", "algo", "protocol", "seeds", "samples", "final_train_return_mean", "final_train_return_std",
            "final_greedy_return_mean", "final_greedy_return_std", "normalized_score_mean",
            "normalized_score_std", "auc_train_return_mean", "auc_train_return_std"]
           + [f"{name}_iqm{end}" for pair in SCORES.items() for name in pair for end in ("", "_ci_low", "_ci_high")]
@@ -85,7 +89,7 @@ PAPER_CLAIMS = (
     Claim("duel_ddpp", "ddpp", REACHING_TASKS, "Figs. 5-6"),
     Claim("duel_ddpp", "duel_dqn", ("FlipCloth-v0",), "Fig. 9"),
 )
-CLAIM_FIELDS = ["claim", "task", "score", "seeds_better", "seeds_worse", "probability_of_improvement",
+CLAIM_FIELDS = ["claim", "task", "protocol", "score", "seeds_better", "seeds_worse", "probability_of_improvement",
                 "ci_low", "ci_high", "verdict", "paper"]
 
 
@@ -134,7 +138,13 @@ def collect(cfg: LeaderboardConfig) -> dict[tuple[str, str], list[dict]]:
             continue
         config_path = seed_dir / "config.json"
         config = json.loads(config_path.read_text()) if config_path.exists() else {}
-        found[(task, algo)].append(dict(seed=seed_dir.name, rows=rows, config=config))
+        found[(task, algo)].append(dict(seed=seed_dir.name, rows=rows, config=config, protocol=recorded_protocol(config)))
+    for task in {task for task, _ in found}:
+        # Rows and claims compare runs of one condition: each protocol has its own --runs folder.
+        protocols = sorted({s["protocol"] for (t, _), seeds in found.items() if t == task for s in seeds})
+        if len(protocols) > 1:
+            raise SystemExit(f"{cfg.runs}/{task} mixes runs of protocols {', '.join(protocols)}; "
+                             "give each protocol its own runs folder")
     if not found:
         raise SystemExit(f"no runs with metrics under {cfg.runs}" + (" for the given --tasks/--algos"
                                                                    if cfg.tasks or cfg.algos else ""))
@@ -211,7 +221,8 @@ def summarize(found, scores: dict[tuple[str, str], dict[str, np.ndarray]], refer
         train = [float(r["train_return_mean"]) for r in finals]
         greedy = scores[(task, algo)]["final_greedy_return"].tolist()
         auc = [statistics.mean(float(r["train_return_mean"]) for r in s["rows"]) for s in seeds_done]
-        row = dict(task=task, algo=algo, seeds=len(seeds_done), samples=int(finals[0]["samples"]))
+        row = dict(task=task, algo=algo, protocol=seeds_done[0]["protocol"], seeds=len(seeds_done),
+                   samples=int(finals[0]["samples"]))
         row["final_train_return_mean"], row["final_train_return_std"] = _mean_std(train)
         normalize = normalizer(task, reference)
         if greedy:
@@ -238,8 +249,10 @@ def summarize(found, scores: dict[tuple[str, str], dict[str, np.ndarray]], refer
     return table
 
 
-def claim_rows(scores: dict[tuple[str, str], dict[str, np.ndarray]], cfg: LeaderboardConfig) -> list[dict]:
-    """Each of PAPER_CLAIMS on each of its tasks where both algorithms have evaluated seeds."""
+def claim_rows(scores: dict[tuple[str, str], dict[str, np.ndarray]], protocols: dict[str, str],
+               cfg: LeaderboardConfig) -> list[dict]:
+    """Each of PAPER_CLAIMS on each of its tasks where both algorithms have evaluated seeds
+    (``protocols``: each task's protocol, see collect)."""
     rows = []
     for claim in PAPER_CLAIMS:
         for task in claim.tasks:
@@ -250,7 +263,7 @@ def claim_rows(scores: dict[tuple[str, str], dict[str, np.ndarray]], cfg: Leader
                 if not len(better) or not len(worse):
                     continue
                 p, low, high = improvement_interval(better, worse, cfg)
-                rows.append(dict(claim=f"{claim.better} > {claim.worse}", task=task, score=name,
+                rows.append(dict(claim=f"{claim.better} > {claim.worse}", task=task, protocol=protocols[task], score=name,
                                  seeds_better=len(better), seeds_worse=len(worse),
                                  probability_of_improvement=round(p, 4), ci_low=round(low, 4), ci_high=round(high, 4),
                                  verdict=verdict(low, high, len(better), len(worse)), paper=claim.paper))
@@ -338,7 +351,8 @@ def build(cfg: LeaderboardConfig) -> list[dict]:
               f"{row.get('final_greedy_return_mean', float('nan')):8.3f} ± {row.get('final_greedy_return_std', 0):.3f}"
               + (f"  normalized IQM {score:.3f} [{row['normalized_score_iqm_ci_low']:.3f}, "
                  f"{row['normalized_score_iqm_ci_high']:.3f}]" if score is not None else ""))
-    claims = claim_rows(scores, cfg)
+    protocols = {task: seeds[0]["protocol"] for (task, _), seeds in found.items()}
+    claims = claim_rows(scores, protocols, cfg)
     claims_path = cfg.runs / "claims.csv"
     atomic_write_csv(claims_path, claims, CLAIM_FIELDS)
     print(f"wrote {claims_path} ({len(claims)} rows)")

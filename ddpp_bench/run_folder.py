@@ -56,6 +56,15 @@ def read_checkpoint(path: Path, device: torch.device | str = "cpu") -> dict:
     return state
 
 
+def recorded_protocol(record: dict) -> str:
+    """The protocol a config.json records; runs made before protocols were named are "paper"
+    unless they had demonstrations or another observation ("custom")."""
+    if "protocol" in record:
+        return record["protocol"]
+    plain = record.get("demos", {}) in ({}, dataclasses.asdict(DemoConfig())) and record.get("agent_obs", "pixels") == "pixels"
+    return "paper" if plain else "custom"
+
+
 def load_run_config(run_dir: Path) -> RunConfig:
     """The RunConfig a run folder's config.json records."""
     path = Path(run_dir) / "config.json"
@@ -68,9 +77,7 @@ def load_run_config(run_dir: Path) -> RunConfig:
         if name in kwargs:  # a group added after the run was made keeps its defaults
             kwargs[name] = cls(**kwargs[name])
     kwargs["demos"] = DemoConfig(**kwargs.get("demos", {}))  # runs made before demonstrations existed have none
-    if "protocol" not in kwargs:  # runs made before protocols were named
-        plain = kwargs["demos"] == DemoConfig() and kwargs.get("agent_obs", "pixels") == "pixels"
-        kwargs["protocol"] = "paper" if plain else "custom"
+    kwargs["protocol"] = recorded_protocol(record)
     kwargs["out_root"] = Path(kwargs["out_root"])
     if "reference" in kwargs:
         kwargs["reference"] = Path(kwargs["reference"])

@@ -109,3 +109,14 @@ def test_profiles_plotted_and_everything_reproducible(board):
     assert {name: (cfg.runs / name).read_bytes() for name in before} == before
     with pytest.raises(ValueError, match="bootstrap_reps must be >= 1"):
         LeaderboardConfig(bootstrap_reps=0)
+
+
+def test_rows_and_claims_carry_the_protocol_and_one_task_never_mixes_two(board, tmp_path):
+    _, table, claims = board
+    assert {r["protocol"] for r in table.values()} == {"paper"}  # no config.json: made before protocols
+    assert {r["protocol"] for r in claims.values()} == {"paper"}
+    for seed, protocol in enumerate(("paper", "planner_demos")):
+        write_run(tmp_path, REACH, "dqn", seed, [-10.0, -9.0])
+        (tmp_path / REACH / "dqn" / f"seed_{seed}" / "config.json").write_text(f'{{"protocol": "{protocol}"}}')
+    with pytest.raises(SystemExit, match="mixes runs of protocols paper, planner_demos"):
+        build(LeaderboardConfig(runs=tmp_path, reference=board[0].reference, plots=False))
