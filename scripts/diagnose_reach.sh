@@ -35,6 +35,7 @@ run eta10 $DDPP --ddpp.eta 10
 run eta30 $DDPP --ddpp.eta 30
 run subproblems2 $DDPP --ddpp.num-subproblems 2
 run cap200 $DDPP --ddpp.max-steps 200 --ddpp.threshold 0.02                 # a threshold that is reached
+run cap1000 $DDPP --ddpp.max-steps 1000 --ddpp.threshold 0.02
 run replay_ratio $REPLAY --dqn.replay-ratio 1.67 --mdqn.replay-ratio 1.67   # DDPP's 3,500 steps per 2,100 samples
 # More samples: 10x the paper's budget, one seed per agent, with the best setting found without
 # demonstrations (gamma99: the only one under which an agent beat never-move on every seed).
