@@ -6,8 +6,9 @@ Reads every ``<runs>/<experiment>/<task>/<algo>/seed_<k>/metrics.csv`` (the swee
 ``scripts/diagnose_reach.sh``) and writes ``<runs>/summary.csv``: over the finished seeds of each
 (experiment, task, algo), the final greedy return (mean, std, min, max), how many seeds beat
 never moving (the return of holding the start pose, 30 x -0.317 = -9.51 on PlanarReach), the
-mean greedy return of its last 5 iterations (the tuner's objective: a greedy policy can jump
-between iterations), the best greedy return of any iteration, the closest any training episode came to the target, and
+mean greedy return of the last 5 iterations and how many seeds beat never moving on it (the
+tuner's objective: a greedy policy can jump between iterations), the best greedy return of
+any iteration, the closest any training episode came to the target, and
 the final start-state value against the planner's return-to-go. Runs still in progress are
 left out (``seeds_running``).
 """

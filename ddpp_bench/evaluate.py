@@ -22,7 +22,7 @@ from ddpp_bench.agents import make_agent
 from ddpp_bench.envs import make_env
 from ddpp_bench.io import atomic_write_csv
 from ddpp_bench.rollout import evaluate_greedy, resolve_device
-from ddpp_bench.run_folder import RunFolder, load_run_config, read_checkpoint
+from ddpp_bench.run_folder import RunFolder, load_run_config
 from ddpp_bench.task_env import SimBackend
 from ddpp_bench.tasks import task_class
 
@@ -56,7 +56,7 @@ def evaluate(cfg: EvalConfig) -> list[float]:
     metrics = task_class(run_cfg.task).episode_metrics
     try:
         agent = make_agent(run_cfg.algo, env.obs_shape, env.num_actions, run_cfg.agent_config(), device, run_cfg.seed)
-        state = read_checkpoint(folder.checkpoint, device)
+        state = folder.load_state(device)
         agent.load_state_dict(state["agent"])
         iteration = state["iteration"]
         [(returns, finals)] = evaluate_greedy(env, [agent], [EVAL_SEED], cfg.episodes, run_cfg.steps_per_episode,

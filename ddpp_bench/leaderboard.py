@@ -139,11 +139,13 @@ def collect(cfg: LeaderboardConfig) -> dict[tuple[str, str], list[dict]]:
         config_path = seed_dir / "config.json"
         config = json.loads(config_path.read_text()) if config_path.exists() else {}
         found[(task, algo)].append(dict(seed=seed_dir.name, rows=rows, config=config, protocol=recorded_protocol(config)))
-    for task in {task for task, _ in found}:
-        # Rows and claims compare runs of one condition: each protocol has its own --runs folder.
-        protocols = sorted({s["protocol"] for (t, _), seeds in found.items() if t == task for s in seeds})
-        if len(protocols) > 1:
-            raise SystemExit(f"{cfg.runs}/{task} mixes runs of protocols {', '.join(protocols)}; "
+    # Rows and claims compare runs of one condition: each protocol has its own --runs folder.
+    protocols = defaultdict(set)
+    for (task, _), seeds in found.items():
+        protocols[task] |= {s["protocol"] for s in seeds}
+    for task, names in protocols.items():
+        if len(names) > 1:
+            raise SystemExit(f"{cfg.runs}/{task} mixes runs of protocols {', '.join(sorted(names))}; "
                              "give each protocol its own runs folder")
     if not found:
         raise SystemExit(f"no runs with metrics under {cfg.runs}" + (" for the given --tasks/--algos"

@@ -1,5 +1,6 @@
 """A run's folder: ``config.json``, ``metrics.csv`` (its schema), ``checkpoint.pt`` (its format,
-read purely by :func:`read_checkpoint`; the resume policy is :meth:`RunFolder.resume`) and
+read purely by :func:`read_checkpoint`, checked against the run's settings by
+:meth:`RunFolder.load_state`; the resume policy is :meth:`RunFolder.resume`) and
 TensorBoard event files. Written by training, read by evaluation, sweeps, tuning and the
 leaderboard."""
 
@@ -108,13 +109,19 @@ class RunFolder:
         if not self.cfg.resume:
             raise SystemExit(f"{self.dir} already holds a checkpoint; pass --resume to continue it, "
                              "or choose another --out-root/--seed")
-        state = read_checkpoint(self.checkpoint, agent.device)
+        state = self.load_state(agent.device)
+        agent.load_state_dict(state["agent"])
+        return state["iteration"], state["metrics"], state["wall_seconds"]
+
+    def load_state(self, device: torch.device | str = "cpu") -> dict:
+        """The checkpoint's contents (see read_checkpoint), refused if other settings than
+        cfg's made it."""
+        state = read_checkpoint(self.checkpoint, device)
         if state["identity"] != self.cfg.identity():
             diff = sorted(k for k in self.cfg.identity() if state["identity"].get(k) != self.cfg.identity()[k])
             raise SystemExit(f"checkpoint {self.checkpoint} was made with other settings ({', '.join(diff)} "
                              "differ); resume with the run's own settings, or start a new run folder")
-        agent.load_state_dict(state["agent"])
-        return state["iteration"], state["metrics"], state["wall_seconds"]
+        return state
 
     def write_config(self, device: torch.device):
         record = dataclasses.asdict(self.cfg) | {
