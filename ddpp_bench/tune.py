@@ -104,10 +104,11 @@ REPLAY_SPACE: dict[str, Param] = SHARED_SPACE | {
 SEARCH_SPACES: dict[type[AgentConfig], dict[str, Param]] = {
     DDPPConfig: SHARED_SPACE | {
         "eta": FloatRange(0.1, 10.0, log=True),
-        "num_subproblems": Choice((1, 2, 3)),  # N, DPP steps per episode
-        # Each DPP step's gradient-step budget and its stopping threshold: the 50-step cap
-        # used so far was hit by every sub-problem (README), so the grid goes up to 200.
-        "max_steps": Choice((25, 50, 100, 200)),
+        # N (DPP steps per episode) and each DPP step's gradient-step budget, with its stopping
+        # threshold. runs/DIAGNOSIS.md: N = 2 and a 200-step cap cost 2x and 3.6x the gradient
+        # steps and changed nothing, so the grid stops at 2 x 100 (at most 4x the default).
+        "num_subproblems": Choice((1, 2)),
+        "max_steps": Choice((25, 50, 100)),
         "threshold": FloatRange(1e-4, 1e-1, log=True),
     },
     DQNConfig: REPLAY_SPACE,
@@ -146,7 +147,8 @@ class TuneConfig(AgentConfigGroups):
     seeds: str = "100-101"
     """Tuning seeds of every trial, a range '100-101' or a list '100,105' (all >= 100)."""
     study: str | None = None
-    """Study name (default <task>_<algo>): <out-root>/<study>.db and <out-root>/<study>/."""
+    """Study name (default <task>_<algo>, or <task>_<protocol>_<algo> for a protocol other than
+    the paper's): <out-root>/<study>.db and <out-root>/<study>/."""
     out_root: Path = Path("runs/tuning")
     iterations: int | None = None
     """Iterations per run; default: the paper's (14 reaching, 16 cloth), i.e. its sample budget."""
@@ -165,7 +167,8 @@ class TuneConfig(AgentConfigGroups):
     best: bool = False
     """Print the best trial's settings as ddpp_bench.sweep flags and exit (trains nothing)."""
     protocol: Literal["paper", "planner_demos"] = "paper"
-    """The protocol the settings are tuned for (ddpp_bench.config.PROTOCOLS)."""
+    """The protocol the settings are tuned for (ddpp_bench.config.PROTOCOLS; runs/TUNING.md says
+    which one the reported settings come from)."""
 
     def __post_init__(self):
         task = task_class(self.task)  # raises on an unknown task
@@ -198,7 +201,9 @@ class TuneConfig(AgentConfigGroups):
 
     @property
     def study_name(self) -> str:
-        return self.study or f"{self.task}_{self.algo}"
+        if self.study:
+            return self.study
+        return f"{self.task}_{self.algo}" if self.protocol == "paper" else f"{self.task}_{self.protocol}_{self.algo}"
 
     @property
     def config_group(self) -> str:

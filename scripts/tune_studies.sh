@@ -1,21 +1,22 @@
 #!/usr/bin/env bash
-# The Optuna studies of runs/TUNING.md, two at a time (one per core). Rerunning continues
+# The Optuna studies of runs/TUNING.md, two streams at a time (one per core). Rerunning continues
 # unfinished studies where they stopped (python -m ddpp_bench.tune resumes its trials).
-#   bash scripts/tune_studies.sh reach   # every algorithm, 12 trials, on PlanarReach6-v1
-#   bash scripts/tune_studies.sh cloth   # every algorithm, 6 trials, on FlipCloth-v0 (option (a))
+#   bash scripts/tune_studies.sh reach   # every algorithm, 12 trials, PlanarReach6-v1, planner_demos
+#   bash scripts/tune_studies.sh cloth   # every algorithm, 6 trials, FlipCloth-v0 (not the reported route)
+# STREAMS="1" (or "2") runs one stream only, to share the cores with other work.
 set -euo pipefail
 cd "$(dirname "$0")/.."
-PY=.venv/bin/python
+PY=${PY:-.venv/bin/python}
 case "${1:-}" in
-  reach) TASK=PlanarReach6-v1 TRIALS=12 ;;
-  cloth) TASK=FlipCloth-v0 TRIALS=6 ;;
+  reach) ARGS="--task PlanarReach6-v1 --protocol planner_demos --trials 12" ;;
+  cloth) ARGS="--task FlipCloth-v0 --trials 6" ;;
   *) echo "usage: $0 reach|cloth" >&2; exit 2 ;;
 esac
-study() { for algo in "$@"; do $PY -m ddpp_bench.tune --task "$TASK" --algo "$algo" --trials "$TRIALS"; done; }
+study() { for algo in "$@"; do $PY -m ddpp_bench.tune $ARGS --algo "$algo"; done; }
 # Two streams of about equal work: the DDPP family's runs are the longest (larger DPP budgets).
-study ddpp dqn mdqn & first=$!
-study duel_ddpp duel_dqn & second=$!
+declare -A STREAM=([1]="duel_ddpp ddpp dqn" [2]="duel_dqn mdqn drq duel_ddpp_aug")
+pids=()
+for s in ${STREAMS:-1 2}; do study ${STREAM[$s]} & pids+=($!); done
 status=0
-wait "$first" || status=$?
-wait "$second" || status=$?
+for pid in "${pids[@]}"; do wait "$pid" || status=$?; done
 exit "$status"

@@ -170,5 +170,7 @@ def test_cli_and_defaults(tmp_path):
                                                                                          [100, 101], 5)
     assert cfg.db_path == tmp_path / "FlipCloth-v0_mdqn.db" and cfg.fixed_agent_config.batch_size == 16
     assert isinstance(search_space("duel_ddpp")["eta"], FloatRange)
+    demos = tyro.cli(TuneConfig, args=["--algo", "ddpp", "--protocol", "planner_demos", "--out-root", str(tmp_path)])
+    assert demos.db_path == tmp_path / "PlanarReach6-v1_planner_demos_ddpp.db"
     with pytest.raises(SystemExit, match="no study"):
         best_sweep_flags(cfg)
