@@ -165,7 +165,8 @@ class TuneConfig(AgentConfigGroups):
     startup_trials: int = 5
     """Trials sampled at random before TPE models the results (trial 0, the defaults, included)."""
     best: bool = False
-    """Print the best trial's settings as ddpp_bench.sweep flags and exit (trains nothing)."""
+    """Print the best trial's settings as ddpp_bench.sweep flags, without the protocol, and exit
+    (trains nothing); refused while fewer than ``trials`` trials are finished."""
     protocol: Literal["paper", "planner_demos"] = "paper"
     """The protocol the settings are tuned for (ddpp_bench.config.PROTOCOLS; runs/TUNING.md says
     which one the reported settings come from)."""
@@ -242,11 +243,14 @@ class TuneConfig(AgentConfigGroups):
                           **{self.config_group: self.agent_config(params)})
                 for seed in self.seed_list]
 
-    def sweep_flags(self, params: dict) -> str:
+    def sweep_flags(self, params: dict, with_protocol: bool = True) -> str:
         """ddpp_bench.sweep flags that train with the trial's settings: every field of the agent
-        config that differs from its default, and the algo (DDPP and Duel DDPP share --ddpp.*)."""
+        config that differs from its default, and the algo (DDPP and Duel DDPP share --ddpp.*);
+        ``with_protocol`` adds the study's protocol, so that the flags reproduce the trial."""
         agent, defaults = self.agent_config(params), type(self.fixed_agent_config)()
-        flags = [f"--algos {self.algo}"] + ([f"--protocol {self.protocol}"] if self.protocol != "paper" else [])
+        flags = [f"--algos {self.algo}"]
+        if with_protocol and self.protocol != "paper":
+            flags.append(f"--protocol {self.protocol}")
         for f in dataclasses.fields(agent):
             value, name = getattr(agent, f.name), f"--{self.config_group}.{f.name.replace('_', '-')}"
             if value == getattr(defaults, f.name):
@@ -407,7 +411,8 @@ def tune(cfg: TuneConfig) -> optuna.Study:
 
 def best_sweep_flags(cfg: TuneConfig) -> str:
     """The best trial's settings as ddpp_bench.sweep flags, with the fixed settings the study
-    was made with (read-only: works while the study runs)."""
+    was made with (read-only: works while the study runs). The protocol is left out: the
+    reported runs use the settings under every protocol (runs/TUNING.md), so the sweep names its own."""
     if not cfg.db_path.exists():
         raise SystemExit(f"no study {cfg.db_path}; run the tuner first")
     study = optuna.load_study(study_name=cfg.study_name, storage=storage_url(cfg))
@@ -419,7 +424,11 @@ def best_sweep_flags(cfg: TuneConfig) -> str:
                                    **{group: fixed})
     if not study.get_trials(deepcopy=False, states=(TrialState.COMPLETE,)):
         raise SystemExit(f"study {study.study_name} has no complete trial yet")
-    return made_cfg.sweep_flags(study.best_trial.params)
+    finished = len(finished_trials(study))
+    if finished < cfg.trials:
+        raise SystemExit(f"study {study.study_name} has {finished} of {cfg.trials} trials finished, so its best "
+                         f"is not final; finish it, or pass --trials {finished} to take the best so far")
+    return made_cfg.sweep_flags(study.best_trial.params, with_protocol=False)
 
 
 def main() -> None:

@@ -60,6 +60,9 @@ def test_search_spaces_sample_valid_configs(algo, tmp_path):
     # the flags of a trial give ddpp_bench.sweep exactly the trial's agent config
     sweep = tyro.cli(SweepConfig, args=shlex.split(cfg.sweep_flags(params)))
     assert sweep.algos == [algo] and getattr(sweep, cfg.config_group) == agent
+    demos = dataclasses.replace(cfg, protocol="planner_demos")
+    assert tyro.cli(SweepConfig, args=shlex.split(demos.sweep_flags(params))).protocol == "planner_demos"
+    assert "--protocol" not in demos.sweep_flags(params, with_protocol=False)
 
 
 def test_tiny_study_writes_db_and_csv_and_resumes_without_touching_finished_trials(tmp_path):
@@ -84,7 +87,10 @@ def test_tiny_study_writes_db_and_csv_and_resumes_without_touching_finished_tria
     assert study.trials[0].value == pytest.approx(float(read_csv(run_dir / "metrics.csv")[-1]["greedy_return"]))
     assert float(rows[0]["value"]) == pytest.approx(run_score(run, 1))
     best = max(rows, key=lambda r: float(r["value"]))
-    assert best_sweep_flags(TuneConfig(task="PlanarReach6-v1", algo="dqn", out_root=tmp_path)) == best["sweep_flags"]
+    best_cfg = TuneConfig(task="PlanarReach6-v1", algo="dqn", out_root=tmp_path, trials=2)
+    assert best_sweep_flags(best_cfg) == best["sweep_flags"]
+    with pytest.raises(SystemExit, match="2 of 3 trials finished"):
+        best_sweep_flags(dataclasses.replace(best_cfg, trials=3))
 
     tune(tiny(tmp_path, trials=2))  # nothing left to do
     assert len(load(cfg).trials) == 2
