@@ -16,6 +16,6 @@ timeout 120 $PY -m pytest -q -m gpu tests/test_gpu.py
 timeout 100 $PY -m ddpp_bench.bench env --task PlanarReach6-v1 --sim-backend gpu --num-envs 1 16 64 256 1024 --steps 100 --repeats 3
 timeout 90 $PY -m ddpp_bench.bench env --task FlipCloth-v0 --sim-backend gpu --num-envs 1 16 64 256 --steps 10 --repeats 3 --anchor none
 timeout 50 $PY -m ddpp_bench.bench learner --device cuda
-timeout 60 $PY -m ddpp_bench.bench learner --device cuda --algos duel_ddpp dqn --compile-roof
+timeout 90 $PY -m ddpp_bench.bench learner --device cuda --algos duel_ddpp dqn --roof-variants compiled bf16
 timeout 60 $PY -m ddpp_bench.bench collect --task PlanarReach6-v1 --sim-backend gpu --num-envs 5 --repeats 5
 ls -l "$OUT"

@@ -38,16 +38,16 @@ def test_collect_bench_compares_worker_counts(tmp_path):
         collect_main(CollectBenchConfig(episodes=5, num_envs=2, out_dir=tmp_path))
 
 
-def test_learner_bench_with_the_compiled_roof(tmp_path):
+def test_learner_bench_with_the_roof_variants(tmp_path):
     algos = ["dqn", "ddpp", "drq", "duel_ddpp_aug"]
     learner_main(LearnerBenchConfig(algos=algos, steps=3, repeats=1, memory_samples=60, batch_size=8,
                                     device="cpu", out_dir=str(tmp_path)))
     rows = read_csv(tmp_path / "learner_cpu.csv")
     assert [r["algo"] for r in rows] == algos and all(float(r["roof_over_agent"]) > 0 for r in rows)
     learner_main(LearnerBenchConfig(algos=["dqn"], steps=2, repeats=1, memory_samples=30, batch_size=4,
-                                    device="cpu", out_dir=str(tmp_path), compile_roof=True))
-    (row,) = read_csv(tmp_path / "learner_cpu_compiled.csv")
-    assert float(row["compiled_roof_steps_per_s"]) > 0 and float(row["compiled_over_eager"]) > 0
+                                    device="cpu", out_dir=str(tmp_path), roof_variants=["compiled", "bf16"]))
+    (row,) = read_csv(tmp_path / "learner_cpu_compiled_bf16.csv")
+    assert all(float(row[f"{v}_roof_steps_per_s"]) > 0 and float(row[f"{v}_over_eager"]) > 0 for v in ("compiled", "bf16"))
     with pytest.raises(ValueError, match="unknown"):
         LearnerBenchConfig(algos=["ppo"])
 

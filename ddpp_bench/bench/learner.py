@@ -19,8 +19,10 @@ from __future__ import annotations
 import copy
 import statistics
 import time
+from contextlib import nullcontext
 from dataclasses import dataclass, field
 from pathlib import Path
+from typing import Literal
 
 import torch
 
@@ -28,6 +30,9 @@ from ddpp_bench.agents import AGENTS, AlgoName, DDPPConfig, config_type, make_ag
 from ddpp_bench.agents.base import Agent, make_optimizer, regression_loss
 from ddpp_bench.config import TorchDevice
 from ddpp_bench.io import atomic_write_csv, device_name, git_commit
+
+
+RoofVariant = Literal["compiled", "bf16"]
 
 
 @dataclass
@@ -52,10 +57,12 @@ class LearnerBenchConfig:
     """Random transitions in the agent's memory while it is timed."""
     threads: int = 1
     """torch CPU threads; 0 leaves torch's default."""
-    compile_roof: bool = False
-    """Also time the roof with its network compiled (nn.Module.compile, i.e. torch.compile),
-    to record whether compiling this small CNN pays on the device; writes
-    learner_<device>_compiled.csv."""
+    roof_variants: list[RoofVariant] = field(default_factory=list)
+    """Also time these variants of the roof, to record whether they pay on the device:
+    "compiled" (its network compiled, nn.Module.compile, i.e. torch.compile), "bf16" (its
+    forward pass under bfloat16 autocast, the loss in float32: AMX / tensor-core matmuls).
+    Writes learner_<device>_<variants>.csv with <variant>_roof_steps_per_s and
+    <variant>_over_eager (the median of the per-round ratios to the plain roof)."""
 
     def __post_init__(self) -> None:
         for name in ("batch_size", "steps", "repeats", "memory_samples", "num_actions"):
@@ -114,11 +121,12 @@ def _time_agent(agent: Agent, steps: int) -> float:
 class _Roof:
     """forward + backward + optimiser step of a copy of the agent's network, nothing else."""
 
-    def __init__(self, agent: Agent, batch_size: int, compiled: bool = False):
+    def __init__(self, agent: Agent, batch_size: int, variant: RoofVariant | None = None):
         g = torch.Generator().manual_seed(1)
         self.net = copy.deepcopy(agent.net)
-        if compiled:
+        if variant == "compiled":
             self.net.compile()
+        self.bf16 = variant == "bf16"
         self.optimizer = make_optimizer(self.net.parameters(), agent.config)
         self.loss = agent.config.loss
         self.obs = torch.randint(0, 256, (batch_size, *agent.obs_shape), dtype=torch.uint8, generator=g).to(agent.device)
@@ -130,8 +138,9 @@ class _Roof:
         _sync(self.device)
         start = time.perf_counter()
         for _ in range(steps):
-            pred = self.net(self.obs).gather(1, self.actions).squeeze(1)
-            loss = regression_loss(pred, self.y, self.loss)
+            with torch.autocast(self.device.type, torch.bfloat16) if self.bf16 else nullcontext():
+                pred = self.net(self.obs).gather(1, self.actions).squeeze(1)
+            loss = regression_loss(pred.float(), self.y, self.loss)
             self.optimizer.zero_grad(set_to_none=True)
             loss.backward()
             self.optimizer.step()
@@ -146,12 +155,12 @@ def main(cfg: LearnerBenchConfig) -> None:
     device = torch.device(("cuda" if torch.cuda.is_available() else "cpu") if cfg.device == "auto" else cfg.device)
     agents = {algo: _filled_agent(algo, cfg, device) for algo in cfg.algos}
     roofs = {algo: _Roof(agent, cfg.batch_size) for algo, agent in agents.items()}
-    compiled = {algo: _Roof(agent, cfg.batch_size, compiled=True) for algo, agent in agents.items()} if cfg.compile_roof else {}
+    variants = {algo: [_Roof(agent, cfg.batch_size, v) for v in cfg.roof_variants] for algo, agent in agents.items()}
 
     def repeat(algo: str) -> list[float]:
-        """One timed repeat of ``algo``: roof, agent (and compiled roof) steps/s."""
+        """One timed repeat of ``algo``: roof, agent and each roof variant's steps/s."""
         return ([roofs[algo].time(cfg.steps), _time_agent(agents[algo], cfg.steps)]
-                + ([compiled[algo].time(cfg.steps)] if compiled else []))
+                + [roof.time(cfg.steps) for roof in variants[algo]])
 
     for algo in cfg.algos:  # warm-up (and compilation)
         repeat(algo)
@@ -164,24 +173,23 @@ def main(cfg: LearnerBenchConfig) -> None:
     rows = []
     for algo in cfg.algos:
         agents[algo].check_finite()
-        roof_rates, agent_rates, *compiled_rates = zip(*samples[algo])
+        roof_rates, agent_rates, *variant_rates = zip(*samples[algo])
         roof_rate, agent_rate = statistics.median(roof_rates), statistics.median(agent_rates)
         rows.append({"algo": algo, "device": device.type, "hardware": device_name(device), "threads": torch.get_num_threads(),
                      "channels": cfg.channels, "num_actions": cfg.num_actions, "batch_size": cfg.batch_size,
                      "steps": cfg.steps, "repeats": cfg.repeats, "memory_samples": cfg.memory_samples,
                      "agent_steps_per_s": round(agent_rate, 2), "roof_steps_per_s": round(roof_rate, 2),
                      "roof_over_agent": round(roof_rate / agent_rate, 3)})
-        if compiled:
-            rate = statistics.median(compiled_rates[0])
-            rows[-1] |= {"compiled_roof_steps_per_s": round(rate, 2),
-                         "compiled_over_eager": round(statistics.median(c / e for c, e in zip(compiled_rates[0], roof_rates)), 3)}
+        for variant, rates in zip(cfg.roof_variants, variant_rates):
+            rows[-1] |= {f"{variant}_roof_steps_per_s": round(statistics.median(rates), 2),
+                         f"{variant}_over_eager": round(statistics.median(v / e for v, e in zip(rates, roof_rates)), 3)}
         rows[-1]["commit"] = git_commit()
         r = rows[-1]
         print(f"{algo:13s} agent {r['agent_steps_per_s']:9.1f} steps/s   roof {r['roof_steps_per_s']:9.1f} steps/s"
               f"   roof/agent {r['roof_over_agent']:.2f}"
-              + (f"   compiled roof {r['compiled_roof_steps_per_s']:.1f} steps/s ({r['compiled_over_eager']:.2f}x)"
-                 if compiled else ""), flush=True)
+              + "".join(f"   {v} roof {r[f'{v}_roof_steps_per_s']:.1f} steps/s ({r[f'{v}_over_eager']:.2f}x)"
+                        for v in cfg.roof_variants), flush=True)
 
-    path = Path(cfg.out_dir) / f"learner_{device.type}{'_compiled' if cfg.compile_roof else ''}.csv"
+    path = Path(cfg.out_dir) / f"learner_{'_'.join([device.type, *cfg.roof_variants])}.csv"
     atomic_write_csv(path, rows, list(rows[0]))
     print(f"wrote {path}")
