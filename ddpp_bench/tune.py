@@ -166,7 +166,8 @@ class TuneConfig(AgentConfigGroups):
     """Trials sampled at random before TPE models the results (trial 0, the defaults, included)."""
     best: bool = False
     """Print the best trial's settings as ddpp_bench.sweep flags, without the protocol, and exit
-    (trains nothing); refused while fewer than ``trials`` trials are finished."""
+    (trains nothing); refused while the study has fewer finished trials than its last tuning
+    run asked for."""
     protocol: Literal["paper", "planner_demos"] = "paper"
     """The protocol the settings are tuned for (ddpp_bench.config.PROTOCOLS; runs/TUNING.md says
     which one the reported settings come from)."""
@@ -394,6 +395,7 @@ def tune(cfg: TuneConfig) -> optuna.Study:
         continued = recover_interrupted(study, storage, search_space(cfg.algo))
         if continued:
             print(f"continuing interrupted trials {continued} with their parameters and run folders")
+        study.set_user_attr("target_trials", cfg.trials)  # what --best waits for
         remaining = cfg.trials - len(finished_trials(study))
         print(f"study {cfg.study_name}: {len(finished_trials(study))} of {cfg.trials} trials finished, "
               f"{max(remaining, 0)} to run ({len(cfg.seed_list)} seeds x {cfg.iterations} iterations each)")
@@ -424,10 +426,10 @@ def best_sweep_flags(cfg: TuneConfig) -> str:
                                    **{group: fixed})
     if not study.get_trials(deepcopy=False, states=(TrialState.COMPLETE,)):
         raise SystemExit(f"study {study.study_name} has no complete trial yet")
-    finished = len(finished_trials(study))
-    if finished < cfg.trials:
-        raise SystemExit(f"study {study.study_name} has {finished} of {cfg.trials} trials finished, so its best "
-                         f"is not final; finish it, or pass --trials {finished} to take the best so far")
+    finished, target = len(finished_trials(study)), study.user_attrs.get("target_trials", cfg.trials)
+    if finished < target:
+        raise SystemExit(f"study {study.study_name} has {finished} of its {target} trials finished, so its best "
+                         "is not final; run the tuner again to finish it (its trials CSV has the best so far)")
     return made_cfg.sweep_flags(study.best_trial.params, with_protocol=False)
 
 

@@ -15,8 +15,13 @@ esac
 study() { for algo in "$@"; do $PY -m ddpp_bench.tune $ARGS --algo "$algo"; done; }
 # Two streams of about equal work: the DDPP family's runs are the longest (larger DPP budgets).
 declare -A STREAM=([1]="duel_ddpp ddpp dqn" [2]="duel_dqn mdqn drq duel_ddpp_aug")
+STREAMS=${STREAMS:-1 2}
+for s in $STREAMS; do
+  [[ -n "${STREAM[$s]:-}" ]] || { echo "unknown stream $s (valid: 1 2)" >&2; exit 2; }
+done
+[[ $(tr ' ' '\n' <<< "$STREAMS" | sort | uniq -d) == "" ]] || { echo "STREAMS names a stream twice: $STREAMS" >&2; exit 2; }
 pids=()
-for s in ${STREAMS:-1 2}; do study ${STREAM[$s]} & pids+=($!); done
+for s in $STREAMS; do study ${STREAM[$s]} & pids+=($!); done
 status=0
 for pid in "${pids[@]}"; do wait "$pid" || status=$?; done
 exit "$status"

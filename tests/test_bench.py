@@ -50,6 +50,8 @@ def test_learner_bench_with_the_roof_variants(tmp_path):
     assert all(float(row[f"{v}_roof_steps_per_s"]) > 0 and float(row[f"{v}_over_eager"]) > 0 for v in ("compiled", "bf16"))
     with pytest.raises(ValueError, match="unknown"):
         LearnerBenchConfig(algos=["ppo"])
+    with pytest.raises(ValueError, match="each variant once"):
+        LearnerBenchConfig(roof_variants=["bf16", "bf16"])
 
 
 def test_bench_cli_lists_its_subcommands():

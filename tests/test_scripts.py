@@ -16,6 +16,8 @@ def test_script_parses(script):
 
 @pytest.mark.parametrize("args, env, message", [
     (["scripts/tune_studies.sh", "everything"], {}, "usage"),
+    (["scripts/tune_studies.sh", "reach"], {"STREAMS": "1 3"}, "unknown stream 3"),
+    (["scripts/tune_studies.sh", "reach"], {"STREAMS": "2 2"}, "names a stream twice"),
     (["scripts/final_runs.sh"], {"STAGES": "reach6_demos bogus"}, "unknown stage bogus"),
 ])
 def test_bad_arguments_are_refused(args, env, message):

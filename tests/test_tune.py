@@ -87,13 +87,14 @@ def test_tiny_study_writes_db_and_csv_and_resumes_without_touching_finished_tria
     assert study.trials[0].value == pytest.approx(float(read_csv(run_dir / "metrics.csv")[-1]["greedy_return"]))
     assert float(rows[0]["value"]) == pytest.approx(run_score(run, 1))
     best = max(rows, key=lambda r: float(r["value"]))
-    best_cfg = TuneConfig(task="PlanarReach6-v1", algo="dqn", out_root=tmp_path, trials=2)
+    best_cfg = TuneConfig(task="PlanarReach6-v1", algo="dqn", out_root=tmp_path)  # --trials is not consulted
     assert best_sweep_flags(best_cfg) == best["sweep_flags"]
-    with pytest.raises(SystemExit, match="2 of 3 trials finished"):
-        best_sweep_flags(dataclasses.replace(best_cfg, trials=3))
 
     tune(tiny(tmp_path, trials=2))  # nothing left to do
     assert len(load(cfg).trials) == 2
+    load(cfg).set_user_attr("target_trials", 3)  # as a tuning run for 3 trials leaves it when killed
+    with pytest.raises(SystemExit, match="2 of its 3 trials finished"):
+        best_sweep_flags(best_cfg)
     with pytest.raises(SystemExit, match="other settings .*seeds differ"):
         tune(tiny(tmp_path, trials=3, seeds="100-101"))
 
@@ -180,3 +181,12 @@ def test_cli_and_defaults(tmp_path):
     assert demos.db_path == tmp_path / "PlanarReach6-v1_planner_demos_ddpp.db"
     with pytest.raises(SystemExit, match="no study"):
         best_sweep_flags(cfg)
+
+
+def test_best_settings_of_a_demos_study_leave_the_protocol_to_the_sweep(tmp_path):
+    cfg = tiny(tmp_path, trials=1, protocol="planner_demos")
+    tune(cfg)
+    (row,) = read_csv(cfg.trials_csv)
+    assert "--protocol planner_demos" in row["sweep_flags"]  # the trial, reproduced
+    flags = best_sweep_flags(TuneConfig(task="PlanarReach6-v1", algo="dqn", protocol="planner_demos", out_root=tmp_path))
+    assert flags == row["sweep_flags"].replace(" --protocol planner_demos", "") and "--protocol" not in flags

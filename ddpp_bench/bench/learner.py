@@ -70,6 +70,8 @@ class LearnerBenchConfig:
                 raise ValueError(f"LearnerBenchConfig.{name}={getattr(self, name)}: must be >= 1")
         if not self.algos:
             raise ValueError("LearnerBenchConfig.algos: name at least one agent")
+        if len(set(self.roof_variants)) < len(self.roof_variants):
+            raise ValueError(f"LearnerBenchConfig.roof_variants={self.roof_variants}: name each variant once")
         for algo in self.algos:
             config_type(algo)  # raises on an unknown algo
 
