@@ -14,10 +14,14 @@ ALGOS=${ALGOS:-"duel_ddpp ddpp dqn duel_dqn mdqn drq duel_ddpp_aug"}
 STAGES=${STAGES:-"reach6_demos reach6_paper cloth reach15_demos reach15_paper"}
 SEEDS_REACH=${SEEDS_REACH:-0-9}
 SEEDS_CLOTH=${SEEDS_CLOTH:-0-4}
+# Each stage: task, protocol, seeds (the cloth has one protocol: the paper's).
+declare -A STAGE=([reach6_demos]="PlanarReach6-v1 planner_demos $SEEDS_REACH"
+                  [reach6_paper]="PlanarReach6-v1 paper $SEEDS_REACH"
+                  [cloth]="FlipCloth-v0 paper $SEEDS_CLOTH"
+                  [reach15_demos]="PlanarReach15-v1 planner_demos $SEEDS_REACH"
+                  [reach15_paper]="PlanarReach15-v1 paper $SEEDS_REACH")
 for stage in $STAGES; do
-  case $stage in reach6_demos|reach6_paper|cloth|reach15_demos|reach15_paper) ;;
-    *) echo "unknown stage $stage (valid: reach6_demos reach6_paper cloth reach15_demos reach15_paper)" >&2; exit 2 ;;
-  esac
+  [[ -n "${STAGE[$stage]:-}" ]] || { echo "unknown stage $stage (valid: ${!STAGE[*]})" >&2; exit 2; }
 done
 # Fails (naming the study) if a study is missing or unfinished, before anything trains.
 declare -A BEST
@@ -29,12 +33,4 @@ sweep() { task=$1 protocol=$2 seeds=$3
             $PY -m ddpp_bench.sweep --tasks "$task" --seeds "$seeds" --workers "$WORKERS" --protocol "$protocol" \
               --out-root "runs/final/$protocol" ${BEST[$algo]}
           done; }
-for stage in $STAGES; do
-  case $stage in
-    reach6_demos) sweep PlanarReach6-v1 planner_demos "$SEEDS_REACH" ;;
-    reach6_paper) sweep PlanarReach6-v1 paper "$SEEDS_REACH" ;;
-    cloth) sweep FlipCloth-v0 paper "$SEEDS_CLOTH" ;;  # the cloth has one protocol: the paper's
-    reach15_demos) sweep PlanarReach15-v1 planner_demos "$SEEDS_REACH" ;;
-    reach15_paper) sweep PlanarReach15-v1 paper "$SEEDS_REACH" ;;
-  esac
-done
+for stage in $STAGES; do sweep ${STAGE[$stage]}; done
