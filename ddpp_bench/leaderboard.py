@@ -6,8 +6,8 @@ Reads ``<runs>/<task>/<algo>/seed_<k>/{metrics.csv,config.json}`` and the refere
 (``runs/reference_returns.csv``, from ``python -m ddpp_bench.reference``); writes
 
 - ``<runs>/leaderboard.csv``: one row per (task, algo) over its seeds;
-- ``<runs>/claims.csv``: the paper's claims (``PAPER_CLAIMS``) tested on every task that has
-  runs of both algorithms;
+- ``<runs>/claims.csv``: the paper's claims (``PAPER_CLAIMS``) and the modern peer's questions
+  (``PEER_QUESTIONS``) tested on every task that has runs of both algorithms;
 - ``<runs>/plots/<task>.png``: mean ± std over seeds of the training and greedy returns per
   episode against samples (the paper's Figs. 5-6), with the reference returns as lines;
 - ``<runs>/plots/<task>_profile.png``: rliable's performance profile of the final greedy
@@ -73,13 +73,13 @@ FIELDS = (["task", "algo", "protocol", "seeds", "samples", "final_train_return_m
 
 @dataclass(frozen=True)
 class Claim:
-    """One of the paper's claims: ``better`` beats ``worse`` on each of ``tasks``."""
+    """A claim to test: ``better`` beats ``worse`` on each of ``tasks``."""
 
     better: str
     worse: str
     tasks: tuple[str, ...]
-    paper: str
-    """Where the paper makes it."""
+    source: str
+    """Who makes it: the paper's figure, or the question it answers."""
 
 
 # The paper makes its reaching claims for both arm lengths; v0 (the camera view) is history.
@@ -89,8 +89,15 @@ PAPER_CLAIMS = (
     Claim("duel_ddpp", "ddpp", REACHING_TASKS, "Figs. 5-6"),
     Claim("duel_ddpp", "duel_dqn", ("FlipCloth-v0",), "Fig. 9"),
 )
+# Where DrQ(eps), what a user would pick today, stands against the paper's agents and M-DQN, and
+# whether Duel DDPP gains from the same augmented minibatches (its update rule or the features?).
+EVERY_TASK = REACHING_TASKS + ("FlipCloth-v0",)
+PEER_QUESTIONS = (
+    *(Claim("drq", rival, EVERY_TASK, "modern peer") for rival in ("ddpp", "duel_ddpp", "mdqn")),
+    Claim("duel_ddpp_aug", "duel_ddpp", EVERY_TASK, "augmentation"),
+)
 CLAIM_FIELDS = ["claim", "task", "protocol", "score", "seeds_better", "seeds_worse", "probability_of_improvement",
-                "ci_low", "ci_high", "verdict", "paper"]
+                "ci_low", "ci_high", "verdict", "source"]
 
 
 @dataclass
@@ -253,10 +260,10 @@ def summarize(found, scores: dict[tuple[str, str], dict[str, np.ndarray]], refer
 
 def claim_rows(scores: dict[tuple[str, str], dict[str, np.ndarray]], protocols: dict[str, str],
                cfg: LeaderboardConfig) -> list[dict]:
-    """Each of PAPER_CLAIMS on each of its tasks where both algorithms have evaluated seeds
-    (``protocols``: each task's protocol, see collect)."""
+    """Each of PAPER_CLAIMS and PEER_QUESTIONS on each of its tasks where both algorithms have
+    evaluated seeds (``protocols``: each task's protocol, see collect)."""
     rows = []
-    for claim in PAPER_CLAIMS:
+    for claim in PAPER_CLAIMS + PEER_QUESTIONS:
         for task in claim.tasks:
             if (task, claim.better) not in scores or (task, claim.worse) not in scores:
                 continue
@@ -268,7 +275,7 @@ def claim_rows(scores: dict[tuple[str, str], dict[str, np.ndarray]], protocols: 
                 rows.append(dict(claim=f"{claim.better} > {claim.worse}", task=task, protocol=protocols[task], score=name,
                                  seeds_better=len(better), seeds_worse=len(worse),
                                  probability_of_improvement=round(p, 4), ci_low=round(low, 4), ci_high=round(high, 4),
-                                 verdict=verdict(low, high, len(better), len(worse)), paper=claim.paper))
+                                 verdict=verdict(low, high, len(better), len(worse)), source=claim.source))
     return rows
 
 

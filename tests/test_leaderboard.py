@@ -39,6 +39,8 @@ def board(tmp_path_factory):
         write_run(runs, CLOTH, "duel_ddpp", seed, [20.0, 6.0 + seed])
         write_run(runs, CLOTH, "duel_dqn", seed, [5.0, 20.0 + seed])
     write_run(runs, CLOTH, "mdqn", 0, [4.0, *SKEWED])  # IQM over seeds, not over iterations
+    for seed in range(3):  # the modern peer: above every ddpp and duel_ddpp seed
+        write_run(runs, REACH, "drq", seed, [-11.0, -7.0])
     cfg = LeaderboardConfig(runs=runs, reference=reference, bootstrap_reps=500)
     build(cfg)
     table = {(r["task"], r["algo"]): r for r in read_csv(runs / "leaderboard.csv")}
@@ -90,11 +92,15 @@ def test_claims_and_their_verdicts(board):
     # AUCs: pairs won 1 + 2 + 3 and tied 1 + 1 of 9: P = 7/9, too few seeds to tell
     unsure = claims[(CLOTH, "duel_ddpp > duel_dqn", "auc_greedy_return")]
     assert float(unsure["probability_of_improvement"]) == pytest.approx(7 / 9, abs=1e-4)
-    assert float(unsure["ci_low"]) < 0.5 < float(unsure["ci_high"]) and unsure["paper"] == "Fig. 9"
+    assert float(unsure["ci_low"]) < 0.5 < float(unsure["ci_high"]) and unsure["source"] == "Fig. 9"
     assert unsure["verdict"] == "undecided at 3+3 seeds (CI contains 0.5)"
-    # a claim is tested only on the tasks that have runs of both of its algorithms
-    assert {(task, claim) for task, claim, _ in claims} == {(REACH, "ddpp > dqn"), (REACH, "duel_ddpp > ddpp"),
-                                                            (CLOTH, "duel_ddpp > duel_dqn")}
+    peer = claims[(REACH, "drq > duel_ddpp", "final_greedy_return")]
+    assert float(peer["probability_of_improvement"]) == 1.0 and peer["source"] == "modern peer"
+    # a claim is tested only on the tasks that have runs of both of its algorithms (no mdqn on
+    # reaching, no drq on the cloth, no duel_ddpp_aug anywhere)
+    assert {(task, claim) for task, claim, _ in claims} == {
+        (REACH, "ddpp > dqn"), (REACH, "duel_ddpp > ddpp"), (REACH, "drq > ddpp"), (REACH, "drq > duel_ddpp"),
+        (CLOTH, "duel_ddpp > duel_dqn")}
 
 
 def test_profiles_plotted_and_everything_reproducible(board):
