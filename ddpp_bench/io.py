@@ -63,12 +63,14 @@ def read_csv(path: Path) -> list[dict[str, str]]:
         return list(csv.DictReader(f))
 
 
-def git_commit() -> str:
+def git_commit(root: Path = REPO_ROOT) -> str:
+    """The code's commit, "-dirty" if a tracked file outside runs/ has changed (results written
+    under runs/, e.g. a tuning study's database, do not change the code that made a run)."""
     try:
-        out = subprocess.run(["git", "rev-parse", "--short", "HEAD"], cwd=REPO_ROOT,
+        out = subprocess.run(["git", "rev-parse", "--short", "HEAD"], cwd=root,
                              capture_output=True, text=True, timeout=10)
-        dirty = subprocess.run(["git", "status", "--porcelain", "--untracked-files=no"],
-                               cwd=REPO_ROOT, capture_output=True, text=True, timeout=10)
+        dirty = subprocess.run(["git", "status", "--porcelain", "--untracked-files=no", "--", ".", ":(exclude)runs"],
+                               cwd=root, capture_output=True, text=True, timeout=10)
         if out.returncode != 0:
             return "unknown"
         return out.stdout.strip() + ("-dirty" if dirty.stdout.strip() else "")

@@ -15,6 +15,7 @@ from tensorboard.backend.event_processing.event_accumulator import EventAccumula
 
 from ddpp_bench.agents import DDPPConfig, DQNConfig, DrQConfig
 from ddpp_bench.config import RunConfig
+from ddpp_bench.io import git_commit
 from ddpp_bench.leaderboard import FIELDS as LEADERBOARD_FIELDS
 from ddpp_bench.leaderboard import LeaderboardConfig, build
 from ddpp_bench.run import train, train_seeds
@@ -235,6 +236,22 @@ def test_sweep_skips_finished_and_leaderboard(tmp_path):
     expected = sum((g + 12.0) / 6.0 for g in finals) / 2
     assert float(rows[0]["normalized_score_mean"]) == pytest.approx(expected, abs=1e-3)
     assert (tmp_path / "plots" / "PlanarReach6-v1.png").stat().st_size > 10_000
+
+
+def test_commit_is_dirty_for_changed_code_not_for_changed_results(tmp_path):
+    git = lambda *args: subprocess.run(["git", "-C", str(tmp_path), *args], check=True, capture_output=True, text=True)
+    git("init", "-q")
+    (tmp_path / "runs").mkdir()
+    (tmp_path / "code.py").write_text("x = 1\n")
+    (tmp_path / "runs" / "study.db").write_text("trials: 1\n")
+    git("add", ".")
+    git("-c", "user.name=t", "-c", "user.email=t@t", "commit", "-qm", "first")
+    head = git("rev-parse", "--short", "HEAD").stdout.strip()
+    (tmp_path / "runs" / "study.db").write_text("trials: 2\n")  # a tuning study moved on
+    (tmp_path / "notes.txt").write_text("untracked\n")
+    assert git_commit(tmp_path) == head
+    (tmp_path / "code.py").write_text("x = 2\n")
+    assert git_commit(tmp_path) == f"{head}-dirty"
 
 
 def test_leaderboard_bad_input(tmp_path):
