@@ -3,15 +3,17 @@
 from __future__ import annotations
 
 import csv
+import fcntl
 import io
 import json
 import os
 import platform
 import subprocess
 import tempfile
+from contextlib import contextmanager
 from importlib import metadata
 from pathlib import Path
-from typing import Any, Iterable
+from typing import Any, Iterable, Iterator
 
 import torch
 
@@ -100,3 +102,16 @@ def device_name(device: str | torch.device = "cpu") -> str:
     except OSError:
         pass
     return f"{platform.processor() or 'cpu'} ({os.cpu_count()} cores)"
+
+
+@contextmanager
+def exclusive_lock(path: Path, held_by: str) -> Iterator[None]:
+    """Hold ``path`` locked (released when the process ends, however it ends); if another
+    process holds it, stop with ``held_by`` and the path."""
+    path.parent.mkdir(parents=True, exist_ok=True)
+    with open(path, "w") as handle:
+        try:
+            fcntl.flock(handle, fcntl.LOCK_EX | fcntl.LOCK_NB)
+        except BlockingIOError:
+            raise SystemExit(f"{held_by} (it holds {path}); wait for it to end or stop it first") from None
+        yield

@@ -5,11 +5,12 @@
 Schedule (DDPP.md §2, §5): ``iterations`` x M = 5 episodes x T = 30 steps; after every
 iteration, greedy evaluation episodes. Writes ``<out-root>/<task>/<algo>/seed_<k>/``:
 ``config.json``, ``metrics.csv`` (one row per iteration), ``checkpoint.pt`` (after every
-iteration, atomically) and TensorBoard event files (every numeric column of each metrics row,
-at global step = samples; the greedy video of ``--video``). ``--resume`` continues from the
-checkpoint and reproduces the uninterrupted run's metrics exactly on CPU: every episode's env
-seed is a function of (seed, iteration, episode), and the agent's state includes all its RNG
-state.
+iteration, atomically), TensorBoard event files (every numeric column of each metrics row, at
+global step = samples; the greedy video of ``--video``) and ``run.lock`` (held while a process
+trains the run, so a second one, e.g. a sweep started twice, stops with a message).
+``--resume`` continues from the checkpoint and reproduces the uninterrupted run's metrics
+exactly on CPU: every episode's env seed is a function of (seed, iteration, episode), and the
+agent's state includes all its RNG state.
 """
 
 from __future__ import annotations
@@ -17,6 +18,7 @@ from __future__ import annotations
 import dataclasses
 import time
 import traceback
+from contextlib import ExitStack
 from pathlib import Path
 from typing import Callable
 
@@ -28,6 +30,7 @@ from ddpp_bench.agents import make_agent
 from ddpp_bench.agents.base import DivergenceError
 from ddpp_bench.config import RunConfig
 from ddpp_bench.envs import make_env
+from ddpp_bench.io import exclusive_lock
 from ddpp_bench.reference import plan_return_to_go, planner_plan
 from ddpp_bench.rollout import evaluate_greedy, planner_episode, resolve_device, run_episodes
 from ddpp_bench.run_folder import RunFolder, exploration_field
@@ -75,9 +78,14 @@ def train_seeds(cfgs: list[RunConfig], progress: bool = True, root: Path | None 
     torch.set_num_threads(cfg.torch_threads)
     device = resolve_device(cfg.device)
     folders = [RunFolder(c, None if root is None else Path(root) / c.run_subdir) for c in cfgs]
-    env = make_env(cfg.task, num_envs=len(cfgs) * cfg.num_envs, seed=cfg.seed, sim_backend=cfg.sim_backend,
-                   agent_obs=cfg.agent_obs)
-    try:
+    with ExitStack() as cleanup:
+        for folder in folders:  # one training process per run folder: a second would interleave their files
+            cleanup.enter_context(exclusive_lock(folder.dir / "run.lock", f"another process is training {folder.dir}"))
+        env = make_env(cfg.task, num_envs=len(cfgs) * cfg.num_envs, seed=cfg.seed, sim_backend=cfg.sim_backend,
+                       agent_obs=cfg.agent_obs)
+        cleanup.callback(env.close)
+        for folder in folders:
+            cleanup.callback(folder.close)
         agents = [make_agent(c.algo, env.obs_shape, env.num_actions, c.agent_config(), device, c.seed) for c in cfgs]
         loaded = [folder.resume(agent) for folder, agent in zip(folders, agents)]
         starts = {folder.dir: start for folder, (start, _, _) in zip(folders, loaded)}
@@ -138,10 +146,6 @@ def train_seeds(cfgs: list[RunConfig], progress: bool = True, root: Path | None 
                             greedy=f"{last['greedy_return']:.2f}" if evals[0][0] else "-",
                             grad=last["gradient_steps"])
         bar.close()
-    finally:
-        env.close()
-        for folder in folders:
-            folder.close()
     if cfg.video:
         from ddpp_bench.evaluate import EvalConfig, evaluate
 

@@ -29,14 +29,12 @@ pruned ones, which are trials with a diverged run (TPE ranks them below every co
 from __future__ import annotations
 
 import dataclasses
-import fcntl
 import re
 import statistics
-from contextlib import contextmanager
 from dataclasses import dataclass
 from itertools import repeat
 from pathlib import Path
-from typing import Iterator, Literal
+from typing import Literal
 
 import optuna
 import tyro
@@ -44,7 +42,7 @@ from optuna.trial import FrozenTrial, TrialState
 
 from ddpp_bench.agents import AgentConfig, AlgoName, AugDDPPConfig, DDPPConfig, DQNConfig, DrQConfig, MDQNConfig, config_type
 from ddpp_bench.config import CONFIG_FIELDS, AgentConfigGroups, RunConfig
-from ddpp_bench.io import atomic_write_csv, read_csv
+from ddpp_bench.io import atomic_write_csv, exclusive_lock, read_csv
 from ddpp_bench.run import RunDiverged, train
 from ddpp_bench.run_folder import finished_iterations
 from ddpp_bench.sweep import parse_seeds, worker_pool
@@ -306,19 +304,6 @@ def make_objective(cfg: TuneConfig):
     return objective
 
 
-@contextmanager
-def study_lock(path: Path) -> Iterator[None]:
-    """Hold ``path`` locked while a study runs (released when the process ends, however)."""
-    path.parent.mkdir(parents=True, exist_ok=True)
-    with open(path, "w") as handle:
-        try:
-            fcntl.flock(handle, fcntl.LOCK_EX | fcntl.LOCK_NB)
-        except BlockingIOError:
-            raise SystemExit(f"another process is tuning this study (it holds {path}); "
-                             "wait for it to end or stop it first") from None
-        yield
-
-
 def open_study(cfg: TuneConfig, storage: optuna.storages.BaseStorage) -> optuna.Study:
     """Create the study, with the defaults queued as trial 0, or load it and check its settings."""
     sampler = optuna.samplers.TPESampler(seed=cfg.sampler_seed, n_startup_trials=cfg.startup_trials)
@@ -389,7 +374,7 @@ def storage_url(cfg: TuneConfig) -> str:
 
 def tune(cfg: TuneConfig) -> optuna.Study:
     """Run (or resume) the study until it holds ``cfg.trials`` finished trials."""
-    with study_lock(cfg.out_root / f"{cfg.study_name}.lock"):
+    with exclusive_lock(cfg.out_root / f"{cfg.study_name}.lock", "another process is tuning this study"):
         storage = optuna.storages.RDBStorage(storage_url(cfg))
         study = open_study(cfg, storage)
         continued = recover_interrupted(study, storage, search_space(cfg.algo))

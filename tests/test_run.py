@@ -1,6 +1,7 @@
 """Runner, resume, evaluation, sweep and leaderboard end to end on tiny runs."""
 
 import csv
+import dataclasses
 import json
 import os
 import signal
@@ -15,7 +16,7 @@ from tensorboard.backend.event_processing.event_accumulator import EventAccumula
 
 from ddpp_bench.agents import DDPPConfig, DQNConfig, DrQConfig
 from ddpp_bench.config import RunConfig
-from ddpp_bench.io import git_commit
+from ddpp_bench.io import exclusive_lock, git_commit
 from ddpp_bench.leaderboard import FIELDS as LEADERBOARD_FIELDS
 from ddpp_bench.leaderboard import LeaderboardConfig, build
 from ddpp_bench.run import train, train_seeds
@@ -91,6 +92,16 @@ def test_resume_reproduces_uninterrupted_metrics(tmp_path, algo):
     resumed = train(tiny(tmp_path / "b", algo=algo, iterations=3, resume=True), progress=False)
     assert without_wall(resumed) == without_wall(full)
     assert_events_match_metrics(tmp_path / "b" / "PlanarReach6-v1" / algo / "seed_0")
+
+
+def test_one_training_process_per_run_folder(tmp_path):
+    cfg = tiny(tmp_path, algo="dqn", iterations=1)
+    with exclusive_lock(cfg.run_dir / "run.lock", "a test"):  # as a second process would find it
+        with pytest.raises(SystemExit, match=f"another process is training {cfg.run_dir}"):
+            train(cfg, progress=False)
+    assert not (cfg.run_dir / "metrics.csv").exists()
+    train(cfg, progress=False)  # the lock is released with its holder, and by each run that ends
+    train(dataclasses.replace(cfg, resume=True), progress=False)
 
 
 def test_killed_mid_iteration_then_resumed_matches(tmp_path):

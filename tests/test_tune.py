@@ -10,11 +10,11 @@ import tyro
 
 import ddpp_bench.tune as tune_module
 from ddpp_bench.agents import AGENTS, DQNConfig, config_type
-from ddpp_bench.io import read_csv
+from ddpp_bench.io import exclusive_lock, read_csv
 from ddpp_bench.run import RunDiverged
 from ddpp_bench.sweep import SweepConfig
 from ddpp_bench.tune import (Choice, FloatRange, IntRange, TuneConfig, best_sweep_flags, run_score, search_space,
-                             study_lock, tune)
+                             tune)
 
 # 1 iteration of 2 episodes x 10 steps per run (see tests/test_run.py's TINY); the DQN family's
 # tuned settings keep a tiny run tiny (DDPP's max_steps would not).
@@ -151,7 +151,7 @@ def test_diverged_trial_is_pruned_and_counts(tmp_path, monkeypatch):
 
 def test_one_process_per_study(tmp_path):
     cfg = tiny(tmp_path)
-    with study_lock(tmp_path / f"{cfg.study_name}.lock"):
+    with exclusive_lock(tmp_path / f"{cfg.study_name}.lock", "a test"):
         with pytest.raises(SystemExit, match="another process is tuning this study"):
             tune(cfg)
 
