@@ -159,7 +159,7 @@ class TuneConfig(AgentConfigGroups):
     workers: int = 1
     """Seeds of a trial trained at once, in worker processes (one torch thread each)."""
     sampler_seed: int = 0
-    """Seed of the TPE sampler."""
+    """Seed of the TPE sampler (plus the number of trials the study has, when it resumes)."""
     startup_trials: int = 5
     """Trials sampled at random before TPE models the results (trial 0, the defaults, included)."""
     best: bool = False
@@ -306,9 +306,11 @@ def make_objective(cfg: TuneConfig):
 
 def open_study(cfg: TuneConfig, storage: optuna.storages.BaseStorage) -> optuna.Study:
     """Create the study, with the defaults queued as trial 0, or load it and check its settings."""
-    sampler = optuna.samplers.TPESampler(seed=cfg.sampler_seed, n_startup_trials=cfg.startup_trials)
-    study = optuna.create_study(study_name=cfg.study_name, storage=storage, sampler=sampler,
-                                direction="maximize", load_if_exists=True)
+    study = optuna.create_study(study_name=cfg.study_name, storage=storage, direction="maximize", load_if_exists=True)
+    # The sampler's seed moves on with the trials the study already has: seeded as at its start, a
+    # resumed study would draw its random startup trials again, repeating trials it has run.
+    study.sampler = optuna.samplers.TPESampler(seed=cfg.sampler_seed + len(study.trials),
+                                               n_startup_trials=cfg.startup_trials)
     recorded = study.user_attrs.get("settings")
     if recorded is None:  # a new study (or one whose creator stopped before recording its settings)
         if not study.trials:

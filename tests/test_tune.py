@@ -99,6 +99,15 @@ def test_tiny_study_writes_db_and_csv_and_resumes_without_touching_finished_tria
         tune(tiny(tmp_path, trials=3, seeds="100-101"))
 
 
+def test_a_resumed_study_draws_settings_it_has_not_run(tmp_path):
+    """Resumed in its random startup phase, a study seeded as at its start would draw its first
+    random trial again."""
+    tune(tiny(tmp_path, trials=2))  # trial 0: the defaults; trial 1: the first random draw
+    tune(tiny(tmp_path, trials=3))
+    params = [t.params for t in load(tiny(tmp_path)).trials]
+    assert len(params) == 3 and params[2] not in params[:2]
+
+
 @pytest.mark.parametrize("interruption", [RuntimeError, SystemExit], ids=["crash", "kill"])
 def test_trial_interrupted_after_its_first_run_continues_with_its_parameters(tmp_path, monkeypatch, interruption):
     """A crash leaves the trial FAIL; a killed process (simulated by a SystemExit, which Optuna
