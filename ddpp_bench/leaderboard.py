@@ -61,7 +61,10 @@ from ddpp_bench.run_folder import recorded_protocol
 from ddpp_bench.tasks import TaskId
 
 # Per-seed scores with an IQM and its interval in the leaderboard: (raw name, normalized name).
-SCORES = {"final_greedy_return": "normalized_score", "auc_greedy_return": "normalized_auc"}
+# The training episodes' AUC is what the paper's learning curves plot (total reward per episode
+# while learning, DDPP.md §5-6); the greedy ones are this benchmark's evaluation.
+SCORES = {"final_greedy_return": "normalized_score", "auc_greedy_return": "normalized_auc",
+          "auc_train_return": "normalized_auc_train"}
 REFERENCE_POLICIES = ("random", "never_move", "planner")
 FIELDS = (["task", "algo", "protocol", "seeds", "samples", "final_train_return_mean", "final_train_return_std",
            "final_greedy_return_mean", "final_greedy_return_std", "normalized_score_mean",
@@ -168,12 +171,13 @@ def longest_runs(seeds: list[dict]) -> list[dict]:
 
 
 def seed_scores(seeds: list[dict]) -> dict[str, np.ndarray]:
-    """Per seed with greedy evaluations: the final greedy return and its AUC (the mean greedy
-    return over all iterations), as arrays over seeds."""
+    """Per seed with greedy evaluations: the final greedy return, its AUC (the mean greedy
+    return over all iterations) and the training episodes' AUC, as arrays over seeds."""
     evaluated = [s["rows"] for s in seeds if s["rows"][-1]["greedy_return"] != ""]
+    def auc(column):
+        return np.array([statistics.mean(float(r[column]) for r in rows) for rows in evaluated])
     return {"final_greedy_return": np.array([float(rows[-1]["greedy_return"]) for rows in evaluated]),
-            "auc_greedy_return": np.array([statistics.mean(float(r["greedy_return"]) for r in rows)
-                                           for rows in evaluated])}
+            "auc_greedy_return": auc("greedy_return"), "auc_train_return": auc("train_return_mean")}
 
 
 def normalizer(task: str, reference: dict):

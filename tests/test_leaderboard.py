@@ -15,11 +15,12 @@ REACH, CLOTH = "PlanarReach6-v1", "FlipCloth-v0"
 SKEWED = [-100.0, 1.0, 2.0, 3.0, 4.0, 5.0, 6.0, 99.0]
 
 
-def write_run(runs: Path, task: str, algo: str, seed: int, greedy: list[float]) -> None:
-    """A run folder whose greedy (and training) return per iteration is ``greedy``."""
+def write_run(runs: Path, task: str, algo: str, seed: int, greedy: list[float], train: list[float] | None = None) -> None:
+    """A run folder whose greedy return per iteration is ``greedy``, its training return ``train``
+    (default: the same)."""
     rows = [dict.fromkeys(metric_fields(task), "") | dict(
-        iteration=i + 1, samples=150 * (i + 1), train_return_mean=g, train_return_std=0.0, greedy_return=g,
-        gradient_steps=100 * (i + 1), wall_seconds=1.0) for i, g in enumerate(greedy)]
+        iteration=i + 1, samples=150 * (i + 1), train_return_mean=t, train_return_std=0.0, greedy_return=g,
+        gradient_steps=100 * (i + 1), wall_seconds=1.0) for i, (g, t) in enumerate(zip(greedy, train or greedy))]
     atomic_write_csv(runs / task / algo / f"seed_{seed}" / "metrics.csv", rows, metric_fields(task))
 
 
@@ -35,9 +36,10 @@ def board(tmp_path_factory):
     for seed, final in enumerate(SKEWED):  # ddpp far above dqn; duel_ddpp's finals all -9
         write_run(runs, REACH, "ddpp", seed, [-11.0, -8.0 + final / 1000])
         write_run(runs, REACH, "dqn", seed, [-11.0, -11.0 + final / 1000])
-    for seed in range(3):  # duel_ddpp's finals below duel_dqn's, its AUCs (13, 13.5, 14) above (12.5, 13, 13.5)
-        write_run(runs, CLOTH, "duel_ddpp", seed, [20.0, 6.0 + seed])
-        write_run(runs, CLOTH, "duel_dqn", seed, [5.0, 20.0 + seed])
+    for seed in range(3):  # duel_ddpp's finals below duel_dqn's, its AUCs (13, 13.5, 14) above (12.5, 13, 13.5),
+        # its training AUCs (10 + seed) all below duel_dqn's (12 + seed / 2)
+        write_run(runs, CLOTH, "duel_ddpp", seed, [20.0, 6.0 + seed], train=[8.0, 12.0 + 2 * seed])
+        write_run(runs, CLOTH, "duel_dqn", seed, [5.0, 20.0 + seed], train=[12.0, 12.0 + seed])
     write_run(runs, CLOTH, "mdqn", 0, [4.0, *SKEWED])  # IQM over seeds, not over iterations
     for seed in range(3):  # the modern peer: above every ddpp and duel_ddpp seed
         write_run(runs, REACH, "drq", seed, [-11.0, -7.0])
@@ -94,6 +96,9 @@ def test_claims_and_their_verdicts(board):
     assert float(unsure["probability_of_improvement"]) == pytest.approx(7 / 9, abs=1e-4)
     assert float(unsure["ci_low"]) < 0.5 < float(unsure["ci_high"]) and unsure["source"] == "Fig. 9"
     assert unsure["verdict"] == "undecided at 3+3 seeds (CI contains 0.5)"
+    # the training episodes' AUC (what the paper's curves plot) is its own score: 10, 11, 12 against 12, 12.5, 13
+    trained = claims[(CLOTH, "duel_ddpp > duel_dqn", "auc_train_return")]
+    assert float(trained["probability_of_improvement"]) == pytest.approx(0.5 / 9, abs=1e-4)
     peer = claims[(REACH, "drq > duel_ddpp", "final_greedy_return")]
     assert float(peer["probability_of_improvement"]) == 1.0 and peer["source"] == "modern peer"
     # a claim is tested only on the tasks that have runs of both of its algorithms (no mdqn on
