@@ -11,7 +11,9 @@ Reads ``<runs>/<task>/<algo>/seed_<k>/{metrics.csv,config.json}`` and the refere
 - ``<runs>/plots/<task>.png``: mean ± std over seeds of the training and greedy returns per
   episode against samples (the paper's Figs. 5-6), with the reference returns as lines;
 - ``<runs>/plots/<task>_profile.png``: rliable's performance profile of the final greedy
-  return (normalized where the task has a planner), with 95% bootstrap bands.
+  return (normalized where the task has a planner), with 95% bootstrap bands;
+- ``<runs>/leaderboard.md``: both tables' interval estimates as Markdown, the form the README
+  quotes.
 
 Leaderboard columns:
 
@@ -26,7 +28,8 @@ Leaderboard columns:
   no planner row in the reference table.
 - ``*_iqm``, ``*_iqm_ci_low``, ``*_iqm_ci_high``: the interquartile mean over seeds
   (rliable's ``aggregate_iqm``) with its 95% stratified-bootstrap percentile interval
-  (``get_interval_estimates``), for the final greedy return, its AUC, and both normalized.
+  (``get_interval_estimates``), for the final greedy return, its AUC, the training episodes'
+  AUC (what the paper's curves plot), and each normalized.
 - ``random_return``, ``never_move_return``, ``planner_return``: the reference returns.
 
 Claims: the probability of improvement P(better > worse) over seeds (rliable's
@@ -55,7 +58,7 @@ from rliable import library, metrics, plot_utils
 
 from ddpp_bench.agents import AlgoName
 from ddpp_bench.choices import check_choice
-from ddpp_bench.io import atomic_write_csv, read_csv
+from ddpp_bench.io import atomic_write_csv, atomic_write_text, read_csv
 from ddpp_bench.reference import load_reference
 from ddpp_bench.run_folder import recorded_protocol
 from ddpp_bench.tasks import TaskId
@@ -283,6 +286,50 @@ def claim_rows(scores: dict[tuple[str, str], dict[str, np.ndarray]], protocols: 
     return rows
 
 
+def _interval(row: dict, name: str, digits: int = 2) -> str:
+    """"IQM [low, high]" of ``name`` in a leaderboard or claims row, or "" where it is blank."""
+    if row.get(name, "") == "":
+        return ""
+    low, high = (row[f"{name}_ci_low"], row[f"{name}_ci_high"]) if f"{name}_ci_low" in row else (
+        row["ci_low"], row["ci_high"])
+    return f"{row[name]:.{digits}f} [{low:.{digits}f}, {high:.{digits}f}]".replace("-", "−")
+
+
+def _rank(row: dict) -> float:
+    """Best first: by normalized IQM, by raw IQM where the task has no planner, unevaluated last."""
+    for name in ("normalized_score_iqm", "final_greedy_return_iqm"):
+        if row.get(name, "") != "":
+            return -row[name]
+    return float("inf")
+
+
+def markdown_tables(table: list[dict], claims: list[dict]) -> str:
+    """Per task, the leaderboard's interval estimates (best normalized IQM first); then every
+    claim with its three probabilities of improvement and their verdicts."""
+    lines = []
+    for task in sorted({r["task"] for r in table}):
+        rows = sorted((r for r in table if r["task"] == task), key=_rank)
+        lines += [f"**{task}** ({rows[0]['protocol']}, {rows[0]['samples']} samples)", "",
+                  "| algo | seeds | final greedy IQM [95% CI] | normalized IQM [CI] | normalized greedy AUC IQM [CI] "
+                  "| normalized training AUC IQM [CI] | grad steps | wall s |", "|---|---|---|---|---|---|---|---|"]
+        lines += [f"| {r['algo']} | {r['seeds']} | {_interval(r, 'final_greedy_return_iqm')} "
+                  f"| {_interval(r, 'normalized_score_iqm')} | {_interval(r, 'normalized_auc_iqm')} "
+                  f"| {_interval(r, 'normalized_auc_train_iqm')} | {r['gradient_steps_mean']:.0f} "
+                  f"| {r['wall_seconds_mean']:.0f} |" for r in rows]
+        lines.append("")
+    if claims:
+        lines += ["| task | claim | source | seeds | " + " | ".join(f"P, {name} [CI]" for name in SCORES) + " |",
+                  "|---|---|---|---|" + "---|" * len(SCORES)]
+        grouped = defaultdict(dict)
+        for c in claims:
+            grouped[(c["task"], c["claim"], c["source"], f"{c['seeds_better']}+{c['seeds_worse']}")][c["score"]] = c
+        for (task, claim, source, seeds), by_score in grouped.items():
+            cells = [f"{_interval(c, 'probability_of_improvement')} {c['verdict'].split(' ')[0]}" if (c := by_score.get(name))
+                     else "" for name in SCORES]
+            lines.append(f"| {task} | {claim} | {source} | {seeds} | " + " | ".join(cells) + " |")
+    return "\n".join(lines) + "\n"
+
+
 def _save_figure(fig, path: Path) -> Path:
     path.parent.mkdir(parents=True, exist_ok=True)
     tmp = path.with_name(f".{path.name}.tmp.png")
@@ -369,6 +416,8 @@ def build(cfg: LeaderboardConfig) -> list[dict]:
     claims_path = cfg.runs / "claims.csv"
     atomic_write_csv(claims_path, claims, CLAIM_FIELDS)
     print(f"wrote {claims_path} ({len(claims)} rows)")
+    atomic_write_text(cfg.runs / "leaderboard.md", markdown_tables(table, claims))
+    print(f"wrote {cfg.runs / 'leaderboard.md'}")
     for row in claims:
         print(f"  {row['task']:<18} {row['claim']:<22} {row['score']:<20} P = {row['probability_of_improvement']:.2f} "
               f"[{row['ci_low']:.2f}, {row['ci_high']:.2f}]: {row['verdict']}")

@@ -112,7 +112,7 @@ def test_profiles_plotted_and_everything_reproducible(board):
     cfg, _, _ = board
     for task in (REACH, CLOTH):
         assert (cfg.runs / "plots" / f"{task}_profile.png").stat().st_size > 10_000
-    before = {name: (cfg.runs / name).read_bytes() for name in ("leaderboard.csv", "claims.csv")}
+    before = {name: (cfg.runs / name).read_bytes() for name in ("leaderboard.csv", "claims.csv", "leaderboard.md")}
     np.random.seed(123)
     state = np.random.get_state()[1].copy()
     build(LeaderboardConfig(runs=cfg.runs, reference=cfg.reference, bootstrap_reps=500, plots=False))
@@ -120,6 +120,21 @@ def test_profiles_plotted_and_everything_reproducible(board):
     assert {name: (cfg.runs / name).read_bytes() for name in before} == before
     with pytest.raises(ValueError, match="bootstrap_reps must be >= 1"):
         LeaderboardConfig(bootstrap_reps=0)
+
+
+def test_the_markdown_tables_quote_the_csvs(board):
+    cfg, _, _ = board
+    text = (cfg.runs / "leaderboard.md").read_text()
+    blocks = text.split("\n\n")
+    header = next(i for i, block in enumerate(blocks) if block.startswith(f"**{REACH}**"))
+    assert blocks[header] == f"**{REACH}** (paper, 300 samples)"
+    rows = [line.split(" | ") for line in blocks[header + 1].splitlines()[2:]]
+    # best normalized IQM first: drq (-7: 0.83), ddpp (about -8: 0.67), duel_ddpp (-9: 0.5), dqn (-11)
+    assert [r[0].strip("| ") for r in rows[:4]] == ["drq", "ddpp", "duel_ddpp", "dqn"]
+    assert rows[2][1:5] == ["4", "−9.00 [−9.00, −9.00]", "0.50 [0.50, 0.50]", "0.42 [0.42, 0.42]"]
+    assert (f"| {REACH} | ddpp > dqn | Figs. 5-6 | 8+8 | 1.00 [1.00, 1.00] holds | 1.00 [1.00, 1.00] holds "
+            "| 1.00 [1.00, 1.00] holds |") in text
+    assert f"| {CLOTH} | duel_ddpp > duel_dqn | Fig. 9 | 3+3 | 0.00 [0.00, 0.00] refuted | 0.78 [" in text
 
 
 def test_rows_and_claims_carry_the_protocol_and_one_task_never_mixes_two(board, tmp_path):
