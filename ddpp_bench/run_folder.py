@@ -66,6 +66,19 @@ def recorded_protocol(record: dict) -> str:
     return "paper" if plain else "custom"
 
 
+def differing_settings(recorded: dict, wanted: dict) -> list[str]:
+    """The keys of two ``RunConfig.identity()`` dicts whose values differ; inside a nested group
+    (the agent's settings, the demonstrations) as ``group.field``."""
+    diff = []
+    for key in sorted(set(recorded) | set(wanted)):
+        old, new = recorded.get(key), wanted.get(key)
+        if isinstance(old, dict) and isinstance(new, dict):
+            diff += [f"{key}.{k}" for k in sorted(set(old) | set(new)) if old.get(k) != new.get(k)]
+        elif old != new:
+            diff.append(key)
+    return diff
+
+
 def load_run_config(run_dir: Path) -> RunConfig:
     """The RunConfig a run folder's config.json records."""
     path = Path(run_dir) / "config.json"
@@ -117,8 +130,7 @@ class RunFolder:
         """The checkpoint's contents (see read_checkpoint), refused if other settings than
         cfg's made it."""
         state = read_checkpoint(self.checkpoint, device)
-        if state["identity"] != self.cfg.identity():
-            diff = sorted(k for k in self.cfg.identity() if state["identity"].get(k) != self.cfg.identity()[k])
+        if diff := differing_settings(state["identity"], self.cfg.identity()):
             raise SystemExit(f"checkpoint {self.checkpoint} was made with other settings ({', '.join(diff)} "
                              "differ); resume with the run's own settings, or start a new run folder")
         return state

@@ -26,7 +26,7 @@ import tyro
 from ddpp_bench.agents import AGENTS, AlgoName
 from ddpp_bench.config import CONFIG_FIELDS, AgentConfigGroups, DemoConfig, ProtocolName, RayConfig, RunConfig
 from ddpp_bench.run import run_job
-from ddpp_bench.run_folder import finished_iterations
+from ddpp_bench.run_folder import differing_settings, finished_iterations, load_run_config
 from ddpp_bench.task_env import AgentObs
 from ddpp_bench.tasks import TaskId
 
@@ -129,9 +129,20 @@ def _ray_backend():
     return ray_backend
 
 
+def made_otherwise(jobs: list[RunConfig]) -> list[str]:
+    """"run folder (settings)" for each job whose folder already holds a run made with other
+    settings: a finished one would otherwise count as this job's result."""
+    return [f"{job.run_dir} ({', '.join(diff)})" for job in jobs if (job.run_dir / "config.json").exists()
+            and (diff := differing_settings(load_run_config(job.run_dir).identity(), job.identity()))]
+
+
 def sweep(cfg: SweepConfig) -> dict[str, str]:
-    todo = [job for job in cfg.jobs() if finished_iterations(job.run_dir) < job.iterations]
-    total = len(cfg.jobs())
+    jobs = cfg.jobs()
+    if others := made_otherwise(jobs):
+        raise SystemExit(f"{len(others)} run folder(s) hold runs made with other settings than this sweep's: "
+                         + "; ".join(others) + ". Move them away, or choose another --out-root")
+    todo = [job for job in jobs if finished_iterations(job.run_dir) < job.iterations]
+    total = len(jobs)
     groups = cfg.groups(todo)
     print(f"{total} runs in the grid, {total - len(todo)} finished, {len(todo)} to run "
           f"({len(groups)} jobs of up to {cfg.seeds_per_process} seeds)")

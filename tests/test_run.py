@@ -234,6 +234,12 @@ def test_sweep_skips_finished_and_leaderboard(tmp_path):
     sweep(SweepConfig(tasks=["PlanarReach6-v1"], algos=["dqn", "duel_dqn"], seeds="0-1", seeds_per_process=2, **common))
     status = sweep(SweepConfig(tasks=["PlanarReach6-v1"], algos=["dqn", "duel_dqn"], seeds="0-1", **common))
     assert status == {}  # everything finished: nothing rerun
+    # a finished run made with other settings is not this sweep's result: refused before anything trains
+    before = {p: p.read_bytes() for p in tmp_path.rglob("metrics.csv")}
+    other = dataclasses.replace(TINY["dqn"], lr=TINY["dqn"].lr * 2)
+    with pytest.raises(SystemExit, match=r"2 run folder\(s\) hold runs made with other settings.*dqn/seed_0 \(agent\.lr\)"):
+        sweep(SweepConfig(tasks=["PlanarReach6-v1"], algos=["dqn"], seeds="0-1", **common | dict(dqn=other)))
+    assert {p: p.read_bytes() for p in tmp_path.rglob("metrics.csv")} == before
     ref = tmp_path / "ref.csv"
     ref.write_text("task,policy,episodes,return_mean,return_std,settings\n"
                    "PlanarReach6-v1,random,1000,-12.0,1.0,\nPlanarReach6-v1,planner,1,-6.0,0,\n")
