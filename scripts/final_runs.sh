@@ -1,9 +1,9 @@
 #!/usr/bin/env bash
 # The reported runs (README, results). Reaching: every algorithm with its tuned settings
 # (`ddpp_bench.tune --best` of its PlanarReach6-v1 planner_demos study, runs/TUNING.md) under each
-# protocol. The cloth: every algorithm at its config defaults, because the reaching settings did
-# not transfer (the cloth_transfer stage, runs/TUNING.md). One runs folder per protocol or check:
-# runs/final/<folder>/<task>/<algo>/seed_<k>/. Resumable: rerunning skips finished runs and
+# protocol. The cloth, which has no study of its own, under two rules (runs/TUNING.md): every
+# algorithm at its config defaults (cloth), and with its reaching settings (cloth_transfer). One
+# runs folder per protocol or rule: runs/final/<folder>/<task>/<algo>/seed_<k>/. Resumable: rerunning skips finished runs and
 # resumes partial ones. The leaderboard of each folder:
 #   .venv/bin/python -m ddpp_bench.leaderboard --runs runs/final/planner_demos  (paper, cloth_transfer)
 # STAGES picks the stages (default: all, in this order), ALGOS the algorithms of every stage
@@ -13,23 +13,22 @@ set -euo pipefail
 cd "$(dirname "$0")/.."
 PY=${PY:-.venv/bin/python}
 WORKERS=${WORKERS:-2}
-STAGES=${STAGES:-"reach6_demos reach6_paper cloth_transfer cloth reach15_demos reach15_paper"}
+STAGES=${STAGES:-"reach6_demos reach6_paper cloth cloth_transfer reach15_demos reach15_paper"}
 SEEDS_REACH=${SEEDS_REACH:-0-9}
 SEEDS_REACH15=${SEEDS_REACH15:-0-4}
 SEEDS_CLOTH=${SEEDS_CLOTH:-0-4}
-SEEDS_TRANSFER=${SEEDS_TRANSFER:-0-1}
 # Each stage: task, protocol (the cloth has one: the paper's), seeds, settings (tuned | defaults),
 # runs folder under runs/final/.
 declare -A STAGE=([reach6_demos]="PlanarReach6-v1 planner_demos $SEEDS_REACH tuned planner_demos"
                   [reach6_paper]="PlanarReach6-v1 paper $SEEDS_REACH tuned paper"
-                  [cloth_transfer]="FlipCloth-v0 paper $SEEDS_TRANSFER tuned cloth_transfer"
+                  [cloth_transfer]="FlipCloth-v0 paper $SEEDS_CLOTH tuned cloth_transfer"
                   [cloth]="FlipCloth-v0 paper $SEEDS_CLOTH defaults paper"
                   [reach15_demos]="PlanarReach15-v1 planner_demos $SEEDS_REACH15 tuned planner_demos"
                   [reach15_paper]="PlanarReach15-v1 paper $SEEDS_REACH15 tuned paper")
 # Every stage runs the paper's four, M-DQN and DrQ(eps); Duel DDPP + augmentation answers its
-# question on one stage, and the transfer check runs the cloth claim's pair (runs/TUNING.md).
+# question on one stage (runs/TUNING.md).
 AGENTS="duel_ddpp ddpp dqn duel_dqn mdqn drq"
-declare -A STAGE_ALGOS=([reach6_demos]="$AGENTS duel_ddpp_aug" [cloth_transfer]="duel_ddpp duel_dqn")
+declare -A STAGE_ALGOS=([reach6_demos]="$AGENTS duel_ddpp_aug")
 for stage in $STAGES; do
   [[ -n "${STAGE[$stage]:-}" ]] || { echo "unknown stage $stage (valid: ${!STAGE[*]})" >&2; exit 2; }
 done

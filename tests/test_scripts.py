@@ -50,7 +50,7 @@ def test_final_runs_stages_algorithms_settings_and_seeds(tmp_path):
     by_run = {(value(c, "--tasks"), value(c, "--out-root"), algo): c for c in calls for algo in algos(c)}
     assert sorted(by_run) == sorted(
         [("PlanarReach6-v1", "runs/final/planner_demos", a) for a in agents + ["duel_ddpp_aug"]]
-        + [("FlipCloth-v0", "runs/final/cloth_transfer", a) for a in ("duel_ddpp", "duel_dqn")]
+        + [("FlipCloth-v0", "runs/final/cloth_transfer", a) for a in agents]
         + [("FlipCloth-v0", "runs/final/paper", a) for a in agents]
         + [("PlanarReach15-v1", "runs/final/paper", a) for a in agents])
     # the cloth's defaults in one sweep; every other stage tuned, one sweep per algorithm
@@ -60,8 +60,7 @@ def test_final_runs_stages_algorithms_settings_and_seeds(tmp_path):
         tuned = task != "FlipCloth-v0" or root.endswith("cloth_transfer")
         assert (f"--tuned-{algo}" in call) == tuned
         assert value(call, "--protocol") == ("planner_demos" if root.endswith("planner_demos") else "paper")
-        assert value(call, "--seeds") == {"PlanarReach6-v1": "0-9", "PlanarReach15-v1": "0-4"}.get(
-            task, "0-1" if root.endswith("cloth_transfer") else "0-4")
+        assert value(call, "--seeds") == {"PlanarReach6-v1": "0-9", "PlanarReach15-v1": "0-4", "FlipCloth-v0": "0-4"}[task]
     # ALGOS narrows every stage
     calls = sweeps(STAGES="reach6_paper cloth", ALGOS="dqn")
     assert [(value(c, "--tasks"), algos(c)) for c in calls] == [("PlanarReach6-v1", ["dqn"]), ("FlipCloth-v0", ["dqn"])]
