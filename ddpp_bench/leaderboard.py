@@ -287,7 +287,8 @@ def claim_rows(scores: dict[tuple[str, str], dict[str, np.ndarray]], protocols: 
 
 
 def _interval(row: dict, name: str, digits: int = 2) -> str:
-    """"IQM [low, high]" of ``name`` in a leaderboard or claims row, or "" where it is blank."""
+    """"value [low, high]" of ``name`` (an IQM, or a probability of improvement) in a leaderboard
+    or claims row, or "" where it is blank."""
     if row.get(name, "") == "":
         return ""
     low, high = (row[f"{name}_ci_low"], row[f"{name}_ci_high"]) if f"{name}_ci_low" in row else (

@@ -3,8 +3,8 @@
 # (`ddpp_bench.tune --best` of its PlanarReach6-v1 planner_demos study, runs/TUNING.md) under each
 # protocol. The cloth, which has no study of its own, under two rules (runs/TUNING.md): every
 # algorithm at its config defaults (cloth), and with its reaching settings (cloth_transfer). One
-# runs folder per protocol or rule: runs/final/<folder>/<task>/<algo>/seed_<k>/. Resumable: rerunning skips finished runs and
-# resumes partial ones. The leaderboard of each folder:
+# runs folder per protocol or rule: runs/final/<folder>/<task>/<algo>/seed_<k>/. Resumable:
+# rerunning skips finished runs and resumes partial ones. The leaderboard of each folder:
 #   .venv/bin/python -m ddpp_bench.leaderboard --runs runs/final/planner_demos  (paper, cloth_transfer)
 # STAGES picks the stages (default: all, in this order), ALGOS the algorithms of every stage
 # (default: each stage's own, below), WORKERS the parallel runs; SEEDS_* the seeds (the 10
