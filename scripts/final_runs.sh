@@ -6,14 +6,15 @@
 # runs folder per protocol or rule: runs/final/<folder>/<task>/<algo>/seed_<k>/. Resumable:
 # rerunning skips finished runs and resumes partial ones. The leaderboard of each folder:
 #   .venv/bin/python -m ddpp_bench.leaderboard --runs runs/final/planner_demos  (paper, cloth_transfer)
-# STAGES picks the stages (default: all, in this order), ALGOS the algorithms of every stage
+# STAGES picks the stages (default: all, in this order: the issues' runs first, then the second
+# cloth rule), ALGOS the algorithms of every stage
 # (default: each stage's own, below), WORKERS the parallel runs; SEEDS_* the seeds (the issue's 10
 # per reaching task and 5 on the cloth; PlanarReach15's 5 until the budget allows 10, runs/TUNING.md).
 set -euo pipefail
 cd "$(dirname "$0")/.."
 PY=${PY:-.venv/bin/python}
 WORKERS=${WORKERS:-2}
-STAGES=${STAGES:-"reach6_demos reach6_paper cloth cloth_transfer reach15_demos reach15_paper"}
+STAGES=${STAGES:-"reach6_demos reach6_paper cloth reach15_demos reach15_paper cloth_transfer"}
 SEEDS_REACH=${SEEDS_REACH:-0-9}
 SEEDS_REACH15=${SEEDS_REACH15:-0-4}
 SEEDS_CLOTH=${SEEDS_CLOTH:-0-4}
