@@ -53,7 +53,7 @@ def make_env(task_id: TaskId, num_envs: int = 1, seed: int = 0, sim_backend: Sim
     task_class(task_id)  # a ValueError naming the valid ids
     if not isinstance(num_envs, int) or num_envs < 1:
         raise ValueError(f"num_envs must be a positive integer, got {num_envs!r}")
-    backend = resolve_backend(sim_backend)
+    backend = resolve_backend(sim_backend, num_envs)
     if backend == "cpu" and num_envs > 1:
         if render_mode is not None or video_dir is not None:
             raise ValueError("render_mode and video_dir need num_envs=1 on the CPU backend")

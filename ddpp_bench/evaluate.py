@@ -47,6 +47,7 @@ def evaluate(cfg: EvalConfig) -> list[float]:
     folder = RunFolder(run_cfg, cfg.run)
     if not folder.checkpoint.exists():
         raise SystemExit(f"{cfg.run} has no checkpoint to evaluate")
+    state = folder.load_state()  # refused before the (slow) env is built if other settings made it
     torch.set_num_threads(run_cfg.torch_threads)
     device = resolve_device(run_cfg.device)
     video_dir = Path(cfg.run) / "videos" if cfg.video else None
@@ -56,7 +57,6 @@ def evaluate(cfg: EvalConfig) -> list[float]:
     metrics = task_class(run_cfg.task).episode_metrics
     try:
         agent = make_agent(run_cfg.algo, env.obs_shape, env.num_actions, run_cfg.agent_config(), device, run_cfg.seed)
-        state = folder.load_state(device)
         agent.load_state_dict(state["agent"])
         iteration = state["iteration"]
         [(returns, finals)] = evaluate_greedy(env, [agent], [EVAL_SEED], cfg.episodes, run_cfg.steps_per_episode,

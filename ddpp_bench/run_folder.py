@@ -44,12 +44,14 @@ def finished_iterations(run_dir: Path) -> int:
     return len(read_csv(path)) if path.exists() else 0
 
 
-def read_checkpoint(path: Path, device: torch.device | str = "cpu") -> dict:
-    """A checkpoint's contents: ``identity`` (RunConfig.identity() of its run), ``iteration``
-    (iterations done), ``metrics`` (their rows), ``wall_seconds`` and ``agent`` (the agent's
-    state_dict). Raises SystemExit naming the file if it is not a readable ddpp-bench checkpoint."""
+def read_checkpoint(path: Path) -> dict:
+    """A checkpoint's contents, on the CPU: ``identity`` (RunConfig.identity() of its run),
+    ``iteration`` (iterations done), ``metrics`` (their rows), ``wall_seconds`` and ``agent`` (the
+    agent's state_dict, which ``load_state_dict`` moves onto the agent's device; the generator's
+    state must stay a CPU tensor). Raises SystemExit naming the file if it is not a readable
+    ddpp-bench checkpoint."""
     try:
-        state = torch.load(path, map_location=device, weights_only=False)
+        state = torch.load(path, map_location="cpu", weights_only=False)
         assert isinstance(state, dict) and state.get("format") == CHECKPOINT_FORMAT
     except Exception as err:
         raise SystemExit(f"checkpoint {path} is corrupt or not a ddpp-bench checkpoint "
@@ -122,14 +124,14 @@ class RunFolder:
         if not self.cfg.resume:
             raise SystemExit(f"{self.dir} already holds a checkpoint; pass --resume to continue it, "
                              "or choose another --out-root/--seed")
-        state = self.load_state(agent.device)
+        state = self.load_state()
         agent.load_state_dict(state["agent"])
         return state["iteration"], state["metrics"], state["wall_seconds"]
 
-    def load_state(self, device: torch.device | str = "cpu") -> dict:
+    def load_state(self) -> dict:
         """The checkpoint's contents (see read_checkpoint), refused if other settings than
         cfg's made it."""
-        state = read_checkpoint(self.checkpoint, device)
+        state = read_checkpoint(self.checkpoint)
         if diff := differing_settings(state["identity"], self.cfg.identity()):
             raise SystemExit(f"checkpoint {self.checkpoint} was made with other settings ({', '.join(diff)} "
                              "differ); resume with the run's own settings, or start a new run folder")

@@ -6,6 +6,9 @@ processes.
 
 from __future__ import annotations
 
+import platform
+import sys
+from pathlib import Path
 from typing import Literal
 
 import gymnasium as gym
@@ -21,14 +24,55 @@ AgentObs = Literal["pixels", "joint_angles"]
 SimBackend = Literal["auto", "cpu", "gpu"]
 
 
-def resolve_backend(sim_backend: SimBackend) -> Literal["cpu", "gpu"]:
-    """"auto" -> the GPU where CUDA is present, else the CPU; "gpu" needs CUDA."""
+# "auto" batches the envs in one GPU scene from this many on. Below it the CPU backend (one core
+# per env) keeps up, and the GPU serves the learner, which dominates sample-efficient training.
+GPU_SIM_MIN_ENVS = 32
+
+
+class BackendUnavailable(SystemExit):
+    """A simulation backend that cannot start on this machine; its message is one line."""
+
+
+def physx_gpu_library() -> Path:
+    """Where SAPIEN looks for PhysX's GPU library (``sapien.physx.enable_gpu`` downloads it there
+    from GitHub at first use when it is missing)."""
+    import sapien.physx
+
+    name = "PhysXGpu_64.dll" if platform.system() == "Windows" else "libPhysXGpu_64.so"
+    return Path.home() / ".sapien" / "physx" / sapien.physx.version() / name
+
+
+def resolve_backend(sim_backend: SimBackend, num_envs: int = 1, cuda: bool | None = None,
+                    physx_gpu: bool | None = None) -> Literal["cpu", "gpu"]:
+    """The simulation backend to run: "gpu" needs CUDA and PhysX's GPU library, and stops with one
+    line naming what is missing; "auto" is the GPU for ``num_envs >= GPU_SIM_MIN_ENVS`` where both
+    are present, else the CPU (saying so where only the library is missing). ``cuda`` and
+    ``physx_gpu`` default to what this machine has."""
     check_choice(sim_backend, SimBackend, "sim_backend")
-    if sim_backend == "auto":
-        return "gpu" if torch.cuda.is_available() else "cpu"
-    if sim_backend == "gpu" and not torch.cuda.is_available():
-        raise ValueError("sim_backend='gpu' needs a CUDA device, and torch sees none")
-    return sim_backend
+    if sim_backend == "cpu":
+        return "cpu"
+    cuda = torch.cuda.is_available() if cuda is None else cuda
+    if sim_backend == "auto" and (not cuda or num_envs < GPU_SIM_MIN_ENVS):
+        return "cpu"
+    if not cuda:
+        raise BackendUnavailable("sim_backend='gpu' needs a CUDA device, and torch sees none")
+    library = physx_gpu_library()
+    if not (library.exists() if physx_gpu is None else physx_gpu):
+        missing = (f"PhysX's GPU library {library.name} is not installed (SAPIEN looks for it at {library}; "
+                   f"unzip SAPIEN's physx-precompiled linux-so.zip for PhysX {library.parent.name} there)")
+        if sim_backend == "gpu":
+            raise BackendUnavailable(f"sim_backend='gpu' cannot start: {missing}")
+        print(f"sim_backend='auto': the CPU backend, since {missing}", file=sys.stderr)
+        return "cpu"
+    return "gpu"
+
+
+def render_backend(sim_backend: Literal["cpu", "gpu"], cuda: bool) -> Literal["cpu", "gpu"]:
+    """SAPIEN's render device for a simulation backend: the GPU wherever CUDA is visible (it may
+    have no CPU Vulkan driver, and renders far faster), else the CPU (lavapipe). With the CPU
+    simulation on a CUDA machine, images then come as CUDA tensors: ``ManiSkillTaskEnv`` moves
+    them to the simulation's device."""
+    return "gpu" if sim_backend == "gpu" or cuda else "cpu"
 
 
 def episode_seeds(seed, num_envs: int) -> list[int] | None:
@@ -77,18 +121,18 @@ class TaskEnv:
         return actions, self.step(actions)
 
 
-def _agent_obs(obs: dict, channels: int, kind: AgentObs) -> torch.Tensor:
-    """The agent's observation from a ManiSkill rgb observation dict: (B, C, H, W) uint8
-    images, or (B, n) float32 joint angles."""
+def _agent_obs(obs: dict, channels: int, kind: AgentObs, device: torch.device) -> torch.Tensor:
+    """The agent's observation on the simulation's ``device`` from a ManiSkill rgb observation
+    dict: (B, C, H, W) uint8 images, or (B, n) float32 joint angles."""
     if kind == "joint_angles":
-        return obs["agent"]["qpos"].float()
+        return obs["agent"]["qpos"].float().to(device)
     (camera,) = obs["sensor_data"].values()  # every ddpp-bench task has exactly one sensor
-    rgb = camera["rgb"].permute(0, 3, 1, 2)
+    rgb = camera["rgb"].to(device).permute(0, 3, 1, 2)
     return rgb_to_gray(rgb) if channels == 1 else rgb.contiguous()
 
 
-def _task_info(info: dict) -> dict[str, torch.Tensor]:
-    return {k: v for k, v in info.items() if k != "elapsed_steps" and isinstance(v, torch.Tensor)}
+def _task_info(info: dict, device: torch.device) -> dict[str, torch.Tensor]:
+    return {k: v.to(device) for k, v in info.items() if k != "elapsed_steps" and isinstance(v, torch.Tensor)}
 
 
 class ManiSkillTaskEnv(TaskEnv):
@@ -103,7 +147,7 @@ class ManiSkillTaskEnv(TaskEnv):
                              f"{task_id}'s are not")
         self.agent_obs = agent_obs
         self.env = gym.make(task_id, num_envs=num_envs, obs_mode="rgb", sim_backend=sim_backend,
-                            render_backend="gpu" if torch.cuda.is_available() else "cpu",
+                            render_backend=render_backend(sim_backend, torch.cuda.is_available()),
                             render_mode="rgb_array" if video_dir else render_mode, **task_kwargs)
         if video_dir is not None:
             from mani_skill.utils.wrappers import RecordEpisode
@@ -131,11 +175,14 @@ class ManiSkillTaskEnv(TaskEnv):
         if env_idx is not None and seeds is not None:
             seeds = [seeds[int(i)] for i in options["env_idx"]]
         obs, info = self.env.reset(seed=seeds if self.num_envs > 1 or seeds is None else seeds[0], options=options)
-        return _agent_obs(obs, self.channels, self.agent_obs), _task_info(info)
+        device = self.unwrapped.device
+        return _agent_obs(obs, self.channels, self.agent_obs, device), _task_info(info, device)
 
     def step(self, actions):
         obs, reward, terminated, truncated, info = self.env.step(actions)
-        return _agent_obs(obs, self.channels, self.agent_obs), reward, terminated, truncated, _task_info(info)
+        device = self.unwrapped.device
+        return (_agent_obs(obs, self.channels, self.agent_obs, device), reward.to(device), terminated.to(device),
+                truncated.to(device), _task_info(info, device))
 
     def render(self):
         return self.env.render()

@@ -62,7 +62,7 @@ def main(cfg: CollectBenchConfig) -> list[dict]:
     if cfg.episodes % cfg.num_envs:
         raise ValueError(f"num_envs={cfg.num_envs} must divide episodes={cfg.episodes}")
     torch.set_num_threads(1)
-    backend = resolve_backend(cfg.sim_backend)
+    backend = resolve_backend(cfg.sim_backend, cfg.num_envs)
     if backend == "gpu" and cfg.num_workers:
         raise ValueError("num_workers applies to the CPU backend only")
     device = "cuda" if backend == "gpu" else "cpu"

@@ -19,7 +19,7 @@ import gymnasium as gym
 import torch
 
 from ddpp_bench.envs import make_env
-from ddpp_bench.task_env import SimBackend, resolve_backend
+from ddpp_bench.task_env import SimBackend, render_backend, resolve_backend
 from ddpp_bench.tasks import TaskId, task_class
 from ddpp_bench.io import atomic_write_csv, device_name, git_commit
 
@@ -85,7 +85,7 @@ def _bench_task(cfg: EnvBenchConfig, num_envs: int, backend: str, sync) -> tuple
 def _bench_anchor(anchor: str, num_envs: int, backend: str, cfg: EnvBenchConfig, sync) -> list[float]:
     import mani_skill.envs  # noqa: F401  (registers ManiSkill's own tasks)
 
-    kwargs = dict(obs_mode="rgb", sim_backend=backend, render_backend="gpu" if backend == "gpu" else "cpu",
+    kwargs = dict(obs_mode="rgb", sim_backend=backend, render_backend=render_backend(backend, torch.cuda.is_available()),
                   sensor_configs=dict(width=84, height=84))
     if backend == "cpu" and num_envs > 1:
         from mani_skill.utils.wrappers import CPUGymWrapper
@@ -107,7 +107,7 @@ def _bench_anchor(anchor: str, num_envs: int, backend: str, cfg: EnvBenchConfig,
 def main(cfg: EnvBenchConfig) -> list[dict]:
     task_class(cfg.task)  # raises on an unknown task
     torch.set_num_threads(1)
-    backend = resolve_backend(cfg.sim_backend)
+    backend = resolve_backend(cfg.sim_backend, max(cfg.num_envs))
     use_cuda = backend == "gpu"
     sync = torch.cuda.synchronize if use_cuda else (lambda: None)
     anchor = cfg.anchor or ("PickCube-v1" if use_cuda else "PushCube-v1")

@@ -370,16 +370,23 @@ class Cloth:
         m[t.reshape(-1).long()] = True
         return m
 
+    def _env_rows(self, env_idx: EnvIdx) -> torch.Tensor:
+        """The selected envs as long indices: None (all), indices (kept in their order) or a
+        ``(B,)`` bool mask (ascending)."""
+        if env_idx is None:
+            return torch.arange(self.B, device=self.device)
+        t = torch.as_tensor(env_idx, device=self.device)
+        return t.reshape(self.B).nonzero()[:, 0] if t.dtype == torch.bool else t.reshape(-1).long()
+
     def _refresh_pin(self):
         B, N = self.B, self.N
-        pin = torch.zeros(B, N, dtype=torch.bool, device=self.device)
         g = self.grasped
         has = g >= 0
-        pin[torch.arange(B, device=self.device)[has], g[has]] = True
+        pin = torch.arange(N, device=self.device) == g[:, None]  # g = -1 pins nothing; no host sync
         self._pin = pin.view(1, B, N)
+        self._held = has.view(1, B, 1)
         w = (~pin).float()
         self._wf = w.view(1, B, N)
-        self._has_pin = bool(has.any())
         # per group [1, B, 2, C]: end 0 of a constraint moves along +corr, end 1 along -corr
         self._end_w = tuple(grp.end_weights(w) for grp in self._groups)
         # long range attachments: rest distance of every particle to the grasped one
@@ -448,8 +455,8 @@ class Cloth:
         ``(n, 2)`` (n = number of selected envs) world centre, default (0, 0).  ``yaw``:
         scalar or ``(n,)`` rotation about +z [rad], default 0.  Releases any grasp there.
         """
-        m = self._env_mask(env_idx)
-        n = int(m.sum())
+        rows = self._env_rows(env_idx)  # in the caller's order: row k of center_xy / yaw is env rows[k]
+        n = len(rows)
         if n == 0:
             return
         dev = self.device
@@ -462,11 +469,11 @@ class Cloth:
         px = c[:, :1] + cs * lx - sn * ly
         py = c[:, 1:] + sn * lx + cs * ly
         pz = torch.full_like(px, self.cfg.rest_z)
-        self._x[:, m] = torch.stack([px, py, pz])
-        self._v[:, m] = 0.0
-        self.gripper[m] = torch.cat([c, torch.full((n, 1), self.cfg.rest_z + self.cfg.lift,
-                                                   device=dev)], 1)
-        self.release(m)
+        self._x[:, rows] = torch.stack([px, py, pz])
+        self._v[:, rows] = 0.0
+        self.gripper[rows] = torch.cat([c, torch.full((n, 1), self.cfg.rest_z + self.cfg.lift,
+                                                      device=dev)], 1)
+        self.release(rows)
         self._steps_since_rebuild = 10**9
 
     def grasp(self, env_mask: EnvIdx, particle_idx: torch.Tensor):
@@ -576,20 +583,21 @@ class Cloth:
         x = x + (dl.unsqueeze(0) * nj).sum(2) / n_act.clamp_min(1.0)
         return x, n_act
 
-    def _substep_impl(self, x, v, gripb, pin, wf, end_w, lra, nbr, nbr_valid, frozen,
-                      dt: float, has_pin: bool, has_frozen: bool):
+    def _substep_impl(self, x, v, gripb, pin, held, wf, end_w, lra, nbr, nbr_valid, frozen,
+                      dt: float, has_frozen: bool):
         """One substep on the ``(3, B, N)`` state; returns the new ``(x, v)``.
 
-        ``gripb`` ``(3, B, 1)`` gripper, ``pin`` ``(1, B, N)`` bool, ``wf`` its float
-        complement, ``frozen`` ``(1, B, 1)`` bool (envs at rest are left untouched)."""
+        ``gripb`` ``(3, B, 1)`` gripper, ``pin`` ``(1, B, N)`` bool, ``held`` ``(1, B, 1)``
+        its any over particles, ``wf`` its float complement, ``frozen`` ``(1, B, 1)`` bool
+        (envs at rest are left untouched). The pin and the attachments are selects, exact
+        no-ops in envs that hold nothing, so that no step reads the grasp back to the host."""
         cfg = self.cfg
         dt = float(dt)
         # 1. damping, gravity, prediction, pin
         v = torch.sub(v * math.exp(-cfg.damping * dt), self._gvec, alpha=dt)
         prev = x
         x = torch.add(x, v, alpha=dt)
-        if has_pin:
-            x = torch.where(pin, gripb, x)
+        x = torch.where(pin, gripb, x)
         # 2. Jacobi sweeps: the soft group (shear, bend) in the first ``soft_iterations``
         # sweeps, the structural group (and long range attachments) in every sweep; the
         # self-collision projection runs once, before the last ``iterations -
@@ -602,10 +610,10 @@ class Cloth:
             if it < cfg.soft_iterations:
                 x = self._jacobi(x, soft, end_w[0], cfg.soft_max_correction)
             x = self._jacobi(x, struct, end_w[1])
-            if cfg.long_range_attachment and has_pin and it == cfg.iterations - 1:
+            if cfg.long_range_attachment and it == cfg.iterations - 1:
                 dp = x - gripb
                 scale = (lra * torch.rsqrt((dp * dp).sum(0, keepdim=True) + 1e-20)).clamp_max(1.0)
-                x = torch.addcmul(gripb, dp, scale)
+                x = torch.where(held, torch.addcmul(gripb, dp, scale), x)
         if cfg.self_collision and n_act is None:
             x, n_act = self._collide(x, prev, wf, nbr, nbr_valid)
         # 4. table plane; velocity; Coulomb friction on the table (the normal force of a
@@ -613,8 +621,7 @@ class Cloth:
         # stopped below mu_s g dt), lossy cloth-cloth contact
         contact = x[2] <= cfg.rest_z + 1e-5
         x = torch.maximum(x, self._floor)
-        if has_pin:
-            x = torch.where(pin, gripb, x)
+        x = torch.where(pin, gripb, x)
         v = (x - prev) * (1.0 / dt)
         gdt = cfg.gravity * dt
         vt2 = (v[:2] * v[:2]).sum(0)
@@ -640,12 +647,11 @@ class Cloth:
         self.gripper = grip
         has_frozen = frozen is not None
         fr = frozen.view(1, self.B, 1) if has_frozen else self._no_frozen
-        has_pin = self._has_pin
-        if cfg.compile:  # one graph: always run the (then no-op) pin and freeze selects
-            has_pin = has_frozen = True
+        if cfg.compile:  # one graph: always run the (then no-op) freeze selects
+            has_frozen = True
         self._x, self._v = self._substep_fn(
-            self._x, self._v, grip.t().unsqueeze(2), self._pin, self._wf, self._end_w,
-            self._lra, self._nbr, self._nbr_valid, fr, cfg.dt, has_pin, has_frozen)
+            self._x, self._v, grip.t().unsqueeze(2), self._pin, self._held, self._wf, self._end_w,
+            self._lra, self._nbr, self._nbr_valid, fr, cfg.dt, has_frozen)
         self._steps_since_rebuild += 1
 
     @torch.no_grad()

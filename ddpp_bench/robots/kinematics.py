@@ -93,6 +93,8 @@ class _ArmChain:
     from the previous joint frame and an axis; plus the constant joint5->tip transform."""
 
     def __init__(self, chain: pk.SerialChain, dtype: torch.dtype, device: torch.device):
+        # ``chain`` is on the CPU: the constants are composed and the flags below read there,
+        # then moved to ``device`` (no host sync, and no mixed-device product).
         segs, cur = [], torch.eye(4, dtype=torch.float64)
         self.joint_names: list[str] = []
         for frame in chain._serial_frames:
@@ -107,22 +109,24 @@ class _ArmChain:
             elif frame.joint.joint_type != "fixed":
                 raise ValueError(f"unsupported joint type {frame.joint.joint_type}")
         self.n = len(segs)
-        kw = dict(dtype=dtype, device=device)
-        self.R0 = torch.stack([s[0][:3, :3] for s in segs]).to(**kw)  # (n,3,3)
-        self.t = torch.stack([s[0][:3, 3] for s in segs]).to(**kw)  # (n,3)
-        self.axis = torch.stack([s[1] for s in segs]).to(**kw)  # (n,3)
-        self.K = torch.stack([_skew(a) for a in self.axis])  # (n,3,3)
-        self.aaT = self.axis[:, :, None] * self.axis[:, None, :]
-        eye = torch.eye(3, **kw)
+        R0 = torch.stack([s[0][:3, :3] for s in segs])  # (n,3,3)
+        axis = torch.stack([s[1] for s in segs])  # (n,3)
+        eye = torch.eye(3, dtype=torch.float64)
         # skip the identity rotations and use column picks for principal axes (speed only)
-        self._R0_is_eye = [bool(torch.allclose(r, eye, atol=1e-15)) for r in self.R0]
+        self._R0_is_eye = [bool(torch.allclose(r, eye, atol=1e-15)) for r in R0]
         self._axis_col = []
-        for a in self.axis:
+        for a in axis:
             hits = [k for k in range(3) if bool(torch.allclose(a, eye[k], atol=1e-15))]
             self._axis_col.append(hits[0] if hits else None)
+        self._R_end_is_eye = bool(torch.allclose(cur[:3, :3], eye, atol=1e-15))
+        kw = dict(dtype=dtype, device=device)
+        self.R0 = R0.to(**kw)
+        self.t = torch.stack([s[0][:3, 3] for s in segs]).to(**kw)  # (n,3)
+        self.axis = axis.to(**kw)
+        self.K = torch.stack([_skew(a) for a in axis]).to(**kw)  # (n,3,3)
+        self.aaT = self.axis[:, :, None] * self.axis[:, None, :]
         self.R_end = cur[:3, :3].to(**kw)
         self.t_end = cur[:3, 3].to(**kw)
-        self._R_end_is_eye = bool(torch.allclose(self.R_end, eye, atol=1e-15))
 
     def fk(self, q: torch.Tensor):
         """q (B, n) -> tip position (B,3), tip rotation (B,3,3), joint axes (B,n,3) and joint
@@ -179,12 +183,12 @@ class NextageKinematics:
         self._home: dict[str, torch.Tensor] = {}
         self._seeds: dict[str, tuple] = {}
         for arm, home in (("LARM", HOME_LARM), ("RARM", HOME_RARM)):
-            ch = pk.build_serial_chain_from_urdf(data, f"{arm}_tool_tip", "WAIST")
-            ch = ch.to(dtype=torch.float64, device=self.device)
+            # the chain's constants are read on the host, then it moves to the device
+            ch = pk.build_serial_chain_from_urdf(data, f"{arm}_tool_tip", "WAIST").to(dtype=torch.float64)
             names = ch.get_joint_parameter_names()
             assert names[0] == "CHEST_JOINT0" and names[1:] == [f"{arm}_JOINT{i}" for i in range(6)], names
-            self._pk[arm] = ch
             self._chain[arm] = _ArmChain(ch, torch.float64, self.device)
+            self._pk[arm] = ch = ch.to(device=self.device)
             assert self._chain[arm]._R_end_is_eye, "tool tip must share the JOINT5 link's orientation"
             lo, hi = ch.get_joint_limits()
             self.joint_names[arm] = names[1:]
@@ -336,7 +340,9 @@ class NextageKinematics:
             waited = torch.where(err < 0.99 * best, torch.zeros_like(waited), waited + 1)
             best = torch.minimum(best, err)
             active = active & (err >= tol) & (waited < patience)
-            if it == max_iters or not bool(active.any()):
+            # Frozen rows no longer change, so when the check runs changes no result: every
+            # iteration on the CPU, every 8th on an accelerator (each check is a host sync).
+            if it == max_iters or ((q.device.type == "cpu" or it % 8 == 7) and not bool(active.any())):
                 break
             w = axes[:, 1 : 1 + n]
             J_pos = torch.cross(w, p_tip[:, None] - origins[:, 1 : 1 + n], dim=-1)  # (B,n,3)

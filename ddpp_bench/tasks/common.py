@@ -9,6 +9,8 @@ import torch
 from gymnasium import spaces
 
 from mani_skill.envs.sapien_env import BaseEnv
+from mani_skill.envs.utils.randomization.batched_rng import BatchedRNG
+from mani_skill.utils import common
 
 
 def validate_discrete_actions(actions, num_actions: int, num_envs: int, device) -> torch.Tensor:
@@ -29,10 +31,15 @@ def validate_discrete_actions(actions, num_actions: int, num_envs: int, device) 
         actions = actions.reshape(1)
     if tuple(actions.shape) != (num_envs,):
         raise ValueError(f"bad action shape {tuple(actions.shape)}: expected {expected}")
-    if len(actions) and (int(actions.min()) < 0 or int(actions.max()) >= num_actions):
-        raise ValueError(
-            f"action out of range (min {int(actions.min())}, max {int(actions.max())}): expected {expected}"
-        )
+    if actions.device.type == "cpu":
+        if len(actions) and (int(actions.min()) < 0 or int(actions.max()) >= num_actions):
+            raise ValueError(
+                f"action out of range (min {int(actions.min())}, max {int(actions.max())}): expected {expected}"
+            )
+    else:
+        # Actions already on an accelerator are checked without a host sync: an out-of-range
+        # index would fault the step's gather kernels anyway; this makes it fail here.
+        torch._assert_async(((actions >= 0) & (actions < num_actions)).all())
     return actions.to(device=device, dtype=torch.int64)
 
 
@@ -89,6 +96,20 @@ class DiscreteTaskEnv(BaseEnv):
         # ManiSkill seeds its own batched RNGs; gymnasium's checker also expects np_random seeded.
         gym.Env.reset(self, seed=seed if isinstance(seed, (int, np.integer)) else None)
         return super().reset(seed=seed, options=options)
+
+    def _set_episode_rng(self, seed, env_idx: torch.Tensor):
+        """A partial reset seeded with one seed per reset env reseeds those envs' generators
+        only. ManiSkill 3.0.1 instead rebuilds the batched RNG at ``len(env_idx)`` generators,
+        so that ``_batched_episode_rng[env_idx]`` picks the wrong ones (or none)."""
+        partial = (seed is not None and np.iterable(seed) and self._batched_episode_rng is not None
+                   and len(seed) == len(env_idx) < self.num_envs)
+        if not partial:
+            return super()._set_episode_rng(seed, env_idx)
+        idx = common.to_numpy(env_idx)
+        self._episode_seed[idx] = common.to_numpy(seed, dtype=np.int64)
+        self._batched_episode_rng[idx] = BatchedRNG.from_seeds(self._episode_seed[idx],
+                                                               backend=self._batched_rng_backend).rngs
+        self._episode_rng = self._batched_episode_rng[0]
 
     def step(self, action):
         obs, reward, _, truncated, info = super().step(action)

@@ -36,7 +36,8 @@ def planar_fk(qpos: torch.Tensor) -> torch.Tensor:
     return planar_joint_positions(qpos)[..., -1, :]
 
 
-def draw_segments(points: torch.Tensor, image_size: int, px_per_m: float, width_px: float) -> torch.Tensor:
+def draw_segments(points: torch.Tensor, image_size: int, px_per_m: float, width_px: float,
+                  max_length_m: float) -> torch.Tensor:
     """Anti-aliased drawing of polylines: uint8 (B, H, W) images of the chains ``points``
     (B, k, 2) in metres, as seen from above with world +x up and world +y to the left (the
     SAPIEN top camera's orientation), centred on the origin at ``px_per_m``.
@@ -47,13 +48,15 @@ def draw_segments(points: torch.Tensor, image_size: int, px_per_m: float, width_
     monotone in d across the 1-px band at every edge, so a sub-pixel move of any segment changes
     its edge pixels by about 255 x the displacement in px. Segments are merged as
     1 - prod(1 - coverage), so one moving under a partly covered pixel still shows. Only a
-    window around each segment is evaluated (the rest of its coverage is 0)."""
+    window around each segment is evaluated (the rest of its coverage is 0); its size comes
+    from ``max_length_m``, a bound on every segment's length, not from the points, so that
+    drawing reads nothing back from the device."""
     centre = image_size / 2
     # (row, col) pixel coordinates; pixel i covers [i, i + 1), its centre is i + 0.5.
     rc = torch.stack([centre - points[..., 0] * px_per_m, centre - points[..., 1] * px_per_m], dim=-1)
     start, seg = rc[:, :-1], rc[:, 1:] - rc[:, :-1]  # (B, n, 2)
     reach = width_px / 2 + 0.5  # coverage is 0 farther than this from a segment
-    window = int(math.ceil(float(seg.abs().max()) + 2 * reach)) + 1
+    window = int(math.ceil(max_length_m * px_per_m + 2 * reach)) + 2  # + 1 for float rounding
     first = torch.floor(torch.minimum(start, start + seg) - reach).long()  # (B, n, 2)
     offsets = torch.arange(window, device=points.device)
     rows = first[..., 0, None] + offsets  # (B, n, K)
@@ -210,11 +213,11 @@ class PlanarReachEnv(DiscreteTaskEnv):
         self._increments = torch.tensor(INCREMENTS, device=self.device)
 
     def _initialize_episode(self, env_idx: torch.Tensor, options: dict):
-        with torch.device(self.device):
-            qpos = self.arm.get_qpos().clone()
-            qpos[env_idx] = 0.0
-            self.arm.set_qpos(qpos)
-            self.arm.set_qvel(torch.zeros_like(qpos))
+        # One row per reset env: during a reset, ManiSkill's GPU setters write only the rows of
+        # the reset mask (the CPU backend's single env is always the one reset).
+        rest = torch.zeros(len(env_idx), self.n_links, device=self.device)
+        self.arm.set_qpos(rest)
+        self.arm.set_qvel(rest)
 
     # ------------------------------------------------------------------ stepping
     def _step_action(self, action):
@@ -254,7 +257,7 @@ class PlanarReachEnv(DiscreteTaskEnv):
             return super()._get_obs_sensor_data(apply_texture_transforms)
         points = planar_joint_positions(self.arm.get_qpos())
         gray = draw_segments(points, self.image_size, self.image_size / FIELD_OF_VIEW,
-                             self.link_width * self.image_size / FIELD_OF_VIEW)
+                             self.link_width * self.image_size / FIELD_OF_VIEW, self.link_length)
         return {"top_view": {"rgb": gray[..., None].expand(-1, -1, -1, 3)}}  # (B, H, W, 3), R = G = B
 
     def _get_obs_with_sensor_data(self, info: dict, apply_texture_transforms: bool = True) -> dict:
