@@ -10,9 +10,16 @@ os.makedirs(os.environ["XDG_RUNTIME_DIR"], mode=0o700, exist_ok=True)
 
 
 def pytest_collection_modifyitems(config, items):
-    if torch.cuda.is_available():
+    """Tests marked gpu need a CUDA device; those also marked gpu_sim need ManiSkill's GPU
+    simulation, hence PhysX's GPU library, which SAPIEN otherwise downloads at first use."""
+    from ddpp_bench.task_env import physx_gpu_library
+
+    if not torch.cuda.is_available():
+        reason = "needs a CUDA device; none found"
+    elif not physx_gpu_library().exists():
+        reason = f"needs ManiSkill's GPU simulation: PhysX's GPU library is not at {physx_gpu_library()}"
+    else:
         return
-    skip_gpu = pytest.mark.skip(reason="needs a CUDA device (ManiSkill's GPU backend); none found")
     for item in items:
-        if "gpu" in item.keywords:
-            item.add_marker(skip_gpu)
+        if "gpu_sim" in item.keywords or ("gpu" in item.keywords and not torch.cuda.is_available()):
+            item.add_marker(pytest.mark.skip(reason=reason))

@@ -7,7 +7,7 @@ import math
 import os
 import shutil
 from dataclasses import dataclass, replace
-from typing import Any, Optional
+from typing import Any, Literal, Optional, get_args
 
 import numpy as np
 import sapien
@@ -74,6 +74,7 @@ VIDEO_FRAMES_PER_PHASE = 2
 """In render_mode="rgb_array": intermediate frames per phase of the pick-and-place (see
 FlipClothEnv._step_action); the move phase gets one more."""
 VIDEO_TRANSIT_FRAMES = 3
+ClothDrawing = Literal["auto", "mesh", "tiles"]
 
 
 def _have_cxx_compiler() -> bool:
@@ -135,13 +136,19 @@ class FlipClothEnv(DiscreteTaskEnv):
 
     def __init__(self, *args, robot_uids="nextage", control_mode="passive",
                  cloth_config: Optional[ClothConfig] = None,
-                 compile_cloth: Optional[bool] = None, **kwargs):
+                 compile_cloth: Optional[bool] = None, cloth_drawing: ClothDrawing = "auto", **kwargs):
         """``cloth_config``: the cloth (default :meth:`default_cloth_config`; its
         ``table_height`` is set to the table's). ``compile_cloth``: ``torch.compile`` the cloth
         substep (faster actions on CPU, where a substep is bound by per-op overhead, after a
         compile on the first action of a process; figures in the README's benchmarks). ``None``
         (default): compile on the CPU backend where a C++ compiler is found (inductor needs
-        one), not on the GPU backend (untested there); ``cloth_config.compile`` also forces it."""
+        one), not on the GPU backend (untested there); ``cloth_config.compile`` also forces it.
+        ``cloth_drawing``: how the renderer draws the cloth: triangle meshes (the CPU backend's
+        default) or one box pair per grid cell ("tiles", the GPU backend's, which works on both),
+        e.g. to compare the backends with the same drawing."""
+        if cloth_drawing not in get_args(ClothDrawing):
+            raise ValueError(f"cloth_drawing must be one of {get_args(ClothDrawing)}, got {cloth_drawing!r}")
+        self.cloth_drawing = cloth_drawing
         if robot_uids != "nextage":
             raise ValueError(f"FlipCloth-v0 supports robot_uids='nextage' only, got {robot_uids!r}")
         base = cloth_config if cloth_config is not None else self.default_cloth_config()
@@ -221,7 +228,8 @@ class FlipClothEnv(DiscreteTaskEnv):
         self.cloth_config = replace(self.cloth_config, compile=bool(compile_cloth))
         self.cloth = Cloth(self.cloth_config, num_envs=self.num_envs, device=self.device)
         self._can_render = render_utils.can_render(self._render_device)
-        self.cloth_renderer = make_cloth_renderer(self.scene, self.cloth) if self._can_render else None
+        self.cloth_renderer = (make_cloth_renderer(self.scene, self.cloth, self.cloth_drawing)
+                               if self._can_render else None)
 
     def _after_reconfigure(self, options: dict):
         """The action grids and poses as tensors on the env's device, and the arm IK."""
