@@ -1,21 +1,89 @@
 #!/usr/bin/env bash
-# The one prepared GPU check (issue 6): on a machine with a CUDA GPU, runs the GPU tests and
-# the throughput benchmarks in under ~8 minutes and leaves the CSVs under runs/bench/.
-#   bash scripts/gpu_check.sh            (after scripts/setup.sh)
-# Output is also saved to runs/bench/gpu_check.log.
+# The GPU check, offline, in at most ~7 minutes: on a CUDA machine with Python 3.12 and its own
+# torch, installs the wheels that scripts/gpu_bundle.py put in .whl/ (no index, no network), then
+# runs in stages, each under its own timeout (together 7 minutes), printing PASS, FAIL or SKIP with the reason:
+#   (i) imports, CUDA, SAPIEN's CUDA render device, PhysX's GPU library;
+#   (ii) smoke tests on CUDA; (iii) tests/test_gpu.py; (iv) benchmarks.
+# Rows go to runs/bench/gpu/ as they are written (check.csv: one per stage), and to $OUT too
+# where it is set (the device tool's return folder).
+#   bash scripts/gpu_check.sh            (PY: the interpreter with CUDA torch, default python3)
 set -uo pipefail
 cd "$(dirname "$0")/.."
-PY=${PY:-.venv/bin/python}
-OUT=runs/bench
-mkdir -p "$OUT"
-exec > >(tee "$OUT/gpu_check.log") 2>&1
-export PYTHONUNBUFFERED=1
-nvidia-smi -L || { echo "no NVIDIA GPU: nothing to check"; exit 1; }
-$PY -c "import torch; assert torch.cuda.is_available(), 'torch sees no CUDA device'; print(torch.cuda.get_device_name())" || exit 1
-timeout 120 $PY -m pytest -q -m gpu tests/test_gpu.py
-timeout 100 $PY -m ddpp_bench.bench env --task PlanarReach6-v1 --sim-backend gpu --num-envs 1 16 64 256 1024 --steps 100 --repeats 3
-timeout 90 $PY -m ddpp_bench.bench env --task FlipCloth-v0 --sim-backend gpu --num-envs 1 16 64 256 --steps 10 --repeats 3 --anchor none
-timeout 50 $PY -m ddpp_bench.bench learner --device cuda
-timeout 90 $PY -m ddpp_bench.bench learner --device cuda --algos duel_ddpp dqn --roof-variants compiled bf16
-timeout 60 $PY -m ddpp_bench.bench collect --task PlanarReach6-v1 --sim-backend gpu --num-envs 5 --repeats 5
-ls -l "$OUT"
+ROOT=$PWD
+PY=${PY:-python3}
+BUNDLE=${BUNDLE:-$ROOT/.whl}
+SITE=${SITE:-/tmp/ddpp_site}
+RESULTS=runs/bench/gpu
+mkdir -p "$RESULTS"
+LOG=$RESULTS/gpu_check.log
+exec > >(tee "$LOG") 2>&1
+export PYTHONUNBUFFERED=1 PYTHONPATH="$ROOT:$SITE${PYTHONPATH:+:$PYTHONPATH}"
+export XDG_RUNTIME_DIR=${XDG_RUNTIME_DIR:-/tmp/runtime-$(id -u)}
+mkdir -p "$XDG_RUNTIME_DIR" && chmod 700 "$XDG_RUNTIME_DIR"
+NVIDIA_ICD=/usr/local/nvidia/share/vulkan/icd.d/nvidia_icd.json  # where the lent machines keep it
+[[ -z "${VK_DRIVER_FILES:-}" && -f $NVIDIA_ICD ]] && export VK_DRIVER_FILES=$NVIDIA_ICD
+CHECK=$RESULTS/check.csv
+echo "stage,status,seconds,detail" > "$CHECK"
+
+# stage NAME SECONDS CMD...: exit 0 PASS, 3 SKIP (the command's last line says why), else FAIL.
+stage() {
+  local name=$1 limit=$2; shift 2
+  local start=$SECONDS out rc status
+  echo "=== $name (at most ${limit}s)"
+  out=$(timeout --kill-after=10 "$limit" "$@" 2>&1); rc=$?
+  echo "$out" | tail -n 40
+  case $rc in 0) status=PASS ;; 3) status=SKIP ;; 124|137) status=FAIL; out="$out
+timed out after ${limit}s" ;; *) status=FAIL ;; esac
+  local detail; detail=$(echo "$out" | tail -n 1 | tr -d '\r' | tr ',' ';' | cut -c1-200)
+  echo "$status $name: $detail"
+  echo "$name,$status,$((SECONDS - start)),$detail" >> "$CHECK"
+  [[ -n "${OUT:-}" ]] && cp "$RESULTS"/*.csv "$LOG" "$OUT"/ 2>/dev/null
+  return 0
+}
+
+# pytest, with a run whose every test skipped reported as SKIP (pytest says 0 for it)
+export PYTEST_STAGE='out=$("$0" -m pytest -q -p no:cacheprovider -rs "$@" 2>&1); rc=$?; echo "$out"
+  [[ $rc -eq 0 ]] && ! grep -q " passed" <<<"$out" && exit 3; exit $rc'
+stage install 40 bash -c '[[ -f $1/requirements.txt ]] || { echo "no bundle at $1: run scripts/gpu_bundle.py on a machine with PyPI"; exit 1; }
+  "$0" -m pip install -q --no-index --no-deps --no-compile --no-cache-dir --upgrade --target "$2" "$1"/*.whl \
+    && echo "installed $(ls "$1"/*.whl | wc -l) wheels into $2"' "$PY" "$BUNDLE" "$SITE"
+stage environment 25 "$PY" - <<'EOF'
+import sys
+import torch
+assert torch.cuda.is_available(), "torch sees no CUDA device"
+print(f"python {sys.version.split()[0]}, torch {torch.__version__}, {torch.cuda.get_device_name()}")
+import gymnasium, mani_skill, pytorch_kinematics, sapien, tyro  # noqa: F401
+import sapien.render
+from ddpp_bench.task_env import physx_gpu_library
+device = sapien.Device("cuda")
+sapien.render.RenderSystem(device)
+print(f"sapien {sapien.__version__} renders on {device}; mani_skill {mani_skill.__version__}")
+library = physx_gpu_library()
+print(f"PhysX GPU library {'present' if library.exists() else 'absent'} at {library}")
+EOF
+
+stage kinematics_cuda 30 bash -c "$PYTEST_STAGE" "$PY" tests/test_gpu.py -k kinematics
+stage cloth_cuda_agent_cpu_sim 55 bash -c "$PYTEST_STAGE" "$PY" tests/test_gpu.py -k cuda_agent
+stage run_and_evaluate_cuda 50 bash -c '
+  set -e; out=$(mktemp -d)
+  "$0" -m ddpp_bench.run --task PlanarReach6-v1 --algo duel_ddpp --iterations 1 --device cuda --sim-backend cpu --out-root "$out"
+  "$0" -m ddpp_bench.evaluate --run "$out"/PlanarReach6-v1/duel_ddpp/seed_0 --episodes 1' "$PY"
+stage reach_torch_path 5 bash -c 'echo "the PlanarReach-v1 batched torch path without a ManiSkill scene is not built yet"; exit 3'
+# exits 0 where PhysX's GPU library is installed, 3 where not
+export PHYSX_GPU='from ddpp_bench.task_env import physx_gpu_library as p; import sys; sys.exit(0 if p().exists() else 3)'
+stage test_gpu 60 bash -c 'bash -c "$PYTEST_STAGE" "$0" tests/test_gpu.py -k "not kinematics and not cuda_agent" || exit $?
+  "$0" -c "$PHYSX_GPU" || echo "passed; the gpu_sim cases skipped: no PhysX GPU library"' "$PY"
+
+stage bench_learner 60 "$PY" -m ddpp_bench.bench learner --device cuda --algos duel_ddpp dqn --roof-variants compiled bf16 \
+  --out-dir "$RESULTS"
+stage bench_cloth 40 "$PY" -m ddpp_bench.bench cloth --device cuda --envs 1 16 256 1024 4096 --reps 3 \
+  --out "$RESULTS/cloth_cuda.csv"
+stage bench_render 25 "$PY" -m ddpp_bench.bench env --task FlipCloth-v0 --sim-backend cpu --num-envs 1 --steps 5 --repeats 3 \
+  --anchor none --out-dir "$RESULTS"
+stage bench_gpu_sim 30 bash -c '"$0" -c "$PHYSX_GPU" || { echo "ManiSkill GPU simulation: no PhysX GPU library, nothing to time"; exit 3; }
+  "$0" -m ddpp_bench.bench env --task PlanarReach6-v1 --sim-backend gpu --num-envs 64 1024 --steps 50 --repeats 3 \
+    --out-dir "$1"' "$PY" "$RESULTS"
+echo "=== summary"
+cat "$CHECK"
+[[ -n "${OUT:-}" ]] && cp "$RESULTS"/*.csv "$LOG" "$OUT"/ 2>/dev/null
+exit 0

@@ -14,11 +14,13 @@ from __future__ import annotations
 import os
 import time
 from dataclasses import dataclass, field
+from pathlib import Path
 
 import torch
 
 from ddpp_bench.cloth import Cloth, ClothConfig
 from ddpp_bench.config import TorchDevice
+from ddpp_bench.io import atomic_write_csv, device_name, git_commit
 from ddpp_bench.rollout import resolve_device
 
 
@@ -36,6 +38,8 @@ class ClothBenchConfig:
     """"auto" (cuda if available, else cpu), "cpu" or "cuda"."""
     threads: int = 1
     """torch threads."""
+    out: Path | None = None
+    """CSV to write the rows to (one per batch size and variant, the device named in each)."""
 
 
 def time_actions(num_envs: int, reps: int, compile: bool = False, render: bool = False,
@@ -77,12 +81,23 @@ def time_actions(num_envs: int, reps: int, compile: bool = False, render: bool =
             "min_ms": ts[0], "max_ms": ts[-1], "first_call_s": first}
 
 
-def main(cfg: ClothBenchConfig) -> None:
+FIELDS = ["envs", "compile", "render", "device", "threads", "median_ms", "min_ms", "max_ms",
+          "actions_per_s", "first_call_s", "commit"]
+
+
+def main(cfg: ClothBenchConfig) -> list[dict]:
     torch.set_num_threads(cfg.threads)
+    device = resolve_device(cfg.device)
     print(f"torch {torch.__version__}, {cfg.threads} thread(s), load {os.getloadavg()[0]:.2f}")
+    rows = []
     for comp in ([False, True] if cfg.compile else [False]):
         for b in cfg.envs:
-            r = time_actions(b, cfg.reps, compile=comp, render=cfg.render, device=resolve_device(cfg.device))
-            print(f"B={b:3d} {'compiled' if comp else 'eager   '} render={cfg.render!s:5s} "
+            r = time_actions(b, cfg.reps, compile=comp, render=cfg.render, device=device)
+            print(f"B={b:4d} {'compiled' if comp else 'eager   '} render={cfg.render!s:5s} "
                   f"median {r['median_ms']:7.1f} ms  min {r['min_ms']:7.1f}  max {r['max_ms']:7.1f}"
-                  f"  (first call incl. setup {r['first_call_s']:.1f} s)")
+                  f"  (first call incl. setup {r['first_call_s']:.1f} s)", flush=True)
+            rows.append(r | dict(device=device_name(device), threads=cfg.threads,
+                                 actions_per_s=round(1000 * b / r["median_ms"], 1), commit=git_commit()))
+            if cfg.out is not None:  # rewritten after every row: a stage cut short keeps what it measured
+                atomic_write_csv(cfg.out, rows, FIELDS)
+    return rows

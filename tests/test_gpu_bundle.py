@@ -1,0 +1,83 @@
+"""The offline GPU machine's bundle (scripts/gpu_bundle.py) and check (scripts/gpu_check.sh):
+the wheels fit beside the working tree, pip resolves them offline for CPython 3.12, every import
+they need is in them or on that machine, and the check's stages fit its 7 minutes."""
+
+import re
+import subprocess
+import sys
+import zipfile
+from pathlib import Path
+
+import pytest
+from packaging.requirements import Requirement
+from packaging.utils import canonicalize_name
+
+REPO = Path(__file__).resolve().parent.parent
+sys.path.insert(0, str(REPO / "scripts"))
+import gpu_bundle  # noqa: E402
+
+TRAVEL_LIMIT = 60 * 2**20  # bundle + working tree: what one device call may carry, with a margin
+
+
+def test_check_stages_fit_seven_minutes():
+    limits = [int(m) for m in re.findall(r"^stage \w+ (\d+) ", (REPO / "scripts/gpu_check.sh").read_text(), re.M)]
+    assert len(limits) >= 10 and sum(limits) <= 7 * 60
+
+
+@pytest.fixture(scope="module")
+def bundle(tmp_path_factory) -> Path:
+    out = tmp_path_factory.mktemp("bundle") / "whl"
+    subprocess.run([sys.executable, str(REPO / "scripts/gpu_bundle.py"), "--out", str(out)], check=True,
+                   capture_output=True, timeout=600)
+    return out
+
+
+def working_tree_bytes() -> int:
+    files = subprocess.run(["git", "ls-files", "-co", "--exclude-standard", "-z"], cwd=REPO, check=True,
+                           capture_output=True).stdout.decode().split("\0")
+    return sum((REPO / f).stat().st_size for f in files if f and (REPO / f).is_file())
+
+
+def test_bundle_fits_beside_the_working_tree(bundle):
+    wheels = sum(w.stat().st_size for w in bundle.glob("*.whl"))
+    assert wheels + working_tree_bytes() < TRAVEL_LIMIT, f"{wheels / 2**20:.1f} MiB of wheels"
+
+
+def test_pip_resolves_the_bundle_offline_for_python_312(bundle, tmp_path):
+    platforms = [arg for p in gpu_bundle.PLATFORMS for arg in ("--platform", p)]
+    done = subprocess.run([sys.executable, "-m", "pip", "install", "--dry-run", "--no-index", "--no-deps",
+                           "--find-links", str(bundle), "--python-version", "3.12", "--implementation", "cp",
+                           "--only-binary=:all:", *platforms, "--target", str(tmp_path / "site"),
+                           "-r", str(bundle / "requirements.txt")], capture_output=True, text=True, timeout=300)
+    assert done.returncode == 0, done.stderr
+    wanted = {canonicalize_name(line.split("==")[0]) for line in (bundle / "requirements.txt").read_text().split()}
+    assert {w.name.split("-")[0] for w in bundle.glob("*.whl")} and len(list(bundle.glob("*.whl"))) == len(wanted)
+
+
+def wheel_metadata(wheel: Path) -> str:
+    with zipfile.ZipFile(wheel) as z:
+        return z.read(next(n for n in z.namelist() if n.endswith(".dist-info/METADATA"))).decode()
+
+
+def test_every_requirement_is_bundled_there_or_never_loaded(bundle):
+    bundled = {canonicalize_name(w.name.split("-")[0]) for w in bundle.glob("*.whl")}
+    for wheel in bundle.glob("*.whl"):
+        for line in re.findall(r"^Requires-Dist: (.+)$", wheel_metadata(wheel), re.M):
+            req = Requirement(line)
+            if req.marker is not None and not req.marker.evaluate(gpu_bundle.TARGET_ENV | {"extra": ""}):
+                continue
+            name = canonicalize_name(req.name)
+            assert name in bundled | gpu_bundle.THERE | set(gpu_bundle.NOT_LOADED), f"{wheel.name} needs {line}"
+
+
+def test_trimmed_wheels_keep_every_module(bundle):
+    for name, prefixes in gpu_bundle.TRIM.items():
+        (wheel,) = [w for w in bundle.glob("*.whl") if canonicalize_name(w.name.split("-")[0]) == name]
+        with zipfile.ZipFile(wheel) as z:
+            names = z.namelist()
+            record = z.read(next(n for n in names if n.endswith(".dist-info/RECORD"))).decode()
+        dropped = [n for n in names if any(n.startswith(p) for p in prefixes) and not n.endswith(".py")]
+        assert not dropped, dropped[:3]
+        assert {row.split(",")[0] for row in record.splitlines() if row} == {n for n in names if not n.endswith("/")}
+    ms = [w for w in bundle.glob("mani_skill-*.whl")][0]
+    assert "mani_skill/utils/scene_builder/replicacad/scene_builder.py" in zipfile.ZipFile(ms).namelist()
