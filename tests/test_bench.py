@@ -59,3 +59,13 @@ def test_bench_cli_lists_its_subcommands():
                          cwd=REPO, check=True).stdout
     for command in ("env", "learner", "collect"):
         assert command in out
+
+
+def test_cloth_bench_rows_name_the_device_and_count_the_ops(tmp_path):
+    from ddpp_bench.bench.cloth import ClothBenchConfig
+    from ddpp_bench.bench.cloth import main as cloth_main
+
+    out = tmp_path / "cloth.csv"
+    [row] = cloth_main(ClothBenchConfig(envs=[1], reps=1, out=out))
+    assert out.read_text().splitlines()[0].startswith("envs,compile,render,device")
+    assert row["device"] and row["aten_ops_per_action"] > 1000 and row["actions_per_s"] > 0

@@ -17,6 +17,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 
 import torch
+from torch.utils._python_dispatch import TorchDispatchMode
 
 from ddpp_bench.cloth import Cloth, ClothConfig
 from ddpp_bench.config import TorchDevice
@@ -77,12 +78,29 @@ def time_actions(num_envs: int, reps: int, compile: bool = False, render: bool =
         action()
         ts.append((time.perf_counter() - t) * 1e3)
     ts.sort()
+    ops = ""
+    if not compile:  # a compiled substep runs as fused kernels, which the dispatcher does not see
+        with _OpCounter() as counter:
+            action()
+        ops = counter.count
     return {"envs": num_envs, "compile": compile, "render": render, "median_ms": ts[len(ts) // 2],
-            "min_ms": ts[0], "max_ms": ts[-1], "first_call_s": first}
+            "min_ms": ts[0], "max_ms": ts[-1], "first_call_s": first, "aten_ops_per_action": ops}
+
+
+class _OpCounter(TorchDispatchMode):
+    """Counts the aten ops dispatched while active: an eager action's kernel launches on a GPU."""
+
+    def __init__(self):
+        super().__init__()
+        self.count = 0
+
+    def __torch_dispatch__(self, func, types, args=(), kwargs=None):
+        self.count += 1
+        return func(*args, **(kwargs or {}))
 
 
 FIELDS = ["envs", "compile", "render", "device", "threads", "median_ms", "min_ms", "max_ms",
-          "actions_per_s", "first_call_s", "commit"]
+          "actions_per_s", "first_call_s", "aten_ops_per_action", "commit"]
 
 
 def main(cfg: ClothBenchConfig) -> list[dict]:
