@@ -23,7 +23,9 @@ CleanRL-style scripts).
 ``ddpp_bench.task_env.ManiSkillTaskEnv``). ManiSkill's CPU backend simulates one env per scene,
 so ``num_envs > 1`` on CPU splits the envs into shares: one stepped in this process, the others
 in ``num_workers`` spawn-context worker processes (default: one per remaining core; see
-``ddpp_bench.cpu_vector_env``). ``"auto"`` picks the GPU where CUDA is present.
+``ddpp_bench.cpu_vector_env``). ``"auto"`` picks the GPU for many envs where CUDA and PhysX's
+GPU library are present (``ddpp_bench.task_env.resolve_backend``). ``sim_backend="torch"`` steps
+PlanarReach-v1's batched torch path, no scene (``ddpp_bench.task_env.TorchTaskEnv``).
 Episodes never auto-reset: call ``reset()`` after a truncation, as the training loop does.
 """
 
@@ -36,7 +38,7 @@ import torch
 
 from ddpp_bench.choices import check_choice
 from ddpp_bench.cpu_vector_env import CPUVectorTaskEnv
-from ddpp_bench.task_env import AgentObs, ManiSkillTaskEnv, SimBackend, resolve_backend
+from ddpp_bench.task_env import AgentObs, ManiSkillTaskEnv, SimBackend, TorchTaskEnv, resolve_backend
 from ddpp_bench.tasks import TaskId, task_class
 
 RenderMode = Literal["rgb_array"]
@@ -54,6 +56,10 @@ def make_env(task_id: TaskId, num_envs: int = 1, seed: int = 0, sim_backend: Sim
     if not isinstance(num_envs, int) or num_envs < 1:
         raise ValueError(f"num_envs must be a positive integer, got {num_envs!r}")
     backend = resolve_backend(sim_backend, num_envs)
+    if backend == "torch":
+        if render_mode is not None or video_dir is not None:
+            raise ValueError("sim_backend='torch' has no scene to render; use the cpu or gpu backend for videos")
+        return TorchTaskEnv(task_id, num_envs, seed, agent_obs=agent_obs, **task_kwargs)
     if backend == "cpu" and num_envs > 1:
         if render_mode is not None or video_dir is not None:
             raise ValueError("render_mode and video_dir need num_envs=1 on the CPU backend")

@@ -15,13 +15,17 @@ import gymnasium as gym
 import numpy as np
 import torch
 
+from mani_skill.utils.registration import REGISTERED_ENVS
+
 import ddpp_bench.tasks  # noqa: F401  (registers the tasks)
 from ddpp_bench.choices import check_choice
 from ddpp_bench.tasks import task_class
 from ddpp_bench.tasks.common import rgb_to_gray
 
 AgentObs = Literal["pixels", "joint_angles"]
-SimBackend = Literal["auto", "cpu", "gpu"]
+# "torch": a task's batched torch path, without a ManiSkill scene (PlanarReach-v1's), on CUDA
+# where present, else the CPU.
+SimBackend = Literal["auto", "cpu", "gpu", "torch"]
 
 
 # "auto" batches the envs in one GPU scene from this many on. Below it the CPU backend (one core
@@ -43,14 +47,14 @@ def physx_gpu_library() -> Path:
 
 
 def resolve_backend(sim_backend: SimBackend, num_envs: int = 1, cuda: bool | None = None,
-                    physx_gpu: bool | None = None) -> Literal["cpu", "gpu"]:
+                    physx_gpu: bool | None = None) -> Literal["cpu", "gpu", "torch"]:
     """The simulation backend to run: "gpu" needs CUDA and PhysX's GPU library, and stops with one
     line naming what is missing; "auto" is the GPU for ``num_envs >= GPU_SIM_MIN_ENVS`` where both
     are present, else the CPU (saying so where only the library is missing). ``cuda`` and
     ``physx_gpu`` default to what this machine has."""
     check_choice(sim_backend, SimBackend, "sim_backend")
-    if sim_backend == "cpu":
-        return "cpu"
+    if sim_backend in ("cpu", "torch"):
+        return sim_backend
     cuda = torch.cuda.is_available() if cuda is None else cuda
     if sim_backend == "auto" and (not cuda or num_envs < GPU_SIM_MIN_ENVS):
         return "cpu"
@@ -189,3 +193,47 @@ class ManiSkillTaskEnv(TaskEnv):
 
     def close(self):
         self.env.close()
+
+
+class TorchTaskEnv(TaskEnv):
+    """A task's batched torch path (``sim_backend="torch"``): all envs as tensors on one device,
+    no ManiSkill scene, with the ManiSkill task's observations and rewards."""
+
+    def __init__(self, task_id: str, num_envs: int, seed: int, agent_obs: AgentObs = "pixels",
+                 device: torch.device | str | None = None, **task_kwargs):
+        from ddpp_bench.tasks import PlanarReachBatch, PlanarReachEnv
+
+        super().__init__(task_id, num_envs, seed, "torch")
+        spec = REGISTERED_ENVS[task_id]
+        cls = task_class(task_id)
+        kwargs = spec.default_kwargs | task_kwargs
+        if not issubclass(cls, PlanarReachEnv) or kwargs.get("observation", "drawn") != "drawn":
+            raise ValueError(f"sim_backend='torch' runs the drawn reaching tasks (PlanarReach*-v1) only, not {task_id}")
+        check_choice(agent_obs, AgentObs, "agent_obs")
+        unknown = set(kwargs) - {"observation", "n_links", "reward_mode"}
+        if unknown:
+            raise ValueError(f"sim_backend='torch' takes no {', '.join(sorted(unknown))} for {task_id}")
+        self.agent_obs = agent_obs
+        device = torch.device(device or ("cuda" if torch.cuda.is_available() else "cpu"))
+        self.task = PlanarReachBatch(kwargs.get("n_links", cls.default_n_links), num_envs, device,
+                                     kwargs.get("reward_mode", "dense"))
+        self.device = device
+        self._set_shapes(self.task.num_actions, (self.task.n_links,) if agent_obs == "joint_angles"
+                         else (cls.obs_channels, cls.image_size, cls.image_size))
+
+    def _obs(self, gray: torch.Tensor) -> torch.Tensor:
+        return self.task.qpos.clone() if self.agent_obs == "joint_angles" else gray
+
+    def reset(self, seed: int | list[int] | None = None, env_idx: torch.Tensor | None = None):
+        """As ``ManiSkillTaskEnv.reset``; the reaching task draws nothing at reset, so seeds only
+        keep the interface."""
+        self._reset_seeds(seed)
+        gray, info = self.task.reset(env_idx)
+        return self._obs(gray), info
+
+    def step(self, actions):
+        gray, reward, terminated, truncated, info = self.task.step(actions)
+        return self._obs(gray), reward, terminated, truncated, info
+
+    def close(self):
+        pass

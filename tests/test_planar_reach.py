@@ -263,3 +263,49 @@ def test_cpu_vector_env_errors_are_clear():
     with pytest.raises(RuntimeError, match="CPU worker 1 of PlanarReach6-v1 failed:\n.*died"):
         vec.step(torch.tensor([1, 2]))
     vec.close()
+
+
+def test_simulated_arm_is_where_the_joint_angles_put_it(env):
+    """The SAPIEN arm (videos, v0's camera) agrees with the kinematics the task computes with."""
+    task = env.unwrapped
+    rng = np.random.default_rng(1)
+    env.reset()
+    for _ in range(12):
+        env.step(torch.tensor([int(rng.integers(env.num_actions))]))
+    pose = task.tip_link.pose
+    w, x, y, z = pose.q[0].unbind(-1)
+    tip = pose.p[0, :2] + task.link_length * torch.stack([1 - 2 * (y * y + z * z), 2 * (x * y + w * z)])
+    torch.testing.assert_close(tip, planar_fk(task.arm.get_qpos())[0], atol=1e-5, rtol=0)
+
+
+@pytest.mark.parametrize("task", ["PlanarReach6-v1", "PlanarReach15-v1"])
+def test_torch_path_is_the_maniskill_task_bit_for_bit(task):
+    maniskill, batch = make_env(task, sim_backend="cpu"), make_env(task, num_envs=3, sim_backend="torch")
+    assert batch.obs_shape == maniskill.obs_shape and batch.num_actions == maniskill.num_actions
+    g = torch.Generator().manual_seed(0)
+    obs_m, info_m = maniskill.reset()
+    obs_b, info_b = batch.reset()
+    for t in range(65):  # over two episode ends
+        assert torch.equal(obs_b[1:2], obs_m) and all(torch.equal(info_b[k][1:2], info_m[k]) for k in info_m)
+        actions = torch.randint(maniskill.num_actions, (3,), generator=g)
+        obs_m, r_m, term_m, trunc_m, info_m = maniskill.step(actions[1:2])
+        obs_b, r_b, term_b, trunc_b, info_b = batch.step(actions)
+        assert torch.equal(r_b[1:2], r_m) and torch.equal(trunc_b[1:2], trunc_m) and torch.equal(term_b[1:2], term_m)
+        if bool(trunc_m[0]):
+            obs_m, info_m = maniskill.reset()
+            obs_b, info_b = batch.reset()
+    maniskill.close()
+
+
+def test_torch_path_resets_only_the_given_envs_and_refuses_other_tasks():
+    env = make_env("PlanarReach6-v1", num_envs=4, sim_backend="torch", agent_obs="joint_angles")
+    env.reset()
+    env.step(torch.full((4,), 4))
+    obs, _ = env.reset(env_idx=torch.tensor([2, 0]))
+    assert torch.all(obs[[0, 2]] == 0) and torch.allclose(obs[[1, 3], 0], torch.tensor(INCREMENTS[4]))
+    with pytest.raises(ValueError, match="PlanarReach\\*-v1"):
+        make_env("PlanarReach6-v0", sim_backend="torch")
+    with pytest.raises(ValueError, match="PlanarReach\\*-v1"):
+        make_env("FlipCloth-v0", sim_backend="torch")
+    with pytest.raises(ValueError, match="no scene to render"):
+        make_env("PlanarReach6-v1", sim_backend="torch", render_mode="rgb_array")

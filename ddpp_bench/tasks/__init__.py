@@ -13,7 +13,7 @@ from mani_skill.utils.registration import REGISTERED_ENVS
 from ddpp_bench.choices import check_choice
 from ddpp_bench.tasks.common import DiscreteTaskEnv
 from ddpp_bench.tasks.flip_cloth import FlipClothEnv
-from ddpp_bench.tasks.planar_reach import PlanarReach6Env, PlanarReach15Env, PlanarReachEnv
+from ddpp_bench.tasks.planar_reach import PlanarReach6Env, PlanarReach15Env, PlanarReachBatch, PlanarReachEnv
 
 # v0 reaching ids: the same tasks seen through SAPIEN's top camera (the results under runs/*-v0/).
 TaskId = Literal["PlanarReach6-v1", "PlanarReach15-v1", "PlanarReach-v1",
@@ -25,5 +25,5 @@ def task_class(task_id: str) -> type[DiscreteTaskEnv]:
     return REGISTERED_ENVS[check_choice(task_id, TaskId, "task")].cls
 
 
-__all__ = ["DiscreteTaskEnv", "FlipClothEnv", "PlanarReachEnv", "PlanarReach6Env", "PlanarReach15Env", "TaskId",
+__all__ = ["DiscreteTaskEnv", "FlipClothEnv", "PlanarReachBatch", "PlanarReachEnv", "PlanarReach6Env", "PlanarReach15Env", "TaskId",
            "task_class"]

@@ -20,6 +20,9 @@ from ddpp_bench.tasks.common import DiscreteTaskEnv, push_qpos_to_gpu, validate_
 INCREMENTS = (-0.0875, -0.0175, 0.0, 0.0175, 0.0875)
 TARGET_XY = (0.6830, 0.0)
 EPISODE_STEPS = 30
+LINK_WIDTH = 0.05  # m; 2 px at 40 px/m, as thin as the paper's figures, visible even at n = 15
+SUCCESS_THRESHOLD = 0.05  # m of L1 distance
+FIELD_OF_VIEW = 2.1  # m, square, centred on the base: the reachable disc (radius 1 m) and a margin
 
 
 def planar_joint_positions(qpos: torch.Tensor) -> torch.Tensor:
@@ -56,7 +59,8 @@ def draw_segments(points: torch.Tensor, image_size: int, px_per_m: float, width_
     rc = torch.stack([centre - points[..., 0] * px_per_m, centre - points[..., 1] * px_per_m], dim=-1)
     start, seg = rc[:, :-1], rc[:, 1:] - rc[:, :-1]  # (B, n, 2)
     reach = width_px / 2 + 0.5  # coverage is 0 farther than this from a segment
-    window = int(math.ceil(max_length_m * px_per_m + 2 * reach)) + 2  # + 1 for float rounding
+    # pixels floor(lo - reach) .. ceil(hi + reach) - 1 of a segment spanning [lo, hi] (1e-4 px: rounding)
+    window = int(math.ceil(max_length_m * px_per_m + 2 * reach + 1e-4)) + 1
     first = torch.floor(torch.minimum(start, start + seg) - reach).long()  # (B, n, 2)
     offsets = torch.arange(window, device=points.device)
     rows = first[..., 0, None] + offsets  # (B, n, K)
@@ -68,14 +72,52 @@ def draw_segments(points: torch.Tensor, image_size: int, px_per_m: float, width_
     dist = torch.hypot(rel_r - t * seg_r, rel_c - t * seg_c)  # (B, n, K, K)
     inside = ((rows >= 0) & (rows < image_size))[..., :, None] & ((cols >= 0) & (cols < image_size))[..., None, :]
     uncovered = torch.where(inside, (dist - reach + 1.0).clamp(0.0, 1.0), 1.0)  # 1 - coverage
-    index = torch.where(inside, rows[..., :, None] * image_size + cols[..., None, :], 0)
-    image = torch.ones(points.shape[0], image_size * image_size, device=points.device, dtype=points.dtype)
-    image.scatter_reduce_(1, index.flatten(1), uncovered.flatten(1), reduce="prod")
-    return torch.round((1.0 - image) * 255).to(torch.uint8).reshape(-1, image_size, image_size)
+    index = torch.where(inside, rows[..., :, None] * image_size + cols[..., None, :], 0).flatten(1)
+    # Only the pixels of the windows are computed: the others stay 0, as prod() = 1 leaves them.
+    shape = (points.shape[0], image_size * image_size)
+    image = torch.empty(shape, device=points.device, dtype=points.dtype)  # 1 x the factors = the factors
+    image.scatter_reduce_(1, index, uncovered.flatten(1), reduce="prod", include_self=False)
+    values = torch.round((1.0 - image.gather(1, index)) * 255).to(torch.uint8)
+    drawn = torch.zeros(shape, device=points.device, dtype=torch.uint8).scatter_(1, index, values)
+    return drawn.reshape(-1, image_size, image_size)
+
+
+def apply_increments(qpos: torch.Tensor, actions: torch.Tensor) -> torch.Tensor:
+    """Joint angles (B, n) after actions (B,) int64: action a moves joint a // 5 by
+    INCREMENTS[a % 5]."""
+    increments = torch.tensor(INCREMENTS, dtype=qpos.dtype, device=qpos.device)
+    moved = qpos.clone()
+    rows = torch.arange(len(actions), device=qpos.device)
+    moved[rows, actions // len(INCREMENTS)] += increments[actions % len(INCREMENTS)]
+    return moved
+
+
+def draw_arm(qpos: torch.Tensor, image_size: int) -> torch.Tensor:
+    """The drawn top view (B, H, W) uint8 of the arm at joint angles (B, n): its links as
+    ``LINK_WIDTH``-wide capsules (:func:`draw_segments`) in the ``FIELD_OF_VIEW`` square."""
+    px_per_m = image_size / FIELD_OF_VIEW
+    return draw_segments(planar_joint_positions(qpos), image_size, px_per_m, LINK_WIDTH * px_per_m,
+                         1.0 / qpos.shape[-1])
+
+
+def reach_metrics(qpos: torch.Tensor, success_threshold: float) -> dict[str, torch.Tensor]:
+    """The task's info for joint angles (B, n): tip ``ee_pos`` (B, 2), its L1 distance to the
+    target ``l1_dist`` and ``success`` (closer than ``success_threshold``)."""
+    ee_pos = planar_fk(qpos)
+    l1_dist = (ee_pos - torch.tensor(TARGET_XY, dtype=qpos.dtype, device=qpos.device)).abs().sum(-1)
+    return dict(ee_pos=ee_pos, l1_dist=l1_dist, success=l1_dist < success_threshold)
+
+
+def reach_reward(info: dict[str, torch.Tensor], reward_mode: str) -> torch.Tensor:
+    """``-l1_dist`` ("dense"), ``success`` as 0/1 ("sparse"), or zeros ("none")."""
+    if reward_mode == "dense":
+        return -info["l1_dist"]
+    if reward_mode == "sparse":
+        return info["success"].float()
+    return torch.zeros_like(info["l1_dist"])
 
 
 Observation = Literal["drawn", "camera"]
-FIELD_OF_VIEW = 2.1  # m, square, centred on the base: the reachable disc (radius 1 m) and a margin
 
 
 @register_env("PlanarReach-v1", max_episode_steps=EPISODE_STEPS)
@@ -113,9 +155,9 @@ class PlanarReachEnv(DiscreteTaskEnv):
     SUPPORTED_ROBOTS = ["none"]
     SUPPORTED_REWARD_MODES = ("dense", "sparse", "none")
 
-    link_width = 0.05  # m; 2 px at 40 px/m, as thin as the paper's figures, visible even at n = 15
+    link_width = LINK_WIDTH
     link_height = 0.01
-    success_threshold = 0.05  # m of L1 distance
+    success_threshold = SUCCESS_THRESHOLD
     obs_channels = 1  # agents see the grayscale image (the paper's 84x84x1 input)
     paper_iterations = 14
     deterministic = True
@@ -123,7 +165,10 @@ class PlanarReachEnv(DiscreteTaskEnv):
     exploration_metric = ("l1_dist", "min")
     joint_angles_are_state = True
 
-    def __init__(self, *args, n_links: int = 6, observation: Observation = "drawn", robot_uids="none", **kwargs):
+    default_n_links = 6  # PlanarReach-v0/v1; the 6- and 15-DOF tasks fix theirs
+
+    def __init__(self, *args, n_links: int = default_n_links, observation: Observation = "drawn", robot_uids="none",
+                 **kwargs):
         if not isinstance(n_links, (int, np.integer)) or n_links < 1:
             raise ValueError(f"n_links must be a positive integer, got {n_links!r}")
         if observation not in get_args(Observation):
@@ -209,8 +254,6 @@ class PlanarReachEnv(DiscreteTaskEnv):
         )
         # The agent sees the arm only, as in the paper; videos show the target.
         self._hidden_objects.append(self.target)
-        self._target_xy = torch.tensor(TARGET_XY, device=self.device)
-        self._increments = torch.tensor(INCREMENTS, device=self.device)
 
     def _initialize_episode(self, env_idx: torch.Tensor, options: dict):
         # One row per reset env: during a reset, ManiSkill's GPU setters write only the rows of
@@ -222,42 +265,27 @@ class PlanarReachEnv(DiscreteTaskEnv):
     # ------------------------------------------------------------------ stepping
     def _step_action(self, action):
         actions = validate_discrete_actions(action, self.num_actions, self.num_envs, self.device)
-        qpos = self.arm.get_qpos().clone()
-        rows = torch.arange(self.num_envs, device=self.device)
-        qpos[rows, actions // len(INCREMENTS)] += self._increments[actions % len(INCREMENTS)]
-        self.arm.set_qpos(qpos)
+        self.arm.set_qpos(apply_increments(self.arm.get_qpos(), actions))
         push_qpos_to_gpu(self)
         return actions
 
     # ------------------------------------------------------------------ task signals
-    def tip_position(self) -> torch.Tensor:
-        """End-effector (tip) position (B, 2), read from the simulated last link's pose: its
-        origin plus link_length along its x axis (first column of the quaternion's rotation)."""
-        pose = self.tip_link.pose
-        # written out: rotation_conversions.quaternion_to_matrix divides by |q|^2, which is not
-        # exactly 1 in float32, and so would change ee_pos and the reward in the last bits
-        w, x, y, z = pose.q.unbind(-1)
-        x_axis = torch.stack([1 - 2 * (y * y + z * z), 2 * (x * y + w * z)], dim=-1)
-        return pose.p[:, :2] + self.link_length * x_axis
-
     def evaluate(self) -> dict[str, Any]:
-        ee_pos = self.tip_position()
-        l1_dist = (ee_pos - self._target_xy).abs().sum(-1)
-        return dict(ee_pos=ee_pos, l1_dist=l1_dist, success=l1_dist < self.success_threshold)
+        # from the joint angles, as the torch path computes it (PlanarReachBatch): the simulated
+        # arm's link poses (PhysX's float32 quaternions) serve the videos and v0's camera only
+        return reach_metrics(self.arm.get_qpos(), self.success_threshold)
 
     def compute_dense_reward(self, obs: Any, action: torch.Tensor, info: dict):
-        return -info["l1_dist"]
+        return reach_reward(info, "dense")
 
     def compute_sparse_reward(self, obs: Any, action: torch.Tensor, info: dict):
-        return info["success"].float()
+        return reach_reward(info, "sparse")
 
     # ------------------------------------------------------------------ observations / state
     def _get_obs_sensor_data(self, apply_texture_transforms: bool = True) -> dict:
         if self.observation == "camera":
             return super()._get_obs_sensor_data(apply_texture_transforms)
-        points = planar_joint_positions(self.arm.get_qpos())
-        gray = draw_segments(points, self.image_size, self.image_size / FIELD_OF_VIEW,
-                             self.link_width * self.image_size / FIELD_OF_VIEW, self.link_length)
+        gray = draw_arm(self.arm.get_qpos(), self.image_size)
         return {"top_view": {"rgb": gray[..., None].expand(-1, -1, -1, 3)}}  # (B, H, W, 3), R = G = B
 
     def _get_obs_with_sensor_data(self, info: dict, apply_texture_transforms: bool = True) -> dict:
@@ -282,8 +310,10 @@ class PlanarReachEnv(DiscreteTaskEnv):
 class PlanarReach6Env(PlanarReachEnv):
     """The paper's 6-DOF reaching arm (30 actions). See :class:`PlanarReachEnv`."""
 
+    default_n_links = 6
+
     def __init__(self, *args, **kwargs):
-        super().__init__(*args, n_links=6, **kwargs)
+        super().__init__(*args, n_links=self.default_n_links, **kwargs)
 
 
 @register_env("PlanarReach15-v1", max_episode_steps=EPISODE_STEPS)
@@ -291,5 +321,44 @@ class PlanarReach6Env(PlanarReachEnv):
 class PlanarReach15Env(PlanarReachEnv):
     """The paper's 15-DOF reaching arm (75 actions). See :class:`PlanarReachEnv`."""
 
+    default_n_links = 15
+
     def __init__(self, *args, **kwargs):
-        super().__init__(*args, n_links=15, **kwargs)
+        super().__init__(*args, n_links=self.default_n_links, **kwargs)
+
+
+class PlanarReachBatch:
+    """PlanarReach-v1 as batched tensors on any device, without a ManiSkill scene: the same
+    joint-angle state, increments, drawn view, info and rewards as :class:`PlanarReachEnv`
+    (whose methods call the same functions), bit for bit on the CPU. How thousands of reaching
+    envs step on one GPU; ``ddpp_bench.envs.make_env(..., sim_backend="torch")`` wraps it."""
+
+    def __init__(self, n_links: int, num_envs: int, device: torch.device | str = "cpu", reward_mode: str = "dense"):
+        if reward_mode not in PlanarReachEnv.SUPPORTED_REWARD_MODES:
+            raise ValueError(f"reward_mode must be one of {PlanarReachEnv.SUPPORTED_REWARD_MODES}, got {reward_mode!r}")
+        self.n_links, self.num_envs, self.reward_mode = n_links, num_envs, reward_mode
+        self.device = torch.device(device)
+        self.num_actions = len(INCREMENTS) * n_links
+        self.qpos = torch.zeros(num_envs, n_links, device=self.device)
+        self.elapsed_steps = torch.zeros(num_envs, dtype=torch.int32, device=self.device)
+
+    def _observe(self) -> tuple[torch.Tensor, dict[str, torch.Tensor]]:
+        gray = draw_arm(self.qpos, PlanarReachEnv.image_size)[:, None]  # (B, 1, H, W)
+        return gray, reach_metrics(self.qpos, PlanarReachEnv.success_threshold)
+
+    def reset(self, env_idx: torch.Tensor | None = None) -> tuple[torch.Tensor, dict[str, torch.Tensor]]:
+        """Every env (or those of ``env_idx``) back to the straight arm; the observation and info."""
+        rows = slice(None) if env_idx is None else torch.as_tensor(env_idx, device=self.device)
+        self.qpos[rows] = 0.0
+        self.elapsed_steps[rows] = 0
+        return self._observe()
+
+    def step(self, actions):
+        """(obs, reward, terminated, truncated, info) after ``actions`` (B,); episodes are
+        truncated after EPISODE_STEPS and never terminate, as in the ManiSkill task."""
+        actions = validate_discrete_actions(actions, self.num_actions, self.num_envs, self.device)
+        self.qpos = apply_increments(self.qpos, actions)
+        self.elapsed_steps += 1
+        obs, info = self._observe()
+        truncated = self.elapsed_steps >= EPISODE_STEPS
+        return obs, reach_reward(info, self.reward_mode), torch.zeros_like(truncated), truncated, info
