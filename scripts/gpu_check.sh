@@ -63,15 +63,16 @@ print(f"PhysX GPU library {'present' if library.exists() else 'absent'} at {libr
 EOF
 
 stage kinematics_cuda 30 bash -c "$PYTEST_STAGE" "$PY" tests/test_gpu.py -k kinematics
-stage cloth_cuda_agent_cpu_sim 55 bash -c "$PYTEST_STAGE" "$PY" tests/test_gpu.py -k cuda_agent
+stage cloth_cuda_agent_cpu_sim 50 bash -c "$PYTEST_STAGE" "$PY" tests/test_gpu.py -k cuda_agent
 stage run_and_evaluate_cuda 50 bash -c '
   set -e; out=$(mktemp -d)
   "$0" -m ddpp_bench.run --task PlanarReach6-v1 --algo duel_ddpp --iterations 1 --device cuda --sim-backend cpu --out-root "$out"
   "$0" -m ddpp_bench.evaluate --run "$out"/PlanarReach6-v1/duel_ddpp/seed_0 --episodes 1' "$PY"
-stage reach_torch_path 5 bash -c 'echo "the PlanarReach-v1 batched torch path without a ManiSkill scene is not built yet"; exit 3'
+stage reach_torch_path 25 "$PY" -m ddpp_bench.bench env --task PlanarReach6-v1 --sim-backend torch \
+  --num-envs 1 1024 16384 65536 --steps 20 --repeats 3 --out-dir "$RESULTS"
 # exits 0 where PhysX's GPU library is installed, 3 where not
 export PHYSX_GPU='from ddpp_bench.task_env import physx_gpu_library as p; import sys; sys.exit(0 if p().exists() else 3)'
-stage test_gpu 60 bash -c 'bash -c "$PYTEST_STAGE" "$0" tests/test_gpu.py -k "not kinematics and not cuda_agent" || exit $?
+stage test_gpu 50 bash -c 'bash -c "$PYTEST_STAGE" "$0" tests/test_gpu.py -k "not kinematics and not cuda_agent" || exit $?
   "$0" -c "$PHYSX_GPU" || echo "passed; the gpu_sim cases skipped: no PhysX GPU library"' "$PY"
 
 stage bench_learner 60 "$PY" -m ddpp_bench.bench learner --device cuda --algos duel_ddpp dqn --roof-variants compiled bf16 \
@@ -80,7 +81,7 @@ stage bench_cloth 40 "$PY" -m ddpp_bench.bench cloth --device cuda --envs 1 16 2
   --out "$RESULTS/cloth_cuda.csv"
 stage bench_render 25 "$PY" -m ddpp_bench.bench env --task FlipCloth-v0 --sim-backend cpu --num-envs 1 --steps 5 --repeats 3 \
   --anchor none --out-dir "$RESULTS"
-stage bench_gpu_sim 30 bash -c '"$0" -c "$PHYSX_GPU" || { echo "ManiSkill GPU simulation: no PhysX GPU library, nothing to time"; exit 3; }
+stage bench_gpu_sim 25 bash -c '"$0" -c "$PHYSX_GPU" || { echo "ManiSkill GPU simulation: no PhysX GPU library, nothing to time"; exit 3; }
   "$0" -m ddpp_bench.bench env --task PlanarReach6-v1 --sim-backend gpu --num-envs 64 1024 --steps 50 --repeats 3 \
     --out-dir "$1"' "$PY" "$RESULTS"
 echo "=== summary"

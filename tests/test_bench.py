@@ -27,6 +27,13 @@ def test_env_bench_writes_a_row_per_env_count(tmp_path):
     assert all(float(r["median_steps_per_s"]) > 0 for r in saved)
 
 
+def test_env_bench_times_the_torch_path_alone(tmp_path):
+    env_main(EnvBenchConfig(task="PlanarReach15-v1", num_envs=[1, 64], sim_backend="torch", repeats=1, steps=3,
+                            out_dir=tmp_path))
+    saved = read_csv(tmp_path / "env_PlanarReach15-v1_torch.csv")
+    assert [(r["sim_backend"], r["anchor_task"]) for r in saved] == [("torch", "none")] * 2
+
+
 def test_collect_bench_compares_worker_counts(tmp_path):
     rows = collect_main(CollectBenchConfig(task="PlanarReach6-v1", algo="dqn", episodes=2, steps_per_episode=5,
                                            num_envs=2, num_workers=[0, 1], repeats=2, sim_backend="cpu",

@@ -108,9 +108,10 @@ def main(cfg: EnvBenchConfig) -> list[dict]:
     task_class(cfg.task)  # raises on an unknown task
     torch.set_num_threads(1)
     backend = resolve_backend(cfg.sim_backend, max(cfg.num_envs))
-    use_cuda = backend == "gpu"
+    use_cuda = backend == "gpu" or (backend == "torch" and torch.cuda.is_available())
     sync = torch.cuda.synchronize if use_cuda else (lambda: None)
-    anchor = cfg.anchor or ("PickCube-v1" if use_cuda else "PushCube-v1")
+    # ManiSkill's anchors need a scene: the torch path is timed alone unless one is named
+    anchor = cfg.anchor or ("none" if backend == "torch" else "PickCube-v1" if use_cuda else "PushCube-v1")
     rows = []
     for n in cfg.num_envs:
         if use_cuda:
@@ -133,7 +134,7 @@ def main(cfg: EnvBenchConfig) -> list[dict]:
         print(f"{cfg.task} x{n} [{backend}]: {median:.0f} steps/s ({row['median_ms_per_step']} ms/step per env; "
               f"{row['median_steps_per_cpu_s'] or '-'} steps per CPU second); "
               f"{anchor}: {anchor_median:.0f} steps/s; ratio {row['ratio_to_anchor']}")
-    out = cfg.out_dir / f"env_{cfg.task}_{'gpu' if use_cuda else 'cpu'}.csv"
+    out = cfg.out_dir / f"env_{cfg.task}_{backend}{'_cuda' if backend == 'torch' and use_cuda else ''}.csv"
     atomic_write_csv(out, rows, FIELDS)
     print(f"wrote {out}")
     return rows
