@@ -14,7 +14,12 @@ job is reported at the end; the others go on. Both backends run the same job fun
 
 from __future__ import annotations
 
+import ctypes
 import multiprocessing as mp
+import os
+import signal
+import sys
+import threading
 import time
 from concurrent.futures import ProcessPoolExecutor, as_completed
 from dataclasses import dataclass, field
@@ -104,10 +109,30 @@ class SweepConfig(AgentConfigGroups):
         return [pair[i:i + n] for pair in by_pair.values() for i in range(0, len(pair), n)]
 
 
+def _die_with_parent(parent: int) -> None:
+    """Pool worker initializer: end this worker when the sweep that started it dies, even by
+    SIGKILL (no orphan training the queue and then blocking on a pipe forever). Linux: the
+    kernel's parent-death signal; elsewhere, a thread that watches the parent's pid."""
+    if sys.platform.startswith("linux"):
+        PR_SET_PDEATHSIG = 1
+        ctypes.CDLL(None, use_errno=True).prctl(PR_SET_PDEATHSIG, signal.SIGKILL)
+    else:
+        def watch():
+            while os.getppid() == parent:
+                time.sleep(1.0)
+            os._exit(1)
+
+        threading.Thread(target=watch, daemon=True).start()
+    if os.getppid() != parent:  # the parent died before the signal was armed
+        os._exit(1)
+
+
 def worker_pool(workers: int) -> ProcessPoolExecutor:
-    """Spawn-context worker processes for training runs. Non-daemonic (unlike
-    multiprocessing.Pool's), so a run's CPU vector env can start its own worker processes."""
-    return ProcessPoolExecutor(workers, mp_context=mp.get_context("spawn"))
+    """Spawn-context worker processes for training runs, which die with this process.
+    Non-daemonic (unlike multiprocessing.Pool's), so a run's CPU vector env can start its own
+    worker processes (those end when their pipe to the pool worker closes)."""
+    return ProcessPoolExecutor(workers, mp_context=mp.get_context("spawn"), initializer=_die_with_parent,
+                               initargs=(os.getpid(),))
 
 
 def run_local(cfg: SweepConfig, groups: list[list[RunConfig]]) -> Iterator[list[tuple[str, str]]]:

@@ -290,3 +290,25 @@ def test_evaluate_cli_with_video(tmp_path):
     [video] = events(cfg.run_dir, size_guidance={"images": 0}).Images("greedy_video/0")
     assert video.step == 20 and video.encoded_image_string.startswith(b"GIF") and video.width <= 256
     assert len(read_rows(cfg.run_dir / "eval.csv")) == 1
+
+
+def test_sweep_workers_die_with_a_killed_sweep(tmp_path):
+    """kill -9 of a sweep leaves no pool worker training its queue (re-parented to PID 1)."""
+    import psutil
+
+    cmd = [sys.executable, "-m", "ddpp_bench.sweep", "--tasks", "PlanarReach6-v1", "--algos", "dqn", "--seeds", "0-3",
+           "--workers", "1", "--iterations", "1000", "--episodes-per-iteration", "2", "--steps-per-episode", "10",
+           "--out-root", str(tmp_path)]
+    proc = subprocess.Popen(cmd, cwd=REPO, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+    sweep = psutil.Process(proc.pid)
+    deadline = time.time() + 120
+    while not list(tmp_path.rglob("config.json")) and proc.poll() is None and time.time() < deadline:
+        time.sleep(0.1)
+    workers = sweep.children(recursive=True)
+    assert workers and proc.poll() is None, "the sweep ended before a worker trained"
+    proc.send_signal(signal.SIGKILL)
+    proc.wait()
+    gone, alive = psutil.wait_procs(workers, timeout=10)  # a job of 1,000 iterations would train for minutes
+    for orphan in alive:
+        orphan.kill()
+    assert not alive, f"{[p.pid for p in alive]} outlived the sweep"
