@@ -42,8 +42,8 @@ reproducible.
 
 from __future__ import annotations
 
-import json
 import statistics
+import sys
 from collections import defaultdict
 from contextlib import contextmanager
 from dataclasses import dataclass
@@ -58,9 +58,9 @@ from rliable import library, metrics, plot_utils
 
 from ddpp_bench.agents import AlgoName
 from ddpp_bench.choices import check_choice
-from ddpp_bench.io import atomic_write_csv, atomic_write_text, read_csv
+from ddpp_bench.io import atomic_write_csv, atomic_write_text
 from ddpp_bench.reference import load_reference
-from ddpp_bench.run_folder import recorded_protocol
+from ddpp_bench.run_folder import read_metrics, read_run_record, recorded_protocol
 from ddpp_bench.tasks import TaskId
 
 # Per-seed scores with an IQM and its interval in the leaderboard: (raw name, normalized name).
@@ -141,17 +141,20 @@ def collect(cfg: LeaderboardConfig) -> dict[tuple[str, str], list[dict]]:
     if not cfg.runs.is_dir():
         raise SystemExit(f"no runs folder {cfg.runs}; train first (python -m ddpp_bench.run ...)")
     found: dict[tuple[str, str], list[dict]] = defaultdict(list)
+    unfinished = []
     for metrics_path in sorted(cfg.runs.glob("*/*/seed_*/metrics.csv")):
         seed_dir = metrics_path.parent
-        task, algo = seed_dir.parent.parent.name, seed_dir.parent.name
+        config = read_run_record(seed_dir)
+        task, algo = config["task"], config["algo"]  # the run's own record, not where the folder lies
         if (cfg.tasks and task not in cfg.tasks) or (cfg.algos and algo not in cfg.algos):
             continue
-        rows = read_csv(metrics_path)
-        if not rows:
+        rows = read_metrics(metrics_path)
+        if len(rows) < config["iterations"]:
+            unfinished.append(f"{seed_dir} ({len(rows)} of {config['iterations']} iterations)")
             continue
-        config_path = seed_dir / "config.json"
-        config = json.loads(config_path.read_text()) if config_path.exists() else {}
         found[(task, algo)].append(dict(seed=seed_dir.name, rows=rows, config=config, protocol=recorded_protocol(config)))
+    if unfinished:
+        print(f"leaderboard: {len(unfinished)} unfinished run(s) left out: {'; '.join(unfinished)}", file=sys.stderr)
     # Rows and claims compare runs of one condition: each protocol has its own --runs folder.
     protocols = defaultdict(set)
     for (task, _), seeds in found.items():

@@ -38,10 +38,40 @@ def metric_fields(task: str) -> list[str]:
                "wall_seconds"])
 
 
+def read_metrics(path: Path) -> list[dict[str, str]]:
+    """A metrics.csv's rows, refused (SystemExit naming the file and line) unless row k is
+    iteration k and every value is a number, or empty (no greedy episode that iteration)."""
+    rows = read_csv(path)
+    for line, row in enumerate(rows, start=2):  # line 1 is the header
+        def bad(why: str):
+            raise SystemExit(f"{path}, line {line}: {why}; the file is not a ddpp-bench run's metrics")
+
+        if None in row or None in row.values():
+            bad("wrong number of columns")
+        if row.get("iteration") != str(line - 1):
+            bad(f"iteration {row.get('iteration')!r} where {line - 1} belongs")
+        for key, value in row.items():
+            try:
+                value == "" or float(value)
+            except ValueError:
+                bad(f"{key} is {value!r}, not a number")
+    return rows
+
+
 def finished_iterations(run_dir: Path) -> int:
-    """Iterations recorded in a run folder's metrics.csv (0 if there is none)."""
-    path = Path(run_dir) / "metrics.csv"
-    return len(read_csv(path)) if path.exists() else 0
+    """Iterations a run folder has done: what its checkpoint says, where metrics.csv agrees (it
+    may lag one iteration, the checkpoint being written first), else metrics.csv's rows (a
+    committed run keeps no checkpoint); SystemExit naming the files and both counts otherwise."""
+    run_dir = Path(run_dir)
+    path, checkpoint = run_dir / "metrics.csv", run_dir / "checkpoint.pt"
+    rows = len(read_metrics(path)) if path.exists() else 0
+    if not checkpoint.exists():
+        return rows
+    done = read_checkpoint(checkpoint)["iteration"]
+    if rows not in (done, done - 1):
+        raise SystemExit(f"{run_dir}: checkpoint.pt has done {done} iteration(s) and metrics.csv records {rows}; "
+                         "one of them is not this run's: move the folder away to train it again")
+    return done
 
 
 def read_checkpoint(path: Path) -> dict:
@@ -81,12 +111,27 @@ def differing_settings(recorded: dict, wanted: dict) -> list[str]:
     return diff
 
 
+def read_run_record(run_dir: Path) -> dict:
+    """A run folder's config.json as recorded, refused (SystemExit naming the file) if it is
+    missing, not JSON, or lacks the task, the algorithm or the iterations."""
+    path = Path(run_dir) / "config.json"
+    try:
+        record = json.loads(path.read_text())
+        if not isinstance(record, dict):
+            raise TypeError(f"a JSON {type(record).__name__}, not an object")
+        missing = [key for key in ("task", "algo", "iterations") if key not in record]
+    except FileNotFoundError:
+        raise SystemExit(f"{run_dir} is not a run folder (no config.json)") from None
+    except (OSError, ValueError, TypeError) as err:
+        raise SystemExit(f"{path} is not a run's record ({type(err).__name__}: {err})") from None
+    if missing:
+        raise SystemExit(f"{path} is not a run's record (no {', '.join(missing)})")
+    return record
+
+
 def load_run_config(run_dir: Path) -> RunConfig:
     """The RunConfig a run folder's config.json records."""
-    path = Path(run_dir) / "config.json"
-    if not path.exists():
-        raise SystemExit(f"{run_dir} is not a run folder (no config.json)")
-    record = json.loads(path.read_text())
+    record = read_run_record(run_dir)
     fields = {f.name for f in dataclasses.fields(RunConfig)}
     kwargs = {k: v for k, v in record.items() if k in fields}
     for cls, name in CONFIG_FIELDS.items():

@@ -1,6 +1,7 @@
 """Leaderboard statistics (rliable IQM intervals, probability of improvement, claims, profiles)
 on synthetic metrics with known answers."""
 
+import json
 from pathlib import Path
 
 import numpy as np
@@ -15,13 +16,19 @@ REACH, CLOTH = "PlanarReach6-v1", "FlipCloth-v0"
 SKEWED = [-100.0, 1.0, 2.0, 3.0, 4.0, 5.0, 6.0, 99.0]
 
 
-def write_run(runs: Path, task: str, algo: str, seed: int, greedy: list[float], train: list[float] | None = None) -> None:
+def write_run(runs: Path, task: str, algo: str, seed: int, greedy: list[float], train: list[float] | None = None,
+              iterations: int | None = None, **record) -> Path:
     """A run folder whose greedy return per iteration is ``greedy``, its training return ``train``
-    (default: the same)."""
+    (default: the same), planned for ``iterations`` (default: those), its config.json holding
+    ``record`` too (made before protocols were named, unless it names one)."""
     rows = [dict.fromkeys(metric_fields(task), "") | dict(
         iteration=i + 1, samples=150 * (i + 1), train_return_mean=t, train_return_std=0.0, greedy_return=g,
         gradient_steps=100 * (i + 1), wall_seconds=1.0) for i, (g, t) in enumerate(zip(greedy, train or greedy))]
-    atomic_write_csv(runs / task / algo / f"seed_{seed}" / "metrics.csv", rows, metric_fields(task))
+    folder = runs / task / algo / f"seed_{seed}"
+    atomic_write_csv(folder / "metrics.csv", rows, metric_fields(task))
+    record = dict(task=task, algo=algo, seed=seed, iterations=iterations or len(greedy)) | record
+    (folder / "config.json").write_text(json.dumps(record))
+    return folder
 
 
 @pytest.fixture(scope="module")
@@ -139,10 +146,26 @@ def test_the_markdown_tables_quote_the_csvs(board):
 
 def test_rows_and_claims_carry_the_protocol_and_one_task_never_mixes_two(board, tmp_path):
     _, table, claims = board
-    assert {r["protocol"] for r in table.values()} == {"paper"}  # no config.json: made before protocols
+    assert {r["protocol"] for r in table.values()} == {"paper"}  # no protocol recorded: made before protocols
     assert {r["protocol"] for r in claims.values()} == {"paper"}
     for seed, protocol in enumerate(("paper", "planner_demos")):
-        write_run(tmp_path, REACH, "dqn", seed, [-10.0, -9.0])
-        (tmp_path / REACH / "dqn" / f"seed_{seed}" / "config.json").write_text(f'{{"protocol": "{protocol}"}}')
+        write_run(tmp_path, REACH, "dqn", seed, [-10.0, -9.0], protocol=protocol)
     with pytest.raises(SystemExit, match="mixes runs of protocols paper, planner_demos"):
         build(LeaderboardConfig(runs=tmp_path, reference=board[0].reference, plots=False))
+
+
+def test_runs_are_read_from_their_own_records_and_unfinished_ones_left_out(board, tmp_path, capsys):
+    reference = board[0].reference
+    moved = write_run(tmp_path, REACH, "dqn", 0, [-10.0, -9.0])
+    moved.rename(tmp_path / REACH / "dqn" / "seed_7")
+    (tmp_path / CLOTH / "dqn").mkdir(parents=True)
+    (tmp_path / REACH / "dqn" / "seed_7").rename(tmp_path / CLOTH / "dqn" / "seed_7")  # a reaching run under the cloth
+    write_run(tmp_path, REACH, "dqn", 1, [-10.0, -9.5, -9.0], iterations=14)  # 3 of 14 iterations
+    build(LeaderboardConfig(runs=tmp_path, reference=reference, plots=False))
+    table = {(r["task"], r["algo"]): r for r in read_csv(tmp_path / "leaderboard.csv")}
+    assert set(table) == {(REACH, "dqn")} and table[(REACH, "dqn")]["seeds"] == "1"
+    assert "1 unfinished run(s) left out" in capsys.readouterr().err
+    metrics = tmp_path / REACH / "dqn" / "seed_1" / "metrics.csv"
+    metrics.write_text(metrics.read_text() + "4,garbage\n")
+    with pytest.raises(SystemExit, match="metrics.csv, line 5: wrong number of columns"):
+        build(LeaderboardConfig(runs=tmp_path, reference=reference, plots=False))

@@ -312,3 +312,26 @@ def test_sweep_workers_die_with_a_killed_sweep(tmp_path):
     for orphan in alive:
         orphan.kill()
     assert not alive, f"{[p.pid for p in alive]} outlived the sweep"
+
+
+def test_progress_is_what_the_checkpoint_and_the_metrics_agree_on(tmp_path):
+    from ddpp_bench.run_folder import finished_iterations
+
+    cfg = tiny(tmp_path, iterations=2)
+    train(cfg, progress=False)
+    metrics = cfg.run_dir / "metrics.csv"
+    assert finished_iterations(cfg.run_dir) == 2
+    good = metrics.read_text()
+    metrics.write_text(good + "garbage,row\n")
+    with pytest.raises(SystemExit, match=r"metrics.csv, line 4: wrong number of columns"):
+        finished_iterations(cfg.run_dir)
+    metrics.write_text(good + good.splitlines()[-1].replace("2,", "3,", 1) + "\n")  # a third row, checkpoint at 2
+    with pytest.raises(SystemExit, match=r"checkpoint.pt has done 2 iteration\(s\) and metrics.csv records 3"):
+        finished_iterations(cfg.run_dir)
+    metrics.write_text("\n".join(good.splitlines()[:2]) + "\n")  # killed between checkpoint and metrics
+    assert finished_iterations(cfg.run_dir) == 2
+    (cfg.run_dir / "checkpoint.pt").unlink()  # a committed run: its metrics alone
+    assert finished_iterations(cfg.run_dir) == 1
+    metrics.write_text(good.replace(good.splitlines()[1].split(",")[2], "nan?", 1))
+    with pytest.raises(SystemExit, match="not a number"):
+        finished_iterations(cfg.run_dir)
