@@ -42,8 +42,12 @@ def parse_seeds(text: str) -> list[int]:
     try:
         for part in text.split(","):
             lo, _, hi = part.strip().partition("-")
+            if hi and int(hi) < int(lo):
+                raise ValueError(f"bad --seeds '{text}': the range {part.strip()} is empty (write it low-high)")
             seeds += list(range(int(lo), int(hi) + 1)) if hi else [int(lo)]
-    except ValueError:
+    except ValueError as err:
+        if str(err).startswith("bad --seeds"):
+            raise
         raise ValueError(f"bad --seeds '{text}': use a range like 0-4 or a list like 0,2,7") from None
     if not seeds:
         raise ValueError(f"bad --seeds '{text}': no seeds")
@@ -82,16 +86,22 @@ class SweepConfig(AgentConfigGroups):
     (needs the ray extra: pip install 'ddpp-bench[ray]')."""
     ray: Annotated[RayConfig, tyro.conf.OmitArgPrefixes] = field(default_factory=RayConfig)
 
-    def jobs(self) -> list[RunConfig]:
-        for name in ("workers", "seeds_per_process"):
+    def __post_init__(self) -> None:
+        """Every setting checked before anything runs (tyro reports a ValueError in one line)."""
+        parse_seeds(self.seeds)
+        for name in ("workers", "seeds_per_process", "episodes_per_iteration", "steps_per_episode", "num_envs"):
             if getattr(self, name) < 1:
                 raise ValueError(f"{name} must be >= 1, got {getattr(self, name)}")
+        if self.iterations is not None and self.iterations < 1:
+            raise ValueError(f"iterations must be >= 1, got {self.iterations}")
         if self.backend == "local" and self.ray != RayConfig():
             raise ValueError("the --ray-* options apply to --backend ray only")
         if self.ray.ray_max_retries < 0:
             raise ValueError(f"ray_max_retries must be >= 0, got {self.ray.ray_max_retries}")
         if self.ray.ray_gpus_per_run is not None and self.ray.ray_gpus_per_run < 0:
             raise ValueError(f"ray_gpus_per_run must be >= 0, got {self.ray.ray_gpus_per_run}")
+
+    def jobs(self) -> list[RunConfig]:
         return [RunConfig(task=t, algo=a, seed=s, iterations=self.iterations, num_envs=self.num_envs,
                           episodes_per_iteration=self.episodes_per_iteration, steps_per_episode=self.steps_per_episode,
                           sim_backend="cpu" if self.workers > 1 and self.backend == "local" else "auto",

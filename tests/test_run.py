@@ -335,3 +335,22 @@ def test_progress_is_what_the_checkpoint_and_the_metrics_agree_on(tmp_path):
     metrics.write_text(good.replace(good.splitlines()[1].split(",")[2], "nan?", 1))
     with pytest.raises(SystemExit, match="not a number"):
         finished_iterations(cfg.run_dir)
+
+
+@pytest.mark.parametrize("bad, message", [(dict(seeds="3-1"), "the range 3-1 is empty"),
+                                          (dict(iterations=0), "iterations must be >= 1"),
+                                          (dict(workers=0), "workers must be >= 1"),
+                                          (dict(steps_per_episode=0), "steps_per_episode must be >= 1")])
+def test_sweep_settings_are_checked_when_parsed(bad, message):
+    with pytest.raises(ValueError, match=message):
+        SweepConfig(**bad)
+
+
+def test_non_finite_agent_settings_stop_the_cli_in_one_line_leaving_nothing(tmp_path):
+    for value in ("inf", "nan"):
+        with pytest.raises(ValueError, match=f"DDPPConfig.eta={value}: must be a finite number"):
+            DDPPConfig(eta=float(value))
+    done = subprocess.run([sys.executable, "-m", "ddpp_bench.run", "--algo", "duel_ddpp", "--ddpp.lr", "inf",
+                           "--out-root", str(tmp_path / "runs")], capture_output=True, text=True, cwd=REPO)
+    assert done.returncode != 0 and "DDPPConfig.lr=inf: must be a finite number" in done.stderr
+    assert "Traceback" not in done.stderr and not (tmp_path / "runs").exists()

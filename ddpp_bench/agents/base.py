@@ -91,6 +91,10 @@ class AgentConfig:
     """Longest hold, in steps (one episode)."""
 
     def __post_init__(self) -> None:
+        for field in dataclasses.fields(self):  # inf and nan pass every comparison below or fail late
+            value = getattr(self, field.name)
+            if isinstance(value, float):
+                require(self, field.name, math.isfinite(value), "a finite number")
         require(self, "gamma", 0.0 <= self.gamma < 1.0, "in [0, 1)")
         require(self, "batch_size", self.batch_size >= 1, ">= 1")
         require(self, "loss", self.loss in ("mse", "huber"), "'mse' or 'huber'")

@@ -184,6 +184,21 @@ def _grid_edges(R: int, di: int, dj: int) -> torch.Tensor:
     return torch.stack([a, b], dim=1)
 
 
+def _finite_points(points, name: str, B: int, device: torch.device) -> torch.Tensor:
+    """``points`` as float32 ``(B, 2)`` on ``device``; a ValueError names a non-finite one (on
+    an accelerator the check is asynchronous: no host sync)."""
+    t = torch.as_tensor(points, dtype=torch.float32)
+    if t.numel() != 2 * B:
+        raise ValueError(f"{name} must hold one (x, y) per env, shape ({B}, 2); got {tuple(t.shape)}")
+    t = t.reshape(B, 2)
+    if t.device.type == "cpu":
+        if not bool(torch.isfinite(t).all()):
+            raise ValueError(f"{name} must be finite, got {t[~torch.isfinite(t).all(1)].tolist()}")
+    else:
+        torch._assert_async(torch.isfinite(t).all())
+    return t.to(device)
+
+
 def _smoothstep(t: float) -> float:
     return 0.5 - 0.5 * math.cos(math.pi * t)
 
@@ -704,8 +719,8 @@ class Cloth:
         cfg = self.cfg
         B, dev = self.B, self.device
         lift = cfg.lift if lift is None else float(lift)
-        pick_xy = torch.as_tensor(pick_xy, dtype=torch.float32, device=dev).reshape(B, 2)
-        place_xy = torch.as_tensor(place_xy, dtype=torch.float32, device=dev).reshape(B, 2)
+        pick_xy = _finite_points(pick_xy, "pick_xy", B, dev)
+        place_xy = _finite_points(place_xy, "place_xy", B, dev)
         act = self._env_mask(env_mask)
         idx = self.nearest_particle(pick_xy)
         ar = torch.arange(B, device=dev)
