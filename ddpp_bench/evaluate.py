@@ -68,14 +68,14 @@ def evaluate(cfg: EvalConfig) -> list[float]:
         for video in sorted(set(video_dir.glob("*.mp4")) - earlier_videos, key=lambda p: p.stat().st_mtime):
             folder.log_video(video, samples)
         folder.close()
-    rows = [dict(episode=i, greedy_return=round(r, 6)) for i, r in enumerate(returns)]
-    atomic_write_csv(Path(cfg.run) / "eval.csv", rows, ["episode", "greedy_return"])
     std = statistics.pstdev(returns)
     print(f"{run_cfg.task} {run_cfg.algo} seed {run_cfg.seed} after {iteration} iterations: greedy return "
           f"{statistics.mean(returns):.3f} ± {std:.3f} over {len(returns)} episodes; "
-          + ", ".join(f"final {m} {finals[m]:.4f}" for m in metrics))
+          + ", ".join(f"final {m} {finals[m]:.4f}" for m in metrics), flush=True)  # before a write can fail
     if video_dir is not None:
         print(f"videos in {video_dir}/")
+    rows = [dict(episode=i, greedy_return=round(r, 6)) for i, r in enumerate(returns)]
+    atomic_write_csv(Path(cfg.run) / "eval.csv", rows, ["episode", "greedy_return"])
     return returns
 
 

@@ -354,3 +354,18 @@ def test_non_finite_agent_settings_stop_the_cli_in_one_line_leaving_nothing(tmp_
                            "--out-root", str(tmp_path / "runs")], capture_output=True, text=True, cwd=REPO)
     assert done.returncode != 0 and "DDPPConfig.lr=inf: must be a finite number" in done.stderr
     assert "Traceback" not in done.stderr and not (tmp_path / "runs").exists()
+
+
+def test_unwritable_paths_stop_in_one_line_naming_the_file(tmp_path):
+    from ddpp_bench.io import WriteError, atomic_write_csv
+
+    blocker = tmp_path / "a_file"
+    blocker.write_text("")
+    with pytest.raises(WriteError, match=r"cannot write .*a_file/runs/PlanarReach6-v1/dqn/seed_0/run.lock: "
+                                         r"Not a directory \(ENOTDIR\)"):
+        train(tiny(tmp_path, algo="dqn", iterations=1, out_root=blocker / "runs"), progress=False)
+    target = tmp_path / "table.csv"
+    atomic_write_csv(target, [dict(a=1)], ["a"])
+    assert target.stat().st_mode & 0o777 == 0o644  # not mkstemp's 0600
+    with pytest.raises(WriteError, match="cannot write .*a_file/table.csv: File exists"):
+        atomic_write_csv(blocker / "table.csv", [dict(a=1)], ["a"])
