@@ -134,15 +134,19 @@ def load_run_config(run_dir: Path) -> RunConfig:
     record = read_run_record(run_dir)
     fields = {f.name for f in dataclasses.fields(RunConfig)}
     kwargs = {k: v for k, v in record.items() if k in fields}
-    for cls, name in CONFIG_FIELDS.items():
-        if name in kwargs:  # a group added after the run was made keeps its defaults
-            kwargs[name] = cls(**kwargs[name])
-    kwargs["demos"] = DemoConfig(**kwargs.get("demos", {}))  # runs made before demonstrations existed have none
-    kwargs["protocol"] = recorded_protocol(record)
-    kwargs["out_root"] = Path(kwargs["out_root"])
-    if "reference" in kwargs:
-        kwargs["reference"] = Path(kwargs["reference"])
-    return RunConfig(**kwargs)
+    try:
+        for cls, name in CONFIG_FIELDS.items():
+            if name in kwargs:  # a group added after the run was made keeps its defaults
+                kwargs[name] = cls(**kwargs[name])
+        kwargs["demos"] = DemoConfig(**kwargs.get("demos", {}))  # runs made before demonstrations existed have none
+        kwargs["protocol"] = recorded_protocol(record)
+        kwargs["out_root"] = Path(kwargs["out_root"])
+        if "reference" in kwargs:
+            kwargs["reference"] = Path(kwargs["reference"])
+        return RunConfig(**kwargs)
+    except (KeyError, TypeError, ValueError) as err:
+        raise SystemExit(f"{Path(run_dir) / 'config.json'} does not hold a run's settings "
+                         f"({type(err).__name__}: {err})") from None
 
 
 class RunFolder:

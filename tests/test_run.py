@@ -369,3 +369,13 @@ def test_unwritable_paths_stop_in_one_line_naming_the_file(tmp_path):
     assert target.stat().st_mode & 0o777 == 0o644  # not mkstemp's 0600
     with pytest.raises(WriteError, match="cannot write .*a_file/table.csv: File exists"):
         atomic_write_csv(blocker / "table.csv", [dict(a=1)], ["a"])
+
+
+@pytest.mark.parametrize("record", ["{not json", "[1, 2]", '{"task": "PlanarReach6-v1"}',
+                                    '{"task": "PlanarReach6-v1", "algo": "dqn", "iterations": 1, "dqn": {"lr": -1}}'])
+def test_a_malformed_run_record_stops_evaluate_in_one_line(tmp_path, record):
+    from ddpp_bench.evaluate import EvalConfig, evaluate
+
+    (tmp_path / "config.json").write_text(record)
+    with pytest.raises(SystemExit, match="config.json (is not|does not hold) a run's"):
+        evaluate(EvalConfig(run=tmp_path))
