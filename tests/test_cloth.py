@@ -267,11 +267,11 @@ def test_previews_ignore_the_process_wide_render_settings_maniskill_leaves():
     assert abs(before - (SIDE / 0.6) ** 2) < 0.05 and after == pytest.approx(before, abs=0.01)
 
 
-@pytest.mark.parametrize("bad", [float("nan"), float("inf")])
-def test_pick_and_place_refuses_non_finite_points_and_keeps_the_cloth(bad):
+@pytest.mark.parametrize("bad", [float("nan"), float("inf"), 5.0])
+def test_pick_and_place_refuses_points_off_the_table_and_keeps_the_cloth(bad):
     cloth = Cloth(ClothConfig(resolution=4), num_envs=2)
     before = cloth.pos.clone()
-    with pytest.raises(ValueError, match=r"pick_xy must be finite, got \[\[0.1"):
+    with pytest.raises(ValueError, match=r"pick_xy must be finite points over the table .*, got \[\[0.1"):
         cloth.pick_and_place(torch.tensor([[0.0, 0.0], [0.1, bad]]), torch.zeros(2, 2))
     with pytest.raises(ValueError, match=r"place_xy must hold one \(x, y\) per env"):
         cloth.pick_and_place(torch.zeros(2, 2), torch.zeros(3))

@@ -97,6 +97,9 @@ class ClothConfig:
     kinetic_friction: float = 0.6
     table_height: float = 0.0
     """World z of the table top."""
+    table_xy: tuple[float, float, float, float] = (-1.0, -1.0, 1.0, 1.0)
+    """The table top's extent (xmin, ymin, xmax, ymax) [m]: pick and place points outside it
+    are refused (the plane itself is unbounded, so a cloth dragged past it would float)."""
     long_range_attachment: bool = True
     """Unilateral "long range attachment" constraints (Kim et al. 2012) to the grasped
     particle: no particle may get farther from it than their rest distance, so the cloth
@@ -184,18 +187,21 @@ def _grid_edges(R: int, di: int, dj: int) -> torch.Tensor:
     return torch.stack([a, b], dim=1)
 
 
-def _finite_points(points, name: str, B: int, device: torch.device) -> torch.Tensor:
-    """``points`` as float32 ``(B, 2)`` on ``device``; a ValueError names a non-finite one (on
-    an accelerator the check is asynchronous: no host sync)."""
+def _table_points(points, name: str, B: int, table_xy, device: torch.device) -> torch.Tensor:
+    """``points`` as float32 ``(B, 2)`` on ``device``; a ValueError names one that is not finite
+    or not over the table ``table_xy`` (on an accelerator the check is asynchronous: no sync)."""
     t = torch.as_tensor(points, dtype=torch.float32)
     if t.numel() != 2 * B:
         raise ValueError(f"{name} must hold one (x, y) per env, shape ({B}, 2); got {tuple(t.shape)}")
     t = t.reshape(B, 2)
+    lo, hi = torch.tensor(table_xy[:2], device=t.device), torch.tensor(table_xy[2:], device=t.device)
+    on_table = ((t >= lo) & (t <= hi)).all(1)  # False for nan
     if t.device.type == "cpu":
-        if not bool(torch.isfinite(t).all()):
-            raise ValueError(f"{name} must be finite, got {t[~torch.isfinite(t).all(1)].tolist()}")
+        if not bool(on_table.all()):
+            raise ValueError(f"{name} must be finite points over the table {tuple(table_xy)}, "
+                             f"got {t[~on_table].tolist()}")
     else:
-        torch._assert_async(torch.isfinite(t).all())
+        torch._assert_async(on_table.all())
     return t.to(device)
 
 
@@ -719,8 +725,8 @@ class Cloth:
         cfg = self.cfg
         B, dev = self.B, self.device
         lift = cfg.lift if lift is None else float(lift)
-        pick_xy = _finite_points(pick_xy, "pick_xy", B, dev)
-        place_xy = _finite_points(place_xy, "place_xy", B, dev)
+        pick_xy = _table_points(pick_xy, "pick_xy", B, cfg.table_xy, dev)
+        place_xy = _table_points(place_xy, "place_xy", B, cfg.table_xy, dev)
         act = self._env_mask(env_mask)
         idx = self.nearest_particle(pick_xy)
         ar = torch.arange(B, device=dev)
