@@ -201,8 +201,9 @@ def _check(agent, folder: RunFolder, iteration: int):
     try:
         agent.check_finite()
     except DivergenceError as err:
-        raise RunDiverged(f"diverged in iteration {iteration + 1}: {err}. The last good checkpoint and "
-                          f"metrics (iteration {iteration}) are kept in {folder.dir}") from None
+        kept = (f"The last good checkpoint and metrics (iteration {iteration}) are kept in {folder.dir}"
+                if iteration else f"No iteration finished, so {folder.dir} holds no checkpoint")
+        raise RunDiverged(f"diverged in iteration {iteration + 1}: {err}. {kept}") from None
 
 
 def run_job(cfgs: list[RunConfig], root: Path | None = None,

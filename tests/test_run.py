@@ -197,6 +197,8 @@ def test_divergence_stops_with_message_and_keeps_last_good(tmp_path, monkeypatch
         train(tiny(tmp_path, algo="dqn", iterations=2, resume=True), progress=False)
     rows = read_rows(cfg.run_dir / "metrics.csv")
     assert len(rows) == 1
+    with pytest.raises(SystemExit, match="diverged in iteration 1.*No iteration finished, so .* holds no checkpoint"):
+        train(tiny(tmp_path / "fresh", algo="dqn", iterations=1), progress=False)
 
 
 @pytest.mark.parametrize("kw, match", [
