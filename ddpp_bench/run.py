@@ -81,6 +81,7 @@ def train_seeds(cfgs: list[RunConfig], progress: bool = True, root: Path | None 
     with ExitStack() as cleanup:
         for folder in folders:  # one training process per run folder: a second would interleave their files
             cleanup.enter_context(exclusive_lock(folder.dir / "run.lock", f"another process is training {folder.dir}"))
+            cleanup.callback(folder.remove_if_unused, cfg.out_root if root is None else Path(root))
         env = make_env(cfg.task, num_envs=len(cfgs) * cfg.num_envs, seed=cfg.seed, sim_backend=cfg.sim_backend,
                        agent_obs=cfg.agent_obs)
         cleanup.callback(env.close)

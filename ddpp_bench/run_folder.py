@@ -186,6 +186,17 @@ class RunFolder:
                              "differ); resume with the run's own settings, or start a new run folder")
         return state
 
+    def remove_if_unused(self, root: Path) -> None:
+        """Remove the folder (its lock, and the parents this run created below ``root``) if
+        the run never got as far as writing its config: a run that never started leaves nothing."""
+        if (self.dir / "config.json").exists():
+            return
+        (self.dir / "run.lock").unlink(missing_ok=True)
+        folder = self.dir
+        while folder != Path(root) and folder.is_dir() and not any(folder.iterdir()):
+            folder.rmdir()
+            folder = folder.parent
+
     def write_config(self, device: torch.device):
         record = dataclasses.asdict(self.cfg) | {
             "agent_config": dataclasses.asdict(self.cfg.agent_config()),

@@ -381,3 +381,17 @@ def test_a_malformed_run_record_stops_evaluate_in_one_line(tmp_path, record):
     (tmp_path / "config.json").write_text(record)
     with pytest.raises(SystemExit, match="config.json (is not|does not hold) a run's"):
         evaluate(EvalConfig(run=tmp_path))
+
+
+def test_a_run_that_never_started_leaves_nothing(tmp_path, monkeypatch):
+    import ddpp_bench.run
+
+    def no_env(*args, **kwargs):
+        raise RuntimeError("failed to find a rendering device")
+
+    monkeypatch.setattr(ddpp_bench.run, "make_env", no_env)
+    out = tmp_path / "runs"
+    out.mkdir()
+    with pytest.raises(RuntimeError, match="rendering device"):
+        train(tiny(out, algo="dqn", iterations=1), progress=False)
+    assert list(out.iterdir()) == []
