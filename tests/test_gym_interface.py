@@ -6,6 +6,7 @@ import warnings
 
 import gymnasium as gym
 import numpy as np
+import pytest
 from gymnasium.utils.env_checker import check_env
 
 from ddpp_bench.envs import GymTaskEnv, make_env
@@ -50,4 +51,18 @@ def test_stable_baselines3_dqn_trains_through_the_single_env_view():
     assert len(model.ep_info_buffer) == 300 // 30  # 30-step episodes, truncated
     action, _ = model.predict(env.reset(seed=1)[0], deterministic=True)
     assert env.action_space.contains(int(action))
+    env.close()
+
+
+@pytest.mark.parametrize("task", ["PlanarReach6-v1", "FlipCloth-v0"])
+def test_maniskill_vector_env_wraps_every_task(task):
+    """ManiSkill's own vector wrapper (its PPO baseline's), with sampled actions."""
+    from mani_skill.vector.wrappers.gymnasium import ManiSkillVectorEnv
+
+    env = ManiSkillVectorEnv(gym.make(task, num_envs=1, obs_mode="rgb", render_backend="cpu"), auto_reset=True,
+                             ignore_terminations=True)
+    env.reset(seed=0)
+    env.action_space.seed(0)
+    _, reward, terminated, truncated, _ = env.step(env.action_space.sample())
+    assert reward.shape == terminated.shape == truncated.shape == (1,)
     env.close()

@@ -191,9 +191,15 @@ def test_gymnasium_env_checker():
     from gymnasium.utils.env_checker import check_env
     from mani_skill.utils.wrappers import CPUGymWrapper
 
+    class WithoutSpec(gym.Wrapper):
+        """The checker's last step re-makes the env from its spec, which ManiSkill's
+        TimeLimitWrapper cannot be (it records no constructor arguments); no spec skips it."""
+
+        spec = None
+
     # The registered task as a plain single-env gymnasium env, the way ManiSkill users wrap it.
-    e = CPUGymWrapper(gym.make("PlanarReach6-v1", obs_mode="rgb", render_backend="cpu"))
-    check_env(e, skip_render_check=True, skip_close_check=True)  # close: re-make via spec unsupported by ManiSkill wrappers
+    e = WithoutSpec(CPUGymWrapper(gym.make("PlanarReach6-v1", obs_mode="rgb", render_backend="cpu")))
+    check_env(e, skip_render_check=True)
     e.close()
 
 
