@@ -40,7 +40,8 @@ def metric_fields(task: str) -> list[str]:
 
 def read_metrics(path: Path) -> list[dict[str, str]]:
     """A metrics.csv's rows, refused (SystemExit naming the file and line) unless row k is
-    iteration k and every value is a number, or empty (no greedy episode that iteration)."""
+    iteration k and every value is a finite number, or empty (no greedy episode that iteration;
+    a run that diverges stops before it writes a non-finite row)."""
     rows = read_csv(path)
     for line, row in enumerate(rows, start=2):  # line 1 is the header
         def bad(why: str):
@@ -52,9 +53,11 @@ def read_metrics(path: Path) -> list[dict[str, str]]:
             bad(f"iteration {row.get('iteration')!r} where {line - 1} belongs")
         for key, value in row.items():
             try:
-                value == "" or float(value)
+                finite = value == "" or math.isfinite(float(value))
             except ValueError:
-                bad(f"{key} is {value!r}, not a number")
+                finite = False
+            if not finite:
+                bad(f"{key} is {value!r}, not a finite number")
     return rows
 
 

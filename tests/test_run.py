@@ -4,6 +4,7 @@ import csv
 import dataclasses
 import json
 import os
+import re
 import signal
 import subprocess
 import sys
@@ -334,9 +335,10 @@ def test_progress_is_what_the_checkpoint_and_the_metrics_agree_on(tmp_path):
     assert finished_iterations(cfg.run_dir) == 2
     (cfg.run_dir / "checkpoint.pt").unlink()  # a committed run: its metrics alone
     assert finished_iterations(cfg.run_dir) == 1
-    metrics.write_text(good.replace(good.splitlines()[1].split(",")[2], "nan?", 1))
-    with pytest.raises(SystemExit, match="not a number"):
-        finished_iterations(cfg.run_dir)
+    for value in ("nan?", "nan", "inf"):
+        metrics.write_text(good.replace(good.splitlines()[1].split(",")[2], value, 1))
+        with pytest.raises(SystemExit, match=re.escape(f"line 2: train_return_mean is '{value}', not a finite number")):
+            finished_iterations(cfg.run_dir)
 
 
 @pytest.mark.parametrize("bad, message", [(dict(seeds="3-1"), "the range 3-1 is empty"),
