@@ -397,3 +397,21 @@ def test_a_run_that_never_started_leaves_nothing(tmp_path, monkeypatch):
     with pytest.raises(RuntimeError, match="rendering device"):
         train(tiny(out, algo="dqn", iterations=1), progress=False)
     assert list(out.iterdir()) == []
+
+
+def test_a_full_disk_keeps_the_old_file_and_names_the_new_one(tmp_path, monkeypatch):
+    import errno
+
+    import ddpp_bench.io
+    from ddpp_bench.io import WriteError, atomic_write_csv
+
+    table = tmp_path / "metrics.csv"
+    atomic_write_csv(table, [dict(a=1)], ["a"])
+
+    def full(fd):
+        raise OSError(errno.ENOSPC, "No space left on device")
+
+    monkeypatch.setattr(ddpp_bench.io.os, "fsync", full)
+    with pytest.raises(WriteError, match=r"cannot write .*metrics.csv: No space left on device \(ENOSPC\)"):
+        atomic_write_csv(table, [dict(a=2)], ["a"])
+    assert table.read_text() == "a\n1\n" and [p.name for p in tmp_path.iterdir()] == ["metrics.csv"]
