@@ -315,3 +315,21 @@ def test_torch_path_resets_only_the_given_envs_and_refuses_other_tasks():
         make_env("FlipCloth-v0", sim_backend="torch")
     with pytest.raises(ValueError, match="no scene to render"):
         make_env("PlanarReach6-v1", sim_backend="torch", render_mode="rgb_array")
+
+
+def test_unsupported_modes_are_refused_by_name_and_normalized_dense_is_in_0_1():
+    import gymnasium as gym
+
+    with pytest.raises(NotImplementedError, match=r"Unsupported obs mode: depth. Must be one of .*'rgb'"):
+        gym.make("PlanarReach6-v1", obs_mode="depth", render_backend="none")
+    with pytest.raises(ValueError, match=r"control_mode must be one of \('discrete_joint_increment',\)"):
+        gym.make("PlanarReach6-v1", control_mode="pd_joint_delta_pos", render_backend="none")
+    env = gym.make("PlanarReach6-v1", obs_mode="state", reward_mode="normalized_dense", render_backend="none")
+    env.reset(seed=0)
+    _, reward, *_ = env.step(2)  # a zero increment: the straight arm, 0.317 m (L1) from the target
+    assert float(reward[0]) == pytest.approx(1 - 0.317 / (TARGET_XY[0] + np.sqrt(2)), abs=1e-6)
+    env.close()
+    batch = make_env("PlanarReach15-v1", num_envs=2, sim_backend="torch", reward_mode="normalized_dense")
+    batch.reset()
+    rewards = batch.step(torch.tensor([2, 7]))[1]
+    assert torch.all((rewards > 0) & (rewards <= 1))

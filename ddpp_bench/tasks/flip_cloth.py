@@ -117,12 +117,13 @@ class FlipClothEnv(DiscreteTaskEnv):
       in ``info`` only. Episodes are truncated after 30 actions.
 
     **Reward:** ``5 * red_fraction``, the share of the image's pixels that ``is_red``
-    (``reward_mode="dense"``); ``"sparse"`` gives ``success`` as 0/1. Without a render
+    (``reward_mode="dense"``); ``"normalized_dense"`` gives ``red_fraction``; ``"sparse"``
+    gives ``success`` as 0/1. Without a render
     backend ``red_fraction`` is NaN.
     """
 
     SUPPORTED_ROBOTS = ["nextage"]
-    SUPPORTED_REWARD_MODES = ("dense", "sparse", "none")
+    SUPPORTED_REWARD_MODES = ("dense", "sparse", "normalized_dense", "none")  # the first is the default
     agent: Nextage
 
     obs_channels = 3
@@ -467,6 +468,9 @@ class FlipClothEnv(DiscreteTaskEnv):
 
     def compute_sparse_reward(self, obs: Any, action: torch.Tensor, info: dict):
         return info["success"].float()
+
+    def compute_normalized_dense_reward(self, obs: Any, action: torch.Tensor, info: dict):
+        return info["red_fraction"]  # the dense reward over its scale, in [0, 1]
 
     def _get_obs_extra(self, info: dict):
         return dict()

@@ -108,10 +108,18 @@ def reach_metrics(qpos: torch.Tensor, success_threshold: float) -> dict[str, tor
     return dict(ee_pos=ee_pos, l1_dist=l1_dist, success=l1_dist < success_threshold)
 
 
+# The largest L1 distance from the target of a point in the reachable (unit) disc: at
+# (-1/sqrt 2, +-1/sqrt 2), TARGET_XY[0] + sqrt 2 away.
+MAX_L1_DIST = TARGET_XY[0] + math.sqrt(2.0)
+
+
 def reach_reward(info: dict[str, torch.Tensor], reward_mode: str) -> torch.Tensor:
-    """``-l1_dist`` ("dense"), ``success`` as 0/1 ("sparse"), or zeros ("none")."""
+    """``-l1_dist`` ("dense"), ``1 - l1_dist / MAX_L1_DIST`` in [0, 1] ("normalized_dense",
+    ManiSkill's PPO baseline's), ``success`` as 0/1 ("sparse"), or zeros ("none")."""
     if reward_mode == "dense":
         return -info["l1_dist"]
+    if reward_mode == "normalized_dense":
+        return 1.0 - info["l1_dist"] / MAX_L1_DIST
     if reward_mode == "sparse":
         return info["success"].float()
     return torch.zeros_like(info["l1_dist"])
@@ -149,11 +157,13 @@ class PlanarReachEnv(DiscreteTaskEnv):
       truncated after 30 steps.
 
     **Reward:** ``-l1_dist`` after the action (``reward_mode="dense"``, the default);
+    ``"normalized_dense"`` gives ``1 - l1_dist / MAX_L1_DIST`` in [0, 1];
     ``"sparse"`` gives ``success`` as 0/1.
     """
 
     SUPPORTED_ROBOTS = ["none"]
-    SUPPORTED_REWARD_MODES = ("dense", "sparse", "none")
+    SUPPORTED_REWARD_MODES = ("dense", "sparse", "normalized_dense", "none")  # the first is the default
+    CONTROL_MODES = ("discrete_joint_increment",)
 
     link_width = LINK_WIDTH
     link_height = 0.01
@@ -173,6 +183,11 @@ class PlanarReachEnv(DiscreteTaskEnv):
             raise ValueError(f"n_links must be a positive integer, got {n_links!r}")
         if observation not in get_args(Observation):
             raise ValueError(f"observation must be one of {get_args(Observation)}, got {observation!r}")
+        control_mode = kwargs.get("control_mode")
+        if control_mode is not None and control_mode not in self.CONTROL_MODES:
+            raise ValueError(f"control_mode must be one of {self.CONTROL_MODES} (or None), got {control_mode!r}")
+        if observation == "drawn":  # one drawn image and the joint state; no depth or segmentation
+            self.SUPPORTED_OBS_MODES = ("state", "state_dict", "none", "rgb")
         self.observation = observation
         self.n_links = int(n_links)
         self.link_length = 1.0 / self.n_links
@@ -202,7 +217,7 @@ class PlanarReachEnv(DiscreteTaskEnv):
     @property
     def control_mode(self) -> str:
         # No ManiSkill controller: actions are exact joint increments (RecordEpisode reads this).
-        return "discrete_joint_increment"
+        return self.CONTROL_MODES[0]
 
     def _load_lighting(self, options: dict):
         self.scene.set_ambient_light([0.6, 0.6, 0.6])
@@ -280,6 +295,9 @@ class PlanarReachEnv(DiscreteTaskEnv):
 
     def compute_sparse_reward(self, obs: Any, action: torch.Tensor, info: dict):
         return reach_reward(info, "sparse")
+
+    def compute_normalized_dense_reward(self, obs: Any, action: torch.Tensor, info: dict):
+        return reach_reward(info, "normalized_dense")
 
     # ------------------------------------------------------------------ observations / state
     def _get_obs_sensor_data(self, apply_texture_transforms: bool = True) -> dict:
