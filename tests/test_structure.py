@@ -65,3 +65,20 @@ def test_typed_choices_match_the_registries():
     assert set(get_args(TaskId)) == tasks
     assert tuple(AGENTS) == get_args(AlgoName)
     assert all(config_type(algo) in CONFIG_FIELDS for algo in AGENTS)
+
+
+def test_one_command_runs_every_cli():
+    import subprocess
+    import sys
+    from importlib.metadata import entry_points
+
+    from ddpp_bench.__main__ import COMMANDS
+
+    assert [e.value for e in entry_points(group="console_scripts") if e.name == "ddpp-bench"] == ["ddpp_bench.__main__:main"]
+    listed = subprocess.run([sys.executable, "-m", "ddpp_bench"], capture_output=True, text=True, check=True).stdout
+    assert all(f"  {name} " in listed for name in COMMANDS)
+    unknown = subprocess.run([sys.executable, "-m", "ddpp_bench", "trian"], capture_output=True, text=True)
+    assert unknown.returncode != 0 and unknown.stderr.strip().startswith("ddpp-bench: unknown command 'trian'; valid: run")
+    helped = subprocess.run([sys.executable, "-m", "ddpp_bench", "leaderboard", "--help"], capture_output=True,
+                            text=True, check=True).stdout
+    assert "usage: ddpp-bench leaderboard" in helped

@@ -1,0 +1,43 @@
+"""``ddpp-bench <command> [--help]``, also ``python -m ddpp_bench <command>``: every CLI of the
+project under one name. A command's module is imported only when it runs, so ``--help`` of one
+never loads another's dependencies."""
+
+from __future__ import annotations
+
+import importlib
+import sys
+
+# command -> (module, its entry point, what it does)
+COMMANDS = {
+    "run": ("ddpp_bench.run", "main", "train (or resume) one run"),
+    "evaluate": ("ddpp_bench.evaluate", "main", "greedy episodes of a run's checkpoint, optionally as videos"),
+    "sweep": ("ddpp_bench.sweep", "main", "a grid of runs over tasks, algorithms and seeds"),
+    "tune": ("ddpp_bench.tune", "main", "an Optuna study of an algorithm's settings"),
+    "leaderboard": ("ddpp_bench.leaderboard", "main", "interval estimates, claims and plots of a runs folder"),
+    "reference": ("ddpp_bench.reference", "main", "the random, never-move and planner reference returns"),
+    "bench": ("ddpp_bench.bench.__main__", "cli", "throughput benchmarks (env, learner, collect, visibility, cloth)"),
+    "diagnosis": ("ddpp_bench.diagnosis", "main", "what holds agents at never-move under the paper's protocol"),
+}
+
+
+def usage() -> str:
+    width = max(map(len, COMMANDS))
+    return "usage: ddpp-bench <command> [--help]\n\ncommands:\n" + "\n".join(
+        f"  {name:<{width}}  {summary}" for name, (_, _, summary) in COMMANDS.items())
+
+
+def main(argv: list[str] | None = None) -> None:
+    argv = sys.argv[1:] if argv is None else list(argv)
+    if not argv or argv[0] in ("-h", "--help"):
+        print(usage())
+        return
+    name, rest = argv[0], argv[1:]
+    if name not in COMMANDS:
+        raise SystemExit(f"ddpp-bench: unknown command {name!r}; valid: {', '.join(COMMANDS)}")
+    module, entry, _ = COMMANDS[name]
+    sys.argv = [f"ddpp-bench {name}", *rest]  # what tyro shows in the command's usage line
+    getattr(importlib.import_module(module), entry)()
+
+
+if __name__ == "__main__":
+    main()
