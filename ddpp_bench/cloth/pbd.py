@@ -620,8 +620,8 @@ class Cloth:
         x = torch.add(x, v, alpha=dt)
         x = torch.where(pin, gripb, x)
         # 2. Jacobi sweeps: the soft group (shear, bend) in the first ``soft_iterations``
-        # sweeps, the structural group (and long range attachments) in every sweep; the
-        # self-collision projection runs once, before the last ``iterations -
+        # sweeps, the structural group (and long range attachments) in every sweep; 3. the
+        # self-collision projection runs once among them, before the last ``iterations -
         # collision_iteration`` sweeps, so that the stretch constraints have the last word
         soft, struct = self._groups
         n_act = None
