@@ -1,8 +1,9 @@
-# The two commands a newcomer needs: `make demo` (the main job) and `make test` (the suite).
+# The two commands a newcomer needs: `make demo` (the main job) and `make test` (the suite);
+# `make test-quick` is the suite's inner-loop tier.
 # Both run the one setup step first; it is idempotent and quick once done.
 PY := .venv/bin/python
 
-.PHONY: setup demo test
+.PHONY: setup demo test test-quick
 
 setup:
 	bash scripts/setup.sh
@@ -14,6 +15,11 @@ demo: setup
 	$(PY) -m ddpp_bench.run --task FlipCloth-v0 --algo duel_ddpp --seed 0 --out-root runs/demo --resume --video
 	$(PY) -m ddpp_bench.leaderboard --runs runs/demo
 
-# pytest exits 5 when it collects no test: that is a failure here, never a silent pass.
+# pytest exits 5 when it collects no test: that is a failure here, never a silent pass. The test
+# files are spread over the cores (pytest-xdist; one file stays in one process, for its fixtures).
 test: setup
-	$(PY) -m pytest -q
+	$(PY) -m pytest -q -n auto --dist loadfile
+
+# The inner loop's tier: every test not marked slow.
+test-quick: setup
+	$(PY) -m pytest -q -n auto --dist loadfile -m "not slow"

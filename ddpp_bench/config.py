@@ -46,7 +46,7 @@ class DemoConfig:
 @dataclass(frozen=True)
 class Protocol:
     """A named experimental condition that runs are reported under: what agents get besides
-    the task and their own samples (runs/DIAGNOSIS.md has the evidence behind each)."""
+    the task and their own samples (results/DIAGNOSIS.md has the evidence behind each)."""
 
     description: str
     agent_obs: AgentObs = "pixels"
@@ -111,9 +111,10 @@ class RunConfig(AgentConfigGroups):
     """Continue from the run folder's checkpoint (required when the folder already has one)."""
     video: bool = False
     """After training, record a greedy episode with ManiSkill's RecordEpisode under videos/."""
-    reference: Path = Path("runs/reference_returns.csv")
-    """Reference returns (python -m ddpp_bench.reference): the planner's plan behind the
-    planner_start_value column (left blank when the table has no plan for the task)."""
+    reference: Path | None = None
+    """Reference returns (python -m ddpp_bench.reference; default: the table shipped with the
+    package): the planner's plan behind the demonstrations and the planner_start_value column
+    (left blank when the table has no plan for the task)."""
     protocol: ProtocolName = "paper"
     """The named condition (PROTOCOLS) that sets agent_obs and demos; "custom": the
     --agent-obs and --demos.* given (the diagnosis experiments)."""

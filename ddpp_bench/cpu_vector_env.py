@@ -79,7 +79,7 @@ def _usable_cores() -> list[int | None]:
 
 def default_cpu_workers(num_envs: int) -> int:
     """One worker per core besides the main process's: more processes than cores only add
-    context switches to a ~1 ms step (runs/bench/collect_*_cpu.csv)."""
+    context switches to a ~1 ms step (results/bench/collect_*_cpu.csv)."""
     return max(0, min(num_envs - 1, len(_usable_cores()) - 1))
 
 
@@ -90,7 +90,7 @@ class CPUVectorTaskEnv(TaskEnv):
 
     Why not gymnasium's AsyncVectorEnv (one process per env, which this replaced): on the 2-core
     machine it collected an iteration 1.34x faster than one env played 5 times, this layout
-    1.78x (``python -m ddpp_bench.bench collect``, runs/bench/collect_*_cpu.csv and the README's
+    1.78x (``python -m ddpp_bench.bench collect``, results/bench/collect_*_cpu.csv and the README's
     benchmark table). A ~1 ms step is dominated by inter-process traffic and context switches:
     so one process per core, not per env; the main process steps its own share while the workers
     step theirs; results travel as numpy bytes (not torch's shared-memory handles)."""

@@ -1,4 +1,4 @@
-"""Summary of the reaching diagnosis (runs/DIAGNOSIS.md): one row per (experiment, algo).
+"""Summary of the reaching diagnosis (results/DIAGNOSIS.md): one row per (experiment, algo).
 
 ``python -m ddpp_bench.diagnosis [--runs runs/diagnosis]``
 
@@ -22,7 +22,7 @@ from pathlib import Path
 
 import tyro
 
-from ddpp_bench.io import atomic_write_csv, read_csv
+from ddpp_bench.io import atomic_write_csv, check_replaceable, read_csv
 from ddpp_bench.run_folder import exploration_field
 from ddpp_bench.tasks.planar_reach import EPISODE_STEPS, TARGET_XY
 
@@ -39,6 +39,8 @@ FIELDS = ["experiment", "task", "algo", "seeds", "seeds_running", "samples", "gr
 class DiagnosisConfig:
     runs: Path = Path("runs/diagnosis")
     """Folder of experiments: <runs>/<experiment>/<task>/<algo>/seed_<k>/."""
+    out: Path | None = None
+    """The summary table to write (default: <runs>/summary.csv)."""
 
 
 def _mean(values: list[float]) -> float:
@@ -80,7 +82,8 @@ def summarize(cfg: DiagnosisConfig) -> list[dict]:
             row["seeds_last5_beating_never_move"] = sum(g > NEVER_MOVE_RETURN + 1e-6 for g in last5)
             row["closest_l1_dist_mean"] = _mean([min(float(r[exploration_field(task)]) for r in rows) for rows, _ in done])
         table.append(row)
-    out = cfg.runs / "summary.csv"
+    out = cfg.runs / "summary.csv" if cfg.out is None else cfg.out
+    check_replaceable(out, table, ("experiment", "task", "algo"))
     atomic_write_csv(out, table, FIELDS)
     print(f"wrote {out} ({len(table)} rows)")
     for r in table:

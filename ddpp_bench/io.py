@@ -75,6 +75,24 @@ def atomic_write_csv(path: Path, rows: Iterable[dict], fieldnames: list[str]) ->
     atomic_write_text(path, buf.getvalue())
 
 
+def check_replaceable(path: Path, rows: Iterable[dict], key: Iterable[str]) -> None:
+    """Refuse (SystemExit naming the file) to replace a table holding rows, by ``key``, that are
+    not among ``rows``: a command only rewrites what it computed, so a narrower rerun (fewer
+    tasks, another runs folder) never deletes published rows."""
+    path, key = Path(path), tuple(key)
+    if not path.exists():
+        return
+    computed = {tuple(str(row.get(k, "")) for k in key) for row in rows}
+    try:
+        others = [row for row in read_csv(path) if tuple(row.get(k) or "" for k in key) not in computed]
+    except (OSError, UnicodeDecodeError, csv.Error) as err:
+        raise SystemExit(f"{path} exists and is not a readable table ({err}); write elsewhere or remove it") from None
+    if others:
+        first = ", ".join(f"{k}={others[0].get(k)}" for k in key)
+        raise SystemExit(f"{path} holds {len(others)} row(s) this command did not compute (the first: {first}); "
+                         "write elsewhere (--out) or remove the file to replace it")
+
+
 def atomic_torch_save(path: Path, obj: Any) -> None:
     buf = io.BytesIO()
     torch.save(obj, buf)
@@ -87,12 +105,13 @@ def read_csv(path: Path) -> list[dict[str, str]]:
 
 
 def git_commit(root: Path = REPO_ROOT) -> str:
-    """The code's commit, "-dirty" if a tracked file outside runs/ has changed (results written
-    under runs/, e.g. a tuning study's database, do not change the code that made a run)."""
+    """The code's commit, "-dirty" if a tracked file outside results/ has changed (results written
+    there, e.g. a tuning study's database, do not change the code that made a run; runs/ is
+    ignored)."""
     try:
         out = subprocess.run(["git", "rev-parse", "--short", "HEAD"], cwd=root,
                              capture_output=True, text=True, timeout=10)
-        dirty = subprocess.run(["git", "status", "--porcelain", "--untracked-files=no", "--", ".", ":(exclude)runs"],
+        dirty = subprocess.run(["git", "status", "--porcelain", "--untracked-files=no", "--", ".", ":(exclude)results"],
                                cwd=root, capture_output=True, text=True, timeout=10)
         if out.returncode != 0:
             return "unknown"

@@ -1,27 +1,30 @@
 """Leaderboard tables and plots from the runs on disk, with rliable's interval estimates.
 
-``python -m ddpp_bench.leaderboard [--runs runs] [--tasks ...] [--algos ...]``
+``python -m ddpp_bench.leaderboard [--runs runs] [--out <folder>] [--tasks ...] [--algos ...]``
 
 Reads ``<runs>/<task>/<algo>/seed_<k>/{metrics.csv,config.json}`` and the reference returns
-(``runs/reference_returns.csv``, from ``python -m ddpp_bench.reference``); writes
+(``ddpp_bench/data/reference_returns.csv``, from ``python -m ddpp_bench.reference``); writes, into
+``--out`` (default: the runs folder; it refuses to replace a table holding rows it did not
+compute, so ``--tasks`` on a published folder needs an ``--out`` of its own),
 
-- ``<runs>/leaderboard.csv``: one row per (task, algo) over its seeds;
-- ``<runs>/claims.csv``: the paper's claims (``PAPER_CLAIMS``) and the modern peer's questions
-  (``PEER_QUESTIONS``) tested on every task that has runs of both algorithms;
-- ``<runs>/plots/<task>.png``: mean ± std over seeds of the training and greedy returns per
+- ``leaderboard.csv``: one row per (task, algo) over its seeds;
+- ``claims.csv``: the claims of ``ddpp_bench.claims`` (the paper's and the modern peers'
+  questions) tested on every task that has runs of both algorithms;
+- ``plots/<task>.png``: mean ± std over seeds of the training and greedy returns per
   episode against samples (the paper's Figs. 5-6), with the reference returns as lines;
-- ``<runs>/plots/<task>_profile.png``: rliable's performance profile of the final greedy
+- ``plots/<task>_profile.png``: rliable's performance profile of the final greedy
   return (normalized where the task has a planner), with 95% bootstrap bands;
-- ``<runs>/leaderboard.md``: both tables' interval estimates as Markdown, the form the README
+- ``leaderboard.md``: both tables' interval estimates as Markdown, the form the README
   quotes.
 
 Leaderboard columns:
 
 - ``protocol``: the condition the runs were made under (``ddpp_bench.config.PROTOCOLS``). A
   task's runs in one folder must share it, so each protocol is reported from its own ``--runs``
-  folder (e.g. ``runs/`` for the paper's, ``runs/planner_demos/``); claims carry it too.
+  folder (e.g. ``results/final/paper/``, ``results/final/planner_demos/``); claims carry it too.
 - ``final_*``: the last iteration's value, over the seeds that ran furthest (runs still in
-  progress are left out). ``*_mean``/``*_std`` over seeds.
+  progress, and runs of fewer iterations, are left out with a line on stderr).
+  ``*_mean``/``*_std`` over seeds.
 - ``auc_*``: the value averaged over every iteration of a run (the area under its learning
   curve divided by its length; higher is better, rewards early learning).
 - ``normalized_*``: (R - R_random) / (R_planner - R_random), per seed; blank where the task has
@@ -58,7 +61,8 @@ from rliable import library, metrics, plot_utils
 
 from ddpp_bench.agents import AlgoName
 from ddpp_bench.choices import check_choice
-from ddpp_bench.io import atomic_write_csv, atomic_write_text
+from ddpp_bench.claims import CLAIMS
+from ddpp_bench.io import atomic_write_csv, atomic_write_text, check_replaceable
 from ddpp_bench.reference import load_reference
 from ddpp_bench.run_folder import read_metrics, read_run_record, recorded_protocol
 from ddpp_bench.tasks import TaskId
@@ -77,31 +81,6 @@ FIELDS = (["task", "algo", "protocol", "seeds", "samples", "final_train_return_m
           + ["gradient_steps_mean", "wall_seconds_mean", "device", "commit"])
 
 
-@dataclass(frozen=True)
-class Claim:
-    """A claim to test: ``better`` beats ``worse`` on each of ``tasks``."""
-
-    better: str
-    worse: str
-    tasks: tuple[str, ...]
-    source: str
-    """Who makes it: the paper's figure, or the question it answers."""
-
-
-# The paper makes its reaching claims for both arm lengths; v0 (the camera view) is history.
-REACHING_TASKS = ("PlanarReach6-v1", "PlanarReach15-v1", "PlanarReach6-v0", "PlanarReach15-v0")
-PAPER_CLAIMS = (
-    Claim("ddpp", "dqn", REACHING_TASKS, "Figs. 5-6"),
-    Claim("duel_ddpp", "ddpp", REACHING_TASKS, "Figs. 5-6"),
-    Claim("duel_ddpp", "duel_dqn", ("FlipCloth-v0",), "Fig. 9"),
-)
-# Where DrQ(eps), what a user would pick today, stands against the paper's agents and M-DQN, and
-# whether Duel DDPP gains from the same augmented minibatches (its update rule or the features?).
-EVERY_TASK = REACHING_TASKS + ("FlipCloth-v0",)
-PEER_QUESTIONS = (
-    *(Claim("drq", rival, EVERY_TASK, "modern peer") for rival in ("ddpp", "duel_ddpp", "mdqn")),
-    Claim("duel_ddpp_aug", "duel_ddpp", EVERY_TASK, "augmentation"),
-)
 CLAIM_FIELDS = ["claim", "task", "protocol", "score", "seeds_better", "seeds_worse", "probability_of_improvement",
                 "ci_low", "ci_high", "verdict", "source"]
 
@@ -110,11 +89,14 @@ CLAIM_FIELDS = ["claim", "task", "protocol", "score", "seeds_better", "seeds_wor
 class LeaderboardConfig:
     runs: Path = Path("runs")
     """Folder of runs (<runs>/<task>/<algo>/seed_<k>/)."""
+    out: Path | None = None
+    """Folder of the tables and plots (default: --runs)."""
     tasks: list[TaskId] | None = None
     """Only these tasks (default: every task found)."""
     algos: list[AlgoName] | None = None
     """Only these algos (default: every algo found)."""
-    reference: Path = Path("runs/reference_returns.csv")
+    reference: Path | None = None
+    """Reference returns (default: the table shipped with the package)."""
     plots: bool = True
     bootstrap_reps: int = 2000
     """Bootstrap resamples per interval estimate (rliable's default of 50,000 takes minutes here)."""
@@ -166,13 +148,17 @@ def collect(cfg: LeaderboardConfig) -> dict[tuple[str, str], list[dict]]:
     if not found:
         raise SystemExit(f"no runs with metrics under {cfg.runs}" + (" for the given --tasks/--algos"
                                                                    if cfg.tasks or cfg.algos else ""))
-    return found
+    return {pair: longest_runs(pair, seeds) for pair, seeds in found.items()}
 
 
-def longest_runs(seeds: list[dict]) -> list[dict]:
-    """The seeds that ran furthest (a run still in progress or cut short is left out, so every
-    figure of a (task, algo) is over the same samples)."""
+def longest_runs(pair: tuple[str, str], seeds: list[dict]) -> list[dict]:
+    """The seeds that ran furthest, so every figure of a (task, algo) is over the same samples;
+    the shorter runs are left out, saying so."""
     longest = max(len(s["rows"]) for s in seeds)
+    shorter = [s["seed"] for s in seeds if len(s["rows"]) < longest]
+    if shorter:
+        print(f"leaderboard: {pair[0]} {pair[1]}: {len(shorter)} run(s) of fewer than {longest} iterations "
+              f"left out ({', '.join(shorter)})", file=sys.stderr)
     return [s for s in seeds if len(s["rows"]) == longest]
 
 
@@ -235,12 +221,11 @@ def summarize(found, scores: dict[tuple[str, str], dict[str, np.ndarray]], refer
               cfg: LeaderboardConfig) -> list[dict]:
     table = []
     for (task, algo), seeds in sorted(found.items()):
-        seeds_done = longest_runs(seeds)
-        finals = [s["rows"][-1] for s in seeds_done]
+        finals = [s["rows"][-1] for s in seeds]
         train = [float(r["train_return_mean"]) for r in finals]
         greedy = scores[(task, algo)]["final_greedy_return"].tolist()
-        auc = [statistics.mean(float(r["train_return_mean"]) for r in s["rows"]) for s in seeds_done]
-        row = dict(task=task, algo=algo, protocol=seeds_done[0]["protocol"], seeds=len(seeds_done),
+        auc = [statistics.mean(float(r["train_return_mean"]) for r in s["rows"]) for s in seeds]
+        row = dict(task=task, algo=algo, protocol=seeds[0]["protocol"], seeds=len(seeds),
                    samples=int(finals[0]["samples"]))
         row["final_train_return_mean"], row["final_train_return_std"] = _mean_std(train)
         normalize = normalizer(task, reference)
@@ -262,20 +247,25 @@ def summarize(found, scores: dict[tuple[str, str], dict[str, np.ndarray]], refer
             row[f"{policy}_return"] = reference.get((task, policy), "")
         row["gradient_steps_mean"] = statistics.mean(float(r["gradient_steps"]) for r in finals)
         row["wall_seconds_mean"] = statistics.mean(float(r["wall_seconds"]) for r in finals)
-        row["device"] = "; ".join(sorted({s["config"].get("hardware", "?") for s in seeds_done}))
-        row["commit"] = "; ".join(sorted({s["config"].get("commit", "?") for s in seeds_done}))
+        row["device"] = "; ".join(sorted({s["config"].get("hardware", "?") for s in seeds}))
+        row["commit"] = "; ".join(sorted({s["config"].get("commit", "?") for s in seeds}))
         table.append({k: round(v, 4) if isinstance(v, float) else v for k, v in row.items()})
     return table
 
 
 def claim_rows(scores: dict[tuple[str, str], dict[str, np.ndarray]], protocols: dict[str, str],
-               cfg: LeaderboardConfig) -> list[dict]:
-    """Each of PAPER_CLAIMS and PEER_QUESTIONS on each of its tasks where both algorithms have
-    evaluated seeds (``protocols``: each task's protocol, see collect)."""
+               samples: dict[tuple[str, str], int], cfg: LeaderboardConfig) -> list[dict]:
+    """Each of CLAIMS on each of its tasks where both algorithms have
+    evaluated seeds of the same sample budget (``protocols``: each task's protocol, see collect;
+    ``samples``: each (task, algo)'s)."""
     rows = []
-    for claim in PAPER_CLAIMS + PEER_QUESTIONS:
+    for claim in CLAIMS:
         for task in claim.tasks:
             if (task, claim.better) not in scores or (task, claim.worse) not in scores:
+                continue
+            if samples[(task, claim.better)] != samples[(task, claim.worse)]:
+                print(f"leaderboard: {task}: {claim.better} > {claim.worse} not tested: their runs have "
+                      f"{samples[(task, claim.better)]} and {samples[(task, claim.worse)]} samples", file=sys.stderr)
                 continue
             for name in SCORES:
                 better, worse = scores[(task, claim.better)][name], scores[(task, claim.worse)][name]
@@ -350,7 +340,6 @@ def plot_task(task: str, found, reference: dict, path: Path) -> Path:
         for (t, algo), seeds in sorted(found.items()):
             if t != task:
                 continue
-            seeds = longest_runs(seeds)
             samples = np.array([float(r["samples"]) for r in seeds[0]["rows"]])
             values = np.array([[float(r[column]) if r[column] != "" else np.nan for r in s["rows"]]
                                for s in seeds])
@@ -404,9 +393,15 @@ def plot_profile(task: str, scores: dict[tuple[str, str], dict[str, np.ndarray]]
 def build(cfg: LeaderboardConfig) -> list[dict]:
     found = collect(cfg)
     reference = load_reference(cfg.reference)
-    scores = {pair: seed_scores(longest_runs(seeds)) for pair, seeds in found.items()}
+    scores = {pair: seed_scores(seeds) for pair, seeds in found.items()}
     table = summarize(found, scores, reference, cfg)
-    out = cfg.runs / "leaderboard.csv"
+    protocols = {task: seeds[0]["protocol"] for (task, _), seeds in found.items()}
+    claims = claim_rows(scores, protocols, {pair: row["samples"] for pair, row in
+                                            (((r["task"], r["algo"]), r) for r in table)}, cfg)
+    out_dir = cfg.runs if cfg.out is None else cfg.out
+    out, claims_path = out_dir / "leaderboard.csv", out_dir / "claims.csv"
+    check_replaceable(out, table, ("task", "algo"))  # both checked before either is written
+    check_replaceable(claims_path, claims, ("claim", "task", "score"))
     atomic_write_csv(out, table, FIELDS)
     print(f"wrote {out} ({len(table)} rows)")
     for row in table:
@@ -415,21 +410,18 @@ def build(cfg: LeaderboardConfig) -> list[dict]:
               f"{row.get('final_greedy_return_mean', float('nan')):8.3f} ± {row.get('final_greedy_return_std', 0):.3f}"
               + (f"  normalized IQM {score:.3f} [{row['normalized_score_iqm_ci_low']:.3f}, "
                  f"{row['normalized_score_iqm_ci_high']:.3f}]" if score is not None else ""))
-    protocols = {task: seeds[0]["protocol"] for (task, _), seeds in found.items()}
-    claims = claim_rows(scores, protocols, cfg)
-    claims_path = cfg.runs / "claims.csv"
     atomic_write_csv(claims_path, claims, CLAIM_FIELDS)
     print(f"wrote {claims_path} ({len(claims)} rows)")
-    atomic_write_text(cfg.runs / "leaderboard.md", markdown_tables(table, claims))
-    print(f"wrote {cfg.runs / 'leaderboard.md'}")
+    atomic_write_text(out_dir / "leaderboard.md", markdown_tables(table, claims))
+    print(f"wrote {out_dir / 'leaderboard.md'}")
     for row in claims:
         print(f"  {row['task']:<18} {row['claim']:<22} {row['score']:<20} P = {row['probability_of_improvement']:.2f} "
               f"[{row['ci_low']:.2f}, {row['ci_high']:.2f}]: {row['verdict']}")
     if cfg.plots:
         matplotlib.use("Agg")  # files only, no display
         for task in sorted({t for t, _ in found}):
-            written = (plot_task(task, found, reference, cfg.runs / "plots" / f"{task}.png"),
-                       plot_profile(task, scores, reference, cfg, cfg.runs / "plots" / f"{task}_profile.png"))
+            written = (plot_task(task, found, reference, out_dir / "plots" / f"{task}.png"),
+                       plot_profile(task, scores, reference, cfg, out_dir / "plots" / f"{task}_profile.png"))
             for path in filter(None, written):
                 print(f"wrote {path}")
     return table

@@ -24,9 +24,11 @@
   candidates (by reward) at each level. One episode per jittered placement (episode seeds
   ``seed`` .. ``seed + episodes - 1``); mean and std over the episodes.
 
-Writes ``runs/reference_returns.csv`` (task, policy, episodes, return_mean, return_std, ...),
-replacing the rows of the (task, policy) pairs computed and keeping the others. The
-leaderboard's normalized score is (R - R_random) / (R_planner - R_random).
+Writes ``--out`` (task, policy, episodes, return_mean, return_std, ...), replacing the rows of
+the (task, policy) pairs computed and keeping the others. The table that runs and the
+leaderboard read by default ships with the package (``REFERENCE_RETURNS``); to change it,
+compute into ``--out ddpp_bench/data/reference_returns.csv``. The leaderboard's normalized score
+is (R - R_random) / (R_planner - R_random).
 """
 
 from __future__ import annotations
@@ -45,10 +47,12 @@ import tyro
 
 from ddpp_bench.envs import make_env
 from ddpp_bench.io import atomic_write_csv, read_csv
+from ddpp_bench.package_data import package_file
 from ddpp_bench.tasks import TaskId, flip_cloth, task_class
 from ddpp_bench.tasks.planar_reach import EPISODE_STEPS, INCREMENTS, TARGET_XY, planar_fk
 
 FIELDS = ["task", "policy", "episodes", "return_mean", "return_std", "settings"]
+REFERENCE_RETURNS = package_file("data", "reference_returns.csv")
 CLOTH_TASK = "FlipCloth-v0"
 Policy = Literal["random", "never_move", "planner"]
 
@@ -84,6 +88,7 @@ class ReferenceConfig:
     render threads share the cores (2 threads made the cloth planner over 10x slower on 2
     busy cores)."""
     out: Path = Path("runs/reference_returns.csv")
+    """The table to write into (its rows of other tasks and policies are kept)."""
 
 
 def random_returns(task: str, episodes: int, seed: int) -> list[float]:
@@ -332,10 +337,12 @@ def merged_rows(old: list[dict], new: list[dict]) -> list[dict]:
     return [pending.pop((r["task"], r["policy"]), r) for r in old] + list(pending.values())
 
 
-def planner_plan(task: str, path: Path = Path("runs/reference_returns.csv")) -> list[int] | None:
-    """The planner's action sequence for ``task`` from the reference table (None if absent, or
-    where the planner has no one plan: the cloth's plans per episode)."""
-    if not Path(path).exists():
+def planner_plan(task: str, path: Path | None = None) -> list[int] | None:
+    """The planner's action sequence for ``task`` from the reference table (default: the one
+    shipped with the package; None if absent, or where the planner has no one plan: the cloth's
+    plans per episode)."""
+    path = REFERENCE_RETURNS if path is None else Path(path)
+    if not path.exists():
         return None
     for row in read_csv(path):
         if row["task"] == task and row["policy"] == "planner":
@@ -353,9 +360,11 @@ def plan_return_to_go(plan: list[int], n_links: int, gamma: float) -> float:
     return float((discounts * rewards).sum() + gamma ** len(plan) * rewards[-1] / (1.0 - gamma))
 
 
-def load_reference(path: Path = Path("runs/reference_returns.csv")) -> dict[tuple[str, str], float]:
-    """{(task, policy): return_mean} from the reference table ({} if it does not exist)."""
-    if not Path(path).exists():
+def load_reference(path: Path | None = None) -> dict[tuple[str, str], float]:
+    """{(task, policy): return_mean} from the reference table (default: the one shipped with the
+    package; {} if it does not exist)."""
+    path = REFERENCE_RETURNS if path is None else Path(path)
+    if not path.exists():
         return {}
     return {(r["task"], r["policy"]): float(r["return_mean"]) for r in read_csv(path)}
 

@@ -31,7 +31,7 @@ from ddpp_bench.agents.base import DivergenceError
 from ddpp_bench.config import RunConfig
 from ddpp_bench.envs import make_env
 from ddpp_bench.io import exclusive_lock
-from ddpp_bench.reference import plan_return_to_go, planner_plan
+from ddpp_bench.reference import REFERENCE_RETURNS, plan_return_to_go, planner_plan
 from ddpp_bench.rollout import evaluate_greedy, planner_episode, resolve_device, run_episodes
 from ddpp_bench.run_folder import RunFolder, exploration_field
 from ddpp_bench.tasks import task_class
@@ -164,14 +164,14 @@ def demonstration(env, cfg: RunConfig) -> tuple[torch.Tensor, ...]:
     """The planner's episode as transitions (see planner_episode)."""
     plan = _planner_plan(cfg)
     if plan is None:
-        raise SystemExit(f"--demos needs a planner plan for {cfg.task} in {cfg.reference}; run "
-                         f"python -m ddpp_bench.reference --tasks {cfg.task} (deterministic reaching tasks only)")
+        raise SystemExit(f"--demos needs a planner plan for {cfg.task} in {cfg.reference or REFERENCE_RETURNS}; "
+                         f"run python -m ddpp_bench.reference --tasks {cfg.task} --out <table> and pass --reference <table> (deterministic reaching tasks only)")
     return planner_episode(env, plan, cfg.steps_per_episode, DEMO_SEED)
 
 
 def planner_start_value(cfg: RunConfig, num_actions: int) -> float | None:
     """The planner's discounted return-to-go from the start state with the run's γ (reaching
-    tasks with a plan in runs/reference_returns.csv; None otherwise)."""
+    tasks with a plan in the reference table; None otherwise)."""
     plan = _planner_plan(cfg)
     return None if plan is None else plan_return_to_go(plan, num_actions // len(INCREMENTS), cfg.agent_config().gamma)
 
@@ -224,7 +224,9 @@ def run_job(cfgs: list[RunConfig], root: Path | None = None,
 
 
 def main() -> None:
-    train(tyro.cli(RunConfig))
+    cfg = tyro.cli(RunConfig)
+    train(cfg)
+    print(f"run folder: {cfg.run_dir}\nevaluate it: ddpp-bench evaluate --run {cfg.run_dir} --episodes 5 --video")
 
 
 if __name__ == "__main__":

@@ -22,6 +22,8 @@ from ddpp_bench.io import (atomic_torch_save, atomic_write_csv, atomic_write_jso
 from ddpp_bench.tasks import task_class
 
 CHECKPOINT_FORMAT = 1
+# Where runs made before the reference table moved into the package recorded it.
+LEGACY_REFERENCE = "runs/reference_returns.csv"
 
 
 def exploration_field(task: str) -> str:
@@ -144,7 +146,9 @@ def load_run_config(run_dir: Path) -> RunConfig:
         kwargs["demos"] = DemoConfig(**kwargs.get("demos", {}))  # runs made before demonstrations existed have none
         kwargs["protocol"] = recorded_protocol(record)
         kwargs["out_root"] = Path(kwargs["out_root"])
-        if "reference" in kwargs:
+        if kwargs.get("reference") in (None, LEGACY_REFERENCE):  # the table now ships with the package
+            kwargs["reference"] = None
+        else:
             kwargs["reference"] = Path(kwargs["reference"])
         return RunConfig(**kwargs)
     except (KeyError, TypeError, ValueError) as err:

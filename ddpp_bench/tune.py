@@ -2,7 +2,7 @@
 
 ``python -m ddpp_bench.tune --task PlanarReach6-v1 --algo ddpp --trials 12``
 
-A trial samples its algorithm's search space (``SEARCH_SPACES``, documented in runs/TUNING.md),
+A trial samples its algorithm's search space (``SEARCH_SPACES``, documented in docs/tuning.md),
 trains one run per tuning seed with the paper's sample budget, and scores each run by its mean
 greedy return over the last ``objective_iterations`` iterations (less noisy than the last one
 alone); the trial's objective, maximized, is the mean over its seeds. Tuning seeds are 100 and
@@ -103,7 +103,7 @@ SEARCH_SPACES: dict[type[AgentConfig], dict[str, Param]] = {
     DDPPConfig: SHARED_SPACE | {
         "eta": FloatRange(0.1, 10.0, log=True),
         # N (DPP steps per episode) and each DPP step's gradient-step budget, with its stopping
-        # threshold. runs/DIAGNOSIS.md: N = 2 and a 200-step cap cost 2x and 3.6x the gradient
+        # threshold. results/DIAGNOSIS.md: N = 2 and a 200-step cap cost 2x and 3.6x the gradient
         # steps and changed nothing, so the grid stops at 2 x 100 (at most 4x the default).
         "num_subproblems": Choice((1, 2)),
         "max_steps": Choice((25, 50, 100)),
@@ -141,7 +141,7 @@ class TuneConfig(AgentConfigGroups):
     """Algorithm whose search space is sampled."""
     trials: int = 12
     """Finished trials the study ends with (a rerun adds only the missing ones). Give every
-    algorithm the same number: >= 12 on reaching, >= 6 on the cloth (runs/TUNING.md)."""
+    algorithm the same number: >= 12 on reaching, >= 6 on the cloth (docs/tuning.md)."""
     seeds: str = "100-101"
     """Tuning seeds of every trial, a range '100-101' or a list '100,105' (all >= 100)."""
     study: str | None = None
@@ -167,7 +167,7 @@ class TuneConfig(AgentConfigGroups):
     (trains nothing); refused while the study has fewer finished trials than its last tuning
     run asked for."""
     protocol: Literal["paper", "planner_demos"] = "paper"
-    """The protocol the settings are tuned for (ddpp_bench.config.PROTOCOLS; runs/TUNING.md says
+    """The protocol the settings are tuned for (ddpp_bench.config.PROTOCOLS; docs/tuning.md says
     which one the reported settings come from)."""
 
     def __post_init__(self):
@@ -401,7 +401,7 @@ def tune(cfg: TuneConfig) -> optuna.Study:
 def best_sweep_flags(cfg: TuneConfig) -> str:
     """The best trial's settings as ddpp_bench.sweep flags, with the fixed settings the study
     was made with (read-only: works while the study runs). The protocol is left out: the
-    reported runs use the settings under every protocol (runs/TUNING.md), so the sweep names its own."""
+    reported runs use the settings under every protocol (docs/tuning.md), so the sweep names its own."""
     if not cfg.db_path.exists():
         raise SystemExit(f"no study {cfg.db_path}; run the tuner first")
     study = optuna.load_study(study_name=cfg.study_name, storage=storage_url(cfg))

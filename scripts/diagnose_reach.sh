@@ -1,14 +1,14 @@
 #!/usr/bin/env bash
-# The reaching diagnosis behind runs/DIAGNOSIS.md: every experiment on PlanarReach6-v1, tuning
+# The reaching diagnosis behind results/DIAGNOSIS.md: every experiment on PlanarReach6-v1, tuning
 # seeds only (100-104; reported seeds are 0-9), the paper's 14 iterations (2,100 own samples)
 # unless the experiment is about more samples. Each experiment is a resumable sweep under
-# runs/diagnosis/<name>/ (finished runs are skipped, partial ones resumed), so the script can be
+# results/diagnosis/<name>/ (finished runs are skipped, partial ones resumed), so the script can be
 # killed and rerun; SEEDS=103-104 adds seeds to the same folders, ONLY="gamma99 paper" runs only the
 # experiments named, WORKERS sets the parallel runs.
 set -euo pipefail
 cd "$(dirname "$0")/.."
 PY=${PY:-.venv/bin/python}
-OUT=${OUT:-runs/diagnosis}
+OUT=${OUT:-results/diagnosis}
 SEEDS=${SEEDS:-100-102}
 WORKERS=${WORKERS:-2}
 run() { name=$1; shift

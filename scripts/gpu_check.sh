@@ -4,7 +4,7 @@
 # runs in stages, each under its own timeout (together 7 minutes), printing PASS, FAIL or SKIP with the reason:
 #   (i) imports, CUDA, SAPIEN's CUDA render device, PhysX's GPU library;
 #   (ii) smoke tests on CUDA; (iii) tests/test_gpu.py; (iv) benchmarks.
-# Rows go to runs/bench/gpu/ as they are written (check.csv: one per stage), and to $OUT too
+# Rows go to results/bench/gpu/ as they are written (check.csv: one per stage), and to $OUT too
 # where it is set (the device tool's return folder).
 #   bash scripts/gpu_check.sh            (PY: the interpreter with CUDA torch, default python3)
 set -uo pipefail
@@ -13,7 +13,7 @@ ROOT=$PWD
 PY=${PY:-python3}
 BUNDLE=${BUNDLE:-$ROOT/.whl}
 SITE=${SITE:-/tmp/ddpp_site}
-RESULTS=runs/bench/gpu
+RESULTS=results/bench/gpu
 mkdir -p "$RESULTS"
 LOG=$RESULTS/gpu_check.log
 exec > >(tee "$LOG") 2>&1

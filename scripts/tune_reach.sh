@@ -1,10 +1,10 @@
 #!/usr/bin/env bash
-# The tuning grid behind runs/TUNING.md: every algorithm gets the same budget (two settings,
+# The tuning grid behind docs/tuning.md: every algorithm gets the same budget (two settings,
 # seed 100, PlanarReach6-v0, 14 iterations); the reported seeds 0-4 never enter tuning.
 set -euo pipefail
 cd "$(dirname "$0")/.."
 PY=.venv/bin/python
-OUT=${OUT:-runs/tuning}
+OUT=${OUT:-results/tuning}
 sweep() { name=$1; shift; $PY -m ddpp_bench.sweep --tasks PlanarReach6-v0 --seeds 100 --workers 1 --out-root "$OUT/$name" "$@"; }
 # Two streams on the two cores. Setting a: the defaults (DDPP with N = 1 and a 50-step cap,
 # to fit the budget); setting b: a shorter horizon and a larger step for everyone

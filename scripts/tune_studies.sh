@@ -1,5 +1,5 @@
 #!/usr/bin/env bash
-# The Optuna studies of runs/TUNING.md, two streams at a time (one per core). Rerunning continues
+# The Optuna studies of docs/tuning.md, two streams at a time (one per core). Rerunning continues
 # unfinished studies where they stopped (python -m ddpp_bench.tune resumes its trials).
 #   bash scripts/tune_studies.sh reach   # every algorithm, 12 trials, PlanarReach6-v1, planner_demos
 #   bash scripts/tune_studies.sh cloth   # every algorithm, 6 trials, FlipCloth-v0 (not the reported route)
@@ -12,7 +12,7 @@ case "${1:-}" in
   cloth) ARGS="--task FlipCloth-v0 --trials 6" ;;
   *) echo "usage: $0 reach|cloth" >&2; exit 2 ;;
 esac
-study() { for algo in "$@"; do $PY -m ddpp_bench.tune $ARGS --algo "$algo"; done; }
+study() { for algo in "$@"; do $PY -m ddpp_bench.tune $ARGS --out-root results/tuning --algo "$algo"; done; }
 # Two streams of about equal work: the DDPP family's runs are the longest (larger DPP budgets).
 declare -A STREAM=([1]="duel_ddpp ddpp dqn" [2]="duel_dqn mdqn drq duel_ddpp_aug")
 STREAMS=${STREAMS:-1 2}

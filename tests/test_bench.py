@@ -45,6 +45,7 @@ def test_collect_bench_compares_worker_counts(tmp_path):
         collect_main(CollectBenchConfig(episodes=5, num_envs=2, out_dir=tmp_path))
 
 
+@pytest.mark.slow
 def test_learner_bench_with_the_roof_variants(tmp_path):
     algos = ["dqn", "ddpp", "drq", "duel_ddpp_aug"]
     learner_main(LearnerBenchConfig(algos=algos, steps=3, repeats=1, memory_samples=60, batch_size=8,

@@ -17,14 +17,14 @@ from ddpp_bench.envs import make_env
 from ddpp_bench.config import DemoConfig, RunConfig
 from ddpp_bench.diagnosis import NEVER_MOVE_RETURN, DiagnosisConfig, summarize
 from ddpp_bench.io import atomic_write_csv, atomic_write_json
-from ddpp_bench.reference import plan_return_to_go, planner_plan
+from ddpp_bench.reference import REFERENCE_RETURNS, plan_return_to_go, planner_plan
 from ddpp_bench.run import train
 from ddpp_bench.tasks.planar_reach import TARGET_XY, planar_fk
 
 torch.set_num_threads(1)
-REFERENCE = Path(__file__).resolve().parent.parent / "runs" / "reference_returns.csv"
+
 TINY = dict(task="PlanarReach6-v1", episodes_per_iteration=2, steps_per_episode=10, sim_backend="cpu", device="cpu",
-            reference=REFERENCE, dqn=DQNConfig(learning_starts=8, batch_size=8),
+            reference=REFERENCE_RETURNS, dqn=DQNConfig(learning_starts=8, batch_size=8),
             ddpp=DDPPConfig(batch_size=8, min_steps=2, max_steps=4))
 
 
@@ -127,7 +127,7 @@ def test_replay_ratio_sets_gradient_steps_per_transition(ratio):
 
 # --- demonstrations and the metrics columns -------------------------------------------------
 def test_planner_return_to_go_holds_the_last_pose():
-    plan = planner_plan("PlanarReach6-v1", REFERENCE)
+    plan = planner_plan("PlanarReach6-v1", REFERENCE_RETURNS)
     assert plan is not None and len(plan) == 30
     gamma = 0.9
     q = torch.zeros(1, 6, dtype=torch.float64)
@@ -154,7 +154,7 @@ def test_demonstrations_fill_the_memory_but_move_no_schedule(tmp_path, algo):
     assert [r["samples"] for r in demo_rows] == [r["samples"] for r in own_rows]
     if algo == "dqn":  # the global memory keeps them; gradient steps follow the own samples only
         assert memory["size"] == 40 + 20 and demo["gradient_steps"] == own["gradient_steps"]
-        plan = planner_plan("PlanarReach6-v1", REFERENCE)[:10]
+        plan = planner_plan("PlanarReach6-v1", REFERENCE_RETURNS)[:10]
         assert memory["actions"][:20].tolist() == plan + plan  # stored first, at iteration 1's start
     else:  # the local memory drops them with their iteration (E = 3 here keeps both)
         assert memory["size"] == 2 * 20 + 20
@@ -170,7 +170,7 @@ def test_metrics_report_beliefs_exploration_and_subproblems(tmp_path):
         assert 0.0 < float(row["start_policy_entropy"]) <= math.log(30) + 1e-6
         assert math.isfinite(float(row["start_value"]))
         assert float(row["planner_start_value"]) == pytest.approx(
-            plan_return_to_go(planner_plan("PlanarReach6-v1", REFERENCE), 6, gamma), abs=1e-5)
+            plan_return_to_go(planner_plan("PlanarReach6-v1", REFERENCE_RETURNS), 6, gamma), abs=1e-5)
         assert 0.0 < float(row["train_min_l1_dist"]) <= 0.317 + 0.05  # 10 steps: close to the start
     dqn = train(RunConfig(**TINY, algo="dqn", iterations=1, out_root=tmp_path), progress=False)
     assert dqn[0]["subproblems_converged"] == "" and dqn[0]["subproblem_end_loss"] == ""
@@ -179,7 +179,7 @@ def test_metrics_report_beliefs_exploration_and_subproblems(tmp_path):
 def test_cloth_metrics_have_no_planner_value():
     from ddpp_bench.run import planner_start_value
 
-    assert planner_start_value(RunConfig(task="FlipCloth-v0", reference=REFERENCE), 36) is None
+    assert planner_start_value(RunConfig(task="FlipCloth-v0", reference=REFERENCE_RETURNS), 36) is None
 
 
 def test_demonstrations_need_a_plan(tmp_path):
@@ -262,7 +262,7 @@ def test_a_demonstration_episode_leaves_the_envs_n_step_windows_alone():
                            torch.zeros(3, dtype=torch.bool))
 
 
-# --- the summary of runs/DIAGNOSIS.md -------------------------------------------------------
+# --- the summary of results/DIAGNOSIS.md -------------------------------------------------------
 def _diagnosis_run(root: Path, seed: int, greedy: list[float], iterations: int | None = None):
     folder = root / "expt" / "PlanarReach6-v1" / "dqn" / f"seed_{seed}"
     rows = [dict(iteration=i + 1, samples=150 * (i + 1), greedy_return=g, train_return_mean=-10.0, start_value=-3.0,

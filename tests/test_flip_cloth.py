@@ -261,6 +261,7 @@ def test_same_seed_same_images(envs):
     assert not torch.equal(runs[0][0], runs[2][0])  # the seed moves the cloth
 
 
+@pytest.mark.slow
 def test_cpu_vector_env_matches_the_single_env(envs):
     """2 envs on the CPU backend (one in a worker process) = the module's env run on each seed."""
     agent_env, _ = envs

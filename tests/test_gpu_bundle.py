@@ -38,6 +38,7 @@ def working_tree_bytes() -> int:
     return sum((REPO / f).stat().st_size for f in files if f and (REPO / f).is_file())
 
 
+@pytest.mark.slow
 def test_bundle_fits_beside_the_working_tree(bundle):
     wheels = sum(w.stat().st_size for w in bundle.glob("*.whl"))
     assert wheels + working_tree_bytes() < TRAVEL_LIMIT, f"{wheels / 2**20:.1f} MiB of wheels"

@@ -29,6 +29,7 @@ def test_vector_env_attributes_match_reset_and_step():
         env.close()
 
 
+@pytest.mark.slow
 def test_single_env_view_passes_gymnasium_env_checker():
     env = gym.make("ddpp_bench/PlanarReach6-v1", sim_backend="cpu")
     with warnings.catch_warnings():
@@ -41,6 +42,7 @@ def test_single_env_view_passes_gymnasium_env_checker():
     env.close()
 
 
+@pytest.mark.slow
 def test_stable_baselines3_dqn_trains_through_the_single_env_view():
     from stable_baselines3 import DQN
 
@@ -54,6 +56,7 @@ def test_stable_baselines3_dqn_trains_through_the_single_env_view():
     env.close()
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("task", ["PlanarReach6-v1", "FlipCloth-v0"])
 def test_maniskill_vector_env_wraps_every_task(task):
     """ManiSkill's own vector wrapper (its PPO baseline's), with sampled actions."""

@@ -115,6 +115,7 @@ def test_claims_and_their_verdicts(board):
         (CLOTH, "duel_ddpp > duel_dqn")}
 
 
+@pytest.mark.slow
 def test_profiles_plotted_and_everything_reproducible(board):
     cfg, _, _ = board
     for task in (REACH, CLOTH):
@@ -169,3 +170,29 @@ def test_runs_are_read_from_their_own_records_and_unfinished_ones_left_out(board
     metrics.write_text(metrics.read_text() + "4,garbage\n")
     with pytest.raises(SystemExit, match="metrics.csv, line 5: wrong number of columns"):
         build(LeaderboardConfig(runs=tmp_path, reference=reference, plots=False))
+
+
+def test_a_narrower_rerun_refuses_to_replace_rows_it_did_not_compute(board, tmp_path, capsys):
+    cfg = board[0]
+    before = {name: (cfg.runs / name).read_bytes() for name in ("leaderboard.csv", "claims.csv", "leaderboard.md")}
+    with pytest.raises(SystemExit, match=r"leaderboard.csv holds 4 row\(s\) this command did not compute \(the first: task=PlanarReach6-v1"):
+        build(LeaderboardConfig(runs=cfg.runs, reference=cfg.reference, tasks=[CLOTH], plots=False))
+    assert {name: (cfg.runs / name).read_bytes() for name in before} == before  # nothing written
+    # --out writes the narrower tables elsewhere
+    build(LeaderboardConfig(runs=cfg.runs, reference=cfg.reference, tasks=[CLOTH], plots=False, out=tmp_path / "mine"))
+    assert {r["task"] for r in read_csv(tmp_path / "mine" / "leaderboard.csv")} == {CLOTH}
+    assert {name: (cfg.runs / name).read_bytes() for name in before} == before
+
+
+def test_runs_of_a_smaller_budget_are_left_out_saying_so(board, tmp_path, capsys):
+    for seed in range(2):
+        write_run(tmp_path, REACH, "dqn", seed, [-10.0, -9.0])
+    write_run(tmp_path, REACH, "dqn", 2, [-10.0])  # a finished 1-iteration run beside 2-iteration ones
+    write_run(tmp_path, REACH, "ddpp", 0, [-10.0])
+    build(LeaderboardConfig(runs=tmp_path, reference=board[0].reference, plots=False))
+    table = {(r["task"], r["algo"]): r for r in read_csv(tmp_path / "leaderboard.csv")}
+    assert table[(REACH, "dqn")]["seeds"] == "2"
+    err = capsys.readouterr().err
+    assert "PlanarReach6-v1 dqn: 1 run(s) of fewer than 2 iterations left out (seed_2)" in err
+    assert "ddpp > dqn not tested: their runs have 150 and 300 samples" in err
+    assert read_csv(tmp_path / "claims.csv") == []

@@ -7,7 +7,6 @@ import importlib.util
 import math
 import socket
 import xml.etree.ElementTree as ET
-from pathlib import Path
 
 import numpy as np
 import pytest
@@ -15,7 +14,7 @@ import torch
 
 from ddpp_bench.robots.kinematics import HOME_LARM, HOME_RARM, NEXTAGE_URDF, NextageKinematics
 
-ASSETS = Path(__file__).resolve().parents[1] / "assets" / "nextage"
+ASSETS = NEXTAGE_URDF.parent
 TABLE_TOP = -0.195  # WAIST z of the table top (0.775 m above the floor)
 SIDE_SIGN = {"left": 1.0, "right": -1.0}
 
@@ -80,7 +79,7 @@ def test_urdf_is_generated_primitive_only():
     mod = importlib.util.module_from_spec(spec)
     spec.loader.exec_module(mod)
     text = NEXTAGE_URDF.read_text()
-    assert mod.build() == text, "nextage.urdf is stale: run python assets/nextage/build_urdf.py"
+    assert mod.build() == text, "nextage.urdf is stale: run python ddpp_bench/assets/nextage/build_urdf.py"
     assert "<mesh" not in text
     root = ET.fromstring(text)
     links = {link.get("name"): link for link in root.findall("link")}

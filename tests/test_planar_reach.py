@@ -85,6 +85,7 @@ def test_every_nonzero_move_changes_the_image(n_links):
     assert changed == [], f"zero increments that changed the image: {changed}"
 
 
+@pytest.mark.slow
 def test_the_camera_view_of_v0_hides_moves():
     invisible, changed, tried = unseen_moves("PlanarReach15-v0", count=2)
     assert len(invisible) > 0.05 * tried and changed == []
@@ -224,6 +225,7 @@ def _single_env_rollout(actions):
     return out
 
 
+@pytest.mark.slow
 def test_cpu_vector_env_matches_single_envs():
     """3 envs = 1 in this process + 2 in one worker; step and act_and_step agree with single envs,
     and a partial reset touches only the env it names."""

@@ -50,6 +50,7 @@ def run_dirs(root: Path) -> list[Path]:
     return sorted(p.parent.relative_to(root) for p in root.rglob("metrics.csv"))
 
 
+@pytest.mark.slow
 def test_ray_sweep_matches_local_backend(tmp_path, capsys):
     """2 algorithms x 2 seeds x 2 iterations, on a local Ray cluster the sweep starts itself
     (files sent back to the driver) and with the local backend: the same run folders."""
@@ -86,6 +87,7 @@ def ray_cluster():
     ray.shutdown()
 
 
+@pytest.mark.slow
 def test_killed_worker_is_retried_and_resumes_from_checkpoint(tmp_path, ray_cluster):
     """SIGKILL the Ray worker of a run after its first checkpoint reached the driver: Ray reruns
     the task, which resumes from that checkpoint; metrics and TensorBoard steps equal an

@@ -105,6 +105,7 @@ def test_one_training_process_per_run_folder(tmp_path):
     train(dataclasses.replace(cfg, resume=True), progress=False)
 
 
+@pytest.mark.slow
 def test_killed_mid_iteration_then_resumed_matches(tmp_path):
     """SIGKILL a real run at an arbitrary point of iteration 2, resume, compare."""
     args = ["--task", "PlanarReach6-v1", "--algo", "dqn", "--iterations", "3", "--episodes-per-iteration", "2",
@@ -149,6 +150,7 @@ def test_parallel_collection_keeps_the_schedule(tmp_path, algo):
         assert agent_par["counters"]["target_syncs"] == agent_seq["counters"]["target_syncs"]
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("algo", ["ddpp", "dqn"])
 def test_seeds_in_lockstep_match_seeds_trained_alone(tmp_path, algo):
     """Seeds 0 and 1 in one process (one env of 2 CPU envs, one in a worker): each run folder
@@ -224,6 +226,7 @@ def test_cli_help_documents_fields():
     assert bad.returncode != 0 and "invalid choice 'ppo' for argument '--algo'" in bad.stderr and "'duel_ddpp_aug'" in bad.stderr
 
 
+@pytest.mark.slow
 def test_sweep_skips_finished_and_leaderboard(tmp_path):
     assert parse_seeds("0-2,7") == [0, 1, 2, 7]
     with pytest.raises(ValueError, match="bad --seeds"):
@@ -261,13 +264,13 @@ def test_sweep_skips_finished_and_leaderboard(tmp_path):
 def test_commit_is_dirty_for_changed_code_not_for_changed_results(tmp_path):
     git = lambda *args: subprocess.run(["git", "-C", str(tmp_path), *args], check=True, capture_output=True, text=True)
     git("init", "-q")
-    (tmp_path / "runs").mkdir()
+    (tmp_path / "results").mkdir()
     (tmp_path / "code.py").write_text("x = 1\n")
-    (tmp_path / "runs" / "study.db").write_text("trials: 1\n")
+    (tmp_path / "results" / "study.db").write_text("trials: 1\n")
     git("add", ".")
     git("-c", "user.name=t", "-c", "user.email=t@t", "commit", "-qm", "first")
     head = git("rev-parse", "--short", "HEAD").stdout.strip()
-    (tmp_path / "runs" / "study.db").write_text("trials: 2\n")  # a tuning study moved on
+    (tmp_path / "results" / "study.db").write_text("trials: 2\n")  # a tuning study moved on
     (tmp_path / "notes.txt").write_text("untracked\n")
     assert git_commit(tmp_path) == head
     (tmp_path / "code.py").write_text("x = 2\n")
@@ -283,6 +286,7 @@ def test_leaderboard_bad_input(tmp_path):
         build(LeaderboardConfig(runs=tmp_path, algos=["ppo"]))
 
 
+@pytest.mark.slow
 def test_evaluate_cli_with_video(tmp_path):
     cfg = tiny(tmp_path, algo="dqn", iterations=1)
     train(cfg, progress=False)
@@ -295,6 +299,7 @@ def test_evaluate_cli_with_video(tmp_path):
     assert len(read_rows(cfg.run_dir / "eval.csv")) == 1
 
 
+@pytest.mark.slow
 def test_sweep_workers_die_with_a_killed_sweep(tmp_path):
     """kill -9 of a sweep leaves no pool worker training its queue (re-parented to PID 1)."""
     import psutil

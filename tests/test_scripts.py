@@ -49,12 +49,12 @@ def test_final_runs_stages_algorithms_settings_and_seeds(tmp_path):
     calls = sweeps(STAGES="reach6_demos cloth_transfer cloth reach15_paper")
     by_run = {(value(c, "--tasks"), value(c, "--out-root"), algo): c for c in calls for algo in algos(c)}
     assert sorted(by_run) == sorted(
-        [("PlanarReach6-v1", "runs/final/planner_demos", a) for a in agents + ["duel_ddpp_aug"]]
-        + [("FlipCloth-v0", "runs/final/cloth_transfer", a) for a in agents]
-        + [("FlipCloth-v0", "runs/final/paper", a) for a in agents]
-        + [("PlanarReach15-v1", "runs/final/paper", a) for a in agents])
+        [("PlanarReach6-v1", "results/final/planner_demos", a) for a in agents + ["duel_ddpp_aug"]]
+        + [("FlipCloth-v0", "results/final/cloth_transfer", a) for a in agents]
+        + [("FlipCloth-v0", "results/final/paper", a) for a in agents]
+        + [("PlanarReach15-v1", "results/final/paper", a) for a in agents])
     # the cloth's defaults in one sweep; every other stage tuned, one sweep per algorithm
-    assert [algos(c) for c in calls if value(c, "--out-root") == "runs/final/paper"
+    assert [algos(c) for c in calls if value(c, "--out-root") == "results/final/paper"
             and value(c, "--tasks") == "FlipCloth-v0"] == [agents]
     for (task, root, algo), call in by_run.items():
         tuned = task != "FlipCloth-v0" or root.endswith("cloth_transfer")

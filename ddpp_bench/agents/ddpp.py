@@ -29,7 +29,7 @@ class DDPPConfig(AgentConfig):
     """DDPP and Duel DDPP (the registry picks the head). The paper gives E = 3 only; every
     other number here is a choice (DDPP.md §2), sized so that a 2100-sample run needs at most
     70 episodes · N · max_steps = 3 500 gradient steps, a few minutes on one CPU core
-    (runs/TUNING.md: N and the cap are set by that compute budget)."""
+    (docs/tuning.md: N and the cap are set by that compute budget)."""
 
     eta: float = 1.0
     """Inverse temperature η > 0 of the KL penalty and of the policy softmax (Eq. 9). Each DPP
@@ -41,7 +41,7 @@ class DDPPConfig(AgentConfig):
     "boltzmann" M_η = Σ_a π(a|s)·P(s,a) (as sampling-based DPP uses)."""
     num_subproblems: int = 1
     """N: sub-problems (= DPP steps) per finished episode (1: the budget allows 70 DPP steps
-    per 2100-sample run; runs/TUNING.md)."""
+    per 2100-sample run; docs/tuning.md)."""
     threshold: float = 1e-3
     """A sub-problem ends when the bias-corrected loss average is below this (loss units:
     squared preference error; values are ≈ 20·|r| ≈ 1–6 here, so an rms error of ≈ 0.03)."""

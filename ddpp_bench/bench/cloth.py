@@ -21,7 +21,7 @@ from torch.utils._python_dispatch import TorchDispatchMode
 
 from ddpp_bench.cloth import Cloth, ClothConfig
 from ddpp_bench.config import TorchDevice
-from ddpp_bench.io import atomic_write_csv, device_name, git_commit
+from ddpp_bench.io import atomic_write_csv, check_replaceable, device_name, git_commit
 from ddpp_bench.rollout import resolve_device
 
 
@@ -107,8 +107,12 @@ def main(cfg: ClothBenchConfig) -> list[dict]:
     torch.set_num_threads(cfg.threads)
     device = resolve_device(cfg.device)
     print(f"torch {torch.__version__}, {cfg.threads} thread(s), load {os.getloadavg()[0]:.2f}")
+    compiles = [False, True] if cfg.compile else [False]
+    if cfg.out is not None:
+        check_replaceable(cfg.out, [dict(envs=b, compile=c, render=cfg.render) for c in compiles for b in cfg.envs],
+                          ("envs", "compile", "render"))
     rows = []
-    for comp in ([False, True] if cfg.compile else [False]):
+    for comp in compiles:
         for b in cfg.envs:
             r = time_actions(b, cfg.reps, compile=comp, render=cfg.render, device=device)
             print(f"B={b:4d} {'compiled' if comp else 'eager   '} render={cfg.render!s:5s} "

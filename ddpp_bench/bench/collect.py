@@ -7,7 +7,7 @@ the same forward pass as exploring, no updates) with one env played M times, and
 ``num_envs`` envs in parallel (CPU: a share in this process plus worker processes, see
 ``ddpp_bench.envs``; GPU: one batched ManiSkill process). The variants alternate, and each
 speed-up is the median of the per-repeat ratios; writes
-``runs/bench/collect_<task>_<device>.csv``, a row per parallel variant
+``results/bench/collect_<task>_<device>.csv``, a row per parallel variant
 (``--num-workers 0 1 2 4`` compares worker counts on CPU; workers = 0 on the GPU).
 """
 
@@ -22,13 +22,14 @@ import torch
 
 from ddpp_bench.agents import AlgoName, make_agent
 from ddpp_bench.envs import make_env
-from ddpp_bench.io import atomic_write_csv, device_name, git_commit
+from ddpp_bench.io import atomic_write_csv, check_replaceable, device_name, git_commit
 from ddpp_bench.rollout import run_episodes
 from ddpp_bench.task_env import SimBackend, resolve_backend
 from ddpp_bench.tasks import TaskId, task_class
 
 FIELDS = ["task", "algo", "sim_backend", "device", "episodes", "steps_per_episode", "repeats",
           "sequential_s_median", "parallel_envs", "workers", "parallel_s_median", "speedup", "commit"]
+KEY = ("task", "algo", "sim_backend", "parallel_envs")  # what a row measures: a rerun replaces only these
 
 
 @dataclass
@@ -65,6 +66,8 @@ def main(cfg: CollectBenchConfig) -> list[dict]:
     backend = resolve_backend(cfg.sim_backend, cfg.num_envs)
     if backend == "gpu" and cfg.num_workers:
         raise ValueError("num_workers applies to the CPU backend only")
+    out = cfg.out_dir / f"collect_{cfg.task}_{'gpu' if backend == 'gpu' else 'cpu'}.csv"
+    check_replaceable(out, [dict(task=cfg.task, algo=cfg.algo, sim_backend=backend, parallel_envs=cfg.num_envs)], KEY)
     device = "cuda" if backend == "gpu" else "cpu"
     envs = {}  # variant label -> env; "sequential" is the baseline every other variant is timed against
     try:
@@ -85,7 +88,6 @@ def main(cfg: CollectBenchConfig) -> list[dict]:
         for env in envs.values():
             env.close()
     seq = times.pop("sequential")
-    out = cfg.out_dir / f"collect_{cfg.task}_{'gpu' if backend == 'gpu' else 'cpu'}.csv"
     rows = []
     for workers, par in times.items():
         rows.append(dict(

@@ -4,7 +4,7 @@
 task through ``make_env`` (the agent-facing path: render + image conversion included) and, in
 the same run, ManiSkill's own anchor task (``PushCube-v1`` on CPU, ``PickCube-v1`` on GPU, both
 with an RGB camera at the task's 84x84) with random actions. Reports medians over repeats and
-the ratio task/anchor; writes ``runs/bench/env_<task>_<device>.csv``. Timings on a shared CPU
+the ratio task/anchor; writes ``results/bench/env_<task>_<device>.csv``. Timings on a shared CPU
 are noisy: compare the ratio, not the absolute numbers.
 """
 
@@ -21,11 +21,12 @@ import torch
 from ddpp_bench.envs import make_env
 from ddpp_bench.task_env import SimBackend, render_backend, resolve_backend
 from ddpp_bench.tasks import TaskId, task_class
-from ddpp_bench.io import atomic_write_csv, device_name, git_commit
+from ddpp_bench.io import atomic_write_csv, check_replaceable, device_name, git_commit
 
 FIELDS = ["task", "num_envs", "sim_backend", "device", "repeats", "steps_per_repeat",
           "median_steps_per_s", "min_steps_per_s", "max_steps_per_s", "median_steps_per_cpu_s", "median_ms_per_step",
           "anchor_task", "anchor_median_steps_per_s", "ratio_to_anchor", "gpu_mem_mb", "commit"]
+KEY = ("task", "num_envs", "sim_backend")  # what a row measures: a rerun replaces only these
 
 
 @dataclass
@@ -112,6 +113,8 @@ def main(cfg: EnvBenchConfig) -> list[dict]:
     sync = torch.cuda.synchronize if use_cuda else (lambda: None)
     # ManiSkill's anchors need a scene: the torch path is timed alone unless one is named
     anchor = cfg.anchor or ("none" if backend == "torch" else "PickCube-v1" if use_cuda else "PushCube-v1")
+    out = cfg.out_dir / f"env_{cfg.task}_{backend}{'_cuda' if backend == 'torch' and use_cuda else ''}.csv"
+    check_replaceable(out, [dict(task=cfg.task, num_envs=n, sim_backend=backend) for n in cfg.num_envs], KEY)
     rows = []
     for n in cfg.num_envs:
         if use_cuda:
@@ -134,7 +137,6 @@ def main(cfg: EnvBenchConfig) -> list[dict]:
         print(f"{cfg.task} x{n} [{backend}]: {median:.0f} steps/s ({row['median_ms_per_step']} ms/step per env; "
               f"{row['median_steps_per_cpu_s'] or '-'} steps per CPU second); "
               f"{anchor}: {anchor_median:.0f} steps/s; ratio {row['ratio_to_anchor']}")
-    out = cfg.out_dir / f"env_{cfg.task}_{backend}{'_cuda' if backend == 'torch' and use_cuda else ''}.csv"
     atomic_write_csv(out, rows, FIELDS)
     print(f"wrote {out}")
     return rows

@@ -29,7 +29,7 @@ import torch
 from ddpp_bench.agents import AGENTS, AlgoName, DDPPConfig, config_type, make_agent
 from ddpp_bench.agents.base import Agent, make_optimizer, regression_loss
 from ddpp_bench.config import TorchDevice
-from ddpp_bench.io import atomic_write_csv, device_name, git_commit
+from ddpp_bench.io import atomic_write_csv, check_replaceable, device_name, git_commit
 
 
 RoofVariant = Literal["compiled", "bf16"]
@@ -155,6 +155,8 @@ def main(cfg: LearnerBenchConfig) -> None:
     if cfg.threads:
         torch.set_num_threads(cfg.threads)
     device = torch.device(("cuda" if torch.cuda.is_available() else "cpu") if cfg.device == "auto" else cfg.device)
+    path = Path(cfg.out_dir) / f"learner_{'_'.join([device.type, *cfg.roof_variants])}.csv"
+    check_replaceable(path, [dict(algo=algo) for algo in cfg.algos], ("algo",))
     agents = {algo: _filled_agent(algo, cfg, device) for algo in cfg.algos}
     roofs = {algo: _Roof(agent, cfg.batch_size) for algo, agent in agents.items()}
     variants = {algo: [_Roof(agent, cfg.batch_size, v) for v in cfg.roof_variants] for algo, agent in agents.items()}
@@ -192,6 +194,5 @@ def main(cfg: LearnerBenchConfig) -> None:
               + "".join(f"   {v} roof {r[f'{v}_roof_steps_per_s']:.1f} steps/s ({r[f'{v}_over_eager']:.2f}x)"
                         for v in cfg.roof_variants), flush=True)
 
-    path = Path(cfg.out_dir) / f"learner_{'_'.join([device.type, *cfg.roof_variants])}.csv"
     atomic_write_csv(path, rows, list(rows[0]))
     print(f"wrote {path}")

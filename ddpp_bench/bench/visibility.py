@@ -3,7 +3,7 @@
 ``python -m ddpp_bench.bench visibility`` counts, from the start pose and from ``random_poses``
 poses reached by 30 random actions each, the non-zero joint increments after which the agent's
 84x84 observation is bit-identical (an invisible move), and the zero increments after which it
-is not (a bug); writes ``runs/bench/visibility.csv``. PlanarReach v0 (SAPIEN's top camera)
+is not (a bug); writes ``results/bench/visibility.csv``. PlanarReach v0 (SAPIEN's top camera)
 against v1 (the drawn view) is the reason v1 exists.
 """
 
@@ -18,7 +18,7 @@ import torch
 
 import ddpp_bench.tasks  # noqa: F401  (registers the tasks)
 from ddpp_bench.tasks import TaskId, task_class
-from ddpp_bench.io import atomic_write_csv, git_commit
+from ddpp_bench.io import atomic_write_csv, check_replaceable, git_commit
 from ddpp_bench.tasks.planar_reach import EPISODE_STEPS, INCREMENTS
 
 FIELDS = ["task", "poses", "nonzero_moves", "invisible_moves", "invisible_share", "zero_moves_that_changed_the_image",
@@ -80,6 +80,8 @@ def unseen_moves(task_id: str, count: int, seed: int = 0) -> tuple[list[tuple[in
 
 
 def main(cfg: VisibilityBenchConfig) -> list[dict]:
+    out = cfg.out_dir / "visibility.csv"
+    check_replaceable(out, [dict(task=task) for task in cfg.tasks], ("task",))
     rows = []
     for task in cfg.tasks:
         invisible, changed, tried = unseen_moves(task, cfg.random_poses, cfg.seed)
@@ -88,7 +90,6 @@ def main(cfg: VisibilityBenchConfig) -> list[dict]:
                          zero_moves_that_changed_the_image=len(changed), commit=git_commit()))
         print(f"{task}: {len(invisible)} of {tried} non-zero moves invisible ({rows[-1]['invisible_share']:.1%}), "
               f"{len(changed)} zero moves changed the image")
-    out = cfg.out_dir / "visibility.csv"
     atomic_write_csv(out, rows, FIELDS)
     print(f"wrote {out}")
     return rows

@@ -1,6 +1,6 @@
 """Batched forward / inverse kinematics of the NEXTAGE arms (tool tip in the WAIST frame).
 
-The kinematic model is read from ``assets/nextage/nextage.urdf`` with pytorch_kinematics, so the
+The kinematic model is read from ``ddpp_bench/assets/nextage/nextage.urdf`` with pytorch_kinematics, so the
 URDF is the single source of truth:
 
 * :meth:`NextageKinematics.fk` is pytorch_kinematics' own forward kinematics (chain
@@ -55,10 +55,11 @@ import torch
 
 import pytorch_kinematics as pk
 
+from ddpp_bench.package_data import package_file
+
 TensorLike = Union[torch.Tensor, Sequence[float], float]
 
-REPO_ROOT = Path(__file__).resolve().parents[2]
-NEXTAGE_URDF = REPO_ROOT / "assets" / "nextage" / "nextage.urdf"
+NEXTAGE_URDF = package_file("assets", "nextage", "nextage.urdf")
 
 TOOL_TIP_OFFSET = 0.199  # m, JOINT5 origin -> chuck tip along the tool axis (-x of JOINT5)
 ARM_DOF = 6
@@ -165,7 +166,7 @@ class NextageKinematics:
 
     Args:
         device: torch device for the chains and the outputs' default device.
-        urdf_path: the URDF to read (default ``assets/nextage/nextage.urdf``).
+        urdf_path: the URDF to read (default ``NEXTAGE_URDF``).
     """
 
     ARM_DOF = ARM_DOF

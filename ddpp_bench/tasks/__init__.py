@@ -15,7 +15,7 @@ from ddpp_bench.tasks.common import DiscreteTaskEnv
 from ddpp_bench.tasks.flip_cloth import FlipClothEnv
 from ddpp_bench.tasks.planar_reach import PlanarReach6Env, PlanarReach15Env, PlanarReachBatch, PlanarReachEnv
 
-# v0 reaching ids: the same tasks seen through SAPIEN's top camera (the results under runs/*-v0/).
+# v0 reaching ids: the same tasks seen through SAPIEN's top camera (the results under results/*-v0/).
 TaskId = Literal["PlanarReach6-v1", "PlanarReach15-v1", "PlanarReach-v1",
                  "PlanarReach6-v0", "PlanarReach15-v0", "PlanarReach-v0", "FlipCloth-v0"]
 

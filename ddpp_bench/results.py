@@ -1,0 +1,147 @@
+"""The published archive, ``results/``, regenerated from its runs in one command.
+
+``python -m ddpp_bench.results [--root results] [--no-plots]``
+
+- every folder of ``FOLDERS``: its leaderboard (``leaderboard.csv``, ``claims.csv``,
+  ``leaderboard.md``, ``plots/``), as ``python -m ddpp_bench.leaderboard --runs <folder>`` writes it;
+- ``diagnosis/summary.csv``, as ``python -m ddpp_bench.diagnosis`` writes it;
+- ``verdicts.md``: every claim of the reported folders (``VERDICT_FOLDERS``) in one table, with
+  the folder's condition named, read from their ``claims.csv``;
+- the generated blocks of ``DOCS`` (the README and its docs pages): each quotes a Markdown file
+  of ``results/`` whole, between ``BLOCK_BEGIN`` and ``BLOCK_END`` lines naming it.
+
+Nothing is merged by hand: the test suite checks that ``verdicts.md`` is what
+:func:`verdicts_markdown` makes of the committed ``claims.csv`` files, and that every generated
+block equals the file it names.
+"""
+
+from __future__ import annotations
+
+import re
+from collections import defaultdict
+from dataclasses import dataclass
+from pathlib import Path
+
+import tyro
+
+from ddpp_bench.claims import CLAIMS
+from ddpp_bench.io import atomic_write_text, read_csv
+
+# (folder under the root, what its runs are) for the verdicts: the tuned agents' reported runs.
+VERDICT_FOLDERS = (("final/planner_demos", "`planner_demos`"), ("final/paper", "`paper`"),
+                   ("final/cloth_transfer", "reaching settings"))
+# Every runs folder with a leaderboard: the reported ones, then the v0 history at the root.
+FOLDERS = tuple(folder for folder, _ in VERDICT_FOLDERS) + (".",)
+# The cloth under final/paper runs at the config defaults: the paper's protocol, untuned.
+CLOTH_AT_DEFAULTS = "defaults"
+ALGO_LABELS = {"ddpp": "DDPP", "duel_ddpp": "Duel DDPP", "dqn": "DQN", "duel_dqn": "Duel DQN", "mdqn": "M-DQN",
+               "drq": "DrQ(ε)", "duel_ddpp_aug": "Duel DDPP + aug."}
+SCORE_LABELS = {"final_greedy_return": "final", "auc_greedy_return": "greedy AUC", "auc_train_return": "training AUC"}
+# A generated block in a doc: the named file of results/, quoted whole between these lines.
+BLOCK_BEGIN = "<!-- BEGIN {name}: python -m ddpp_bench.results writes this block -->"
+BLOCK_END = "<!-- END {name} -->"
+BLOCK_PATTERN = re.compile(r"<!-- BEGIN (\S+): python -m ddpp_bench.results writes this block -->\n(.*?)<!-- END \1 -->",
+                           re.DOTALL)
+DOCS = ("README.md", "docs/results.md", "docs/history.md")
+
+
+@dataclass
+class ResultsConfig:
+    root: Path = Path("results")
+    """The archive: runs folders, the diagnosis and verdicts.md."""
+    docs_root: Path | None = Path(".")
+    """Where DOCS lie, whose generated blocks are rewritten (None: leave them)."""
+    plots: bool = True
+    bootstrap_reps: int = 2000
+    """Bootstrap resamples per interval (the leaderboard's; the committed tables use its default)."""
+
+
+def _label(claim: str) -> str:
+    better, worse = claim.split(" > ")
+    return f"{ALGO_LABELS.get(better, better)} > {ALGO_LABELS.get(worse, worse)}"
+
+
+def _interval(row: dict) -> str:
+    return f"{float(row['probability_of_improvement']):.2f} [{float(row['ci_low']):.2f}, {float(row['ci_high']):.2f}]"
+
+
+def _verdict(by_score: dict[str, dict]) -> str:
+    """One word where the three scores agree (bold when decided), else each score's."""
+    words = {name: row["verdict"].split(" ")[0] for name, row in by_score.items()}
+    if len(set(words.values())) == 1:
+        word = next(iter(words.values()))
+        return f"**{word}**" if word != "undecided" else next(iter(by_score.values()))["verdict"].split(" (")[0]
+    return "; ".join(f"{SCORE_LABELS[name]}: {word}" for name, word in words.items())
+
+
+def verdicts_markdown(root: Path) -> str:
+    """The claims of VERDICT_FOLDERS as one Markdown table, from their claims.csv: P(A > B)
+    [95% CI] for each score and the verdicts read from the intervals. Claims in CLAIMS' order,
+    each on its tasks in that claim's order, then in the folders' order."""
+    grouped: dict[tuple, dict[str, dict]] = defaultdict(dict)
+    for folder_index, (folder, condition) in enumerate(VERDICT_FOLDERS):
+        path = root / folder / "claims.csv"
+        if not path.exists():
+            raise SystemExit(f"{path} is missing: run python -m ddpp_bench.leaderboard --runs {root / folder}")
+        for row in read_csv(path):
+            where = CLOTH_AT_DEFAULTS if folder == "final/paper" and row["task"] == "FlipCloth-v0" else condition
+            grouped[(row["claim"], row["task"], folder_index, where,
+                     f"{row['seeds_better']}+{row['seeds_worse']}")][row["score"]] = row
+    lines = ["| claim | task, condition | seeds | " + " | ".join(f"P, {label} [CI]" for label in SCORE_LABELS.values())
+             + " | verdict |", "|---|---|---|" + "---|" * len(SCORE_LABELS) + "---|"]
+    for claim in CLAIMS:
+        name = f"{claim.better} > {claim.worse}"
+        keys = sorted((k for k in grouped if k[0] == name and k[1] in claim.tasks),
+                      key=lambda k: (claim.tasks.index(k[1]), k[2]))
+        for i, (_, task, _, where, seeds) in enumerate(keys):
+            by_score = grouped[keys[i]]
+            cells = [_interval(by_score[score]) if score in by_score else "" for score in SCORE_LABELS]
+            lines.append(f"| {f'{_label(name)} ({claim.source})' if i == 0 else ''} | {task}, {where} | {seeds} | "
+                         + " | ".join(cells) + f" | {_verdict(by_score)} |")
+    return "\n".join(lines) + "\n"
+
+
+def generated_blocks(text: str) -> dict[str, str]:
+    """{file name: the block's text} of every generated block in a doc."""
+    return {m.group(1): m.group(2) for m in BLOCK_PATTERN.finditer(text)}
+
+
+def with_blocks_filled(text: str, root: Path) -> str:
+    """``text`` with every generated block holding its file's current text (``root``: the
+    folder the names are relative to)."""
+    def fill(m: re.Match) -> str:
+        path = root / m.group(1)
+        if not path.is_file():
+            raise SystemExit(f"a generated block names {m.group(1)}, which {root} does not hold")
+        body = path.read_text()
+        return BLOCK_BEGIN.format(name=m.group(1)) + "\n" + body + BLOCK_END.format(name=m.group(1))
+    return BLOCK_PATTERN.sub(fill, text)
+
+
+def regenerate(cfg: ResultsConfig) -> None:
+    # Imported here: the leaderboard loads rliable and matplotlib, which the README check needs not.
+    from ddpp_bench.diagnosis import DiagnosisConfig, summarize
+    from ddpp_bench.leaderboard import LeaderboardConfig, build
+
+    if not cfg.root.is_dir():
+        raise SystemExit(f"no results folder {cfg.root}")
+    for folder in FOLDERS:
+        build(LeaderboardConfig(runs=cfg.root / folder, plots=cfg.plots, bootstrap_reps=cfg.bootstrap_reps))
+    if (cfg.root / "diagnosis").is_dir():
+        summarize(DiagnosisConfig(runs=cfg.root / "diagnosis"))
+    table = verdicts_markdown(cfg.root)
+    atomic_write_text(cfg.root / "verdicts.md", table)
+    print(f"wrote {cfg.root / 'verdicts.md'}")
+    for doc in [] if cfg.docs_root is None else [cfg.docs_root / d for d in DOCS if (cfg.docs_root / d).is_file()]:
+        text = doc.read_text()
+        if generated_blocks(text):
+            atomic_write_text(doc, with_blocks_filled(text, cfg.docs_root))
+            print(f"wrote the generated blocks of {doc}")
+
+
+def main() -> None:
+    regenerate(tyro.cli(ResultsConfig))
+
+
+if __name__ == "__main__":
+    main()

@@ -1,0 +1,64 @@
+"""The README's picture of each task: ManiSkill's render of the scene beside the agent's 84x84
+observation (enlarged), after a few random actions. Writes docs/img/<task>.png.
+
+    .venv/bin/python scripts/task_pictures.py [--tasks PlanarReach6-v1 ...] [--steps 3]
+"""
+
+from __future__ import annotations
+
+import argparse
+from pathlib import Path
+
+import gymnasium as gym
+import numpy as np
+import torch
+from PIL import Image
+
+import ddpp_bench.tasks  # noqa: F401  (registers the tasks)
+
+OUT = Path(__file__).resolve().parents[1] / "docs" / "img"
+HEIGHT = 256
+
+
+def _image(array) -> Image.Image:
+    array = np.asarray(array.cpu() if torch.is_tensor(array) else array).squeeze()
+    if array.ndim == 3 and array.shape[0] in (1, 3):  # channels first
+        array = array.transpose(1, 2, 0).squeeze()
+    image = Image.fromarray(array.astype(np.uint8))
+    return image.resize((round(HEIGHT * image.width / image.height), HEIGHT), Image.NEAREST)
+
+
+def picture(task: str, steps: int, seed: int) -> Path:
+    env = gym.make(task, obs_mode="rgb", render_mode="rgb_array", num_envs=1)
+    try:
+        obs, _ = env.reset(seed=seed)
+        generator = torch.Generator().manual_seed(seed)
+        for _ in range(steps):
+            obs, *_ = env.step(torch.randint(env.action_space.n, (1,), generator=generator))
+        scene = _image(env.render()[0])
+        camera = next(iter(obs["sensor_data"].values()))["rgb"][0]
+        view = _image(camera)
+    finally:
+        env.close()
+    canvas = Image.new("RGB", (scene.width + view.width + 8, HEIGHT), "white")
+    canvas.paste(scene, (0, 0))
+    canvas.paste(view.convert("RGB"), (scene.width + 8, 0))
+    path = OUT / f"{task}.png"
+    path.parent.mkdir(parents=True, exist_ok=True)
+    canvas.save(path)
+    return path
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--tasks", nargs="+", default=["PlanarReach6-v1", "PlanarReach15-v1", "FlipCloth-v0"])
+    parser.add_argument("--steps", type=int, default=3)
+    parser.add_argument("--seed", type=int, default=0)
+    args = parser.parse_args()
+    torch.set_num_threads(1)
+    for task in args.tasks:
+        print(f"wrote {picture(task, args.steps, args.seed)}")
+
+
+if __name__ == "__main__":
+    main()

@@ -1,0 +1,45 @@
+"""The published archive: its generated tables and the docs' blocks quote the committed CSVs."""
+
+from pathlib import Path
+
+import pytest
+
+from ddpp_bench.io import atomic_write_csv, check_replaceable, read_csv
+from ddpp_bench.results import (BLOCK_BEGIN, BLOCK_END, DOCS, generated_blocks, verdicts_markdown,
+                                with_blocks_filled)
+
+REPO = Path(__file__).resolve().parents[1]
+
+
+def test_the_verdicts_table_is_what_the_committed_claims_give():
+    assert (REPO / "results" / "verdicts.md").read_text() == verdicts_markdown(REPO / "results")
+
+
+@pytest.mark.parametrize("doc", DOCS)
+def test_every_generated_block_quotes_its_file_whole(doc):
+    blocks = generated_blocks((REPO / doc).read_text())
+    assert blocks, f"{doc} has no generated block"
+    for name, body in blocks.items():
+        assert body == (REPO / name).read_text(), f"{doc}'s block of {name} is stale: run python -m ddpp_bench.results"
+
+
+def test_filling_blocks_replaces_only_the_blocks(tmp_path):
+    (tmp_path / "table.md").write_text("| a |\n|---|\n| 1 |\n")
+    doc = ("intro\n" + BLOCK_BEGIN.format(name="table.md") + "\nold\n" + BLOCK_END.format(name="table.md")
+           + "\noutro\n")
+    filled = with_blocks_filled(doc, tmp_path)
+    assert filled == ("intro\n" + BLOCK_BEGIN.format(name="table.md") + "\n| a |\n|---|\n| 1 |\n"
+                      + BLOCK_END.format(name="table.md") + "\noutro\n")
+    assert with_blocks_filled(filled, tmp_path) == filled
+    with pytest.raises(SystemExit, match="names missing.md"):
+        with_blocks_filled(doc.replace("table.md", "missing.md"), tmp_path)
+
+
+def test_a_table_is_replaced_only_by_a_superset_of_its_rows(tmp_path):
+    path = tmp_path / "t.csv"
+    check_replaceable(path, [], ("task",))  # no file yet
+    atomic_write_csv(path, [dict(task="a", x=1), dict(task="b", x=2)], ["task", "x"])
+    check_replaceable(path, [dict(task="a", x=3), dict(task="b", x=4), dict(task="c", x=5)], ("task",))
+    with pytest.raises(SystemExit, match=r"t.csv holds 1 row\(s\) this command did not compute \(the first: task=b\)"):
+        check_replaceable(path, [dict(task="a")], ("task",))
+    assert read_csv(path) == [dict(task="a", x="1"), dict(task="b", x="2")]
