@@ -111,6 +111,9 @@ class RunConfig(AgentConfigGroups):
     """Continue from the run folder's checkpoint (required when the folder already has one)."""
     video: bool = False
     """After training, record a greedy episode with ManiSkill's RecordEpisode under videos/."""
+    allow_dirty: bool = False
+    """Train into results/, the published archive, from a tree with uncommitted code (refused
+    by default: a reported run names the code that made it)."""
     reference: Path | None = None
     """Reference returns (python -m ddpp_bench.reference; default: the table shipped with the
     package): the planner's plan behind the demonstrations and the planner_start_value column

@@ -5,6 +5,7 @@ from __future__ import annotations
 import csv
 import errno
 import fcntl
+import hashlib
 import io
 import json
 import os
@@ -104,20 +105,36 @@ def read_csv(path: Path) -> list[dict[str, str]]:
         return list(csv.DictReader(f))
 
 
-def git_commit(root: Path = REPO_ROOT) -> str:
-    """The code's commit, "-dirty" if a tracked file outside results/ has changed (results written
-    there, e.g. a tuning study's database, do not change the code that made a run; runs/ is
-    ignored)."""
+def code_state(root: Path = REPO_ROOT) -> dict[str, Any]:
+    """The code this process runs: ``commit`` (short hash; "unknown" outside a git checkout),
+    ``dirty`` (a tracked file outside results/ differs from it: results written there, e.g. a
+    tuning study's database, do not change the code that made a run; runs/ is ignored) and
+    ``diff_sha256`` (of that difference, "" when clean), which tells two dirty trees apart."""
+    unknown = {"commit": "unknown", "dirty": False, "diff_sha256": ""}
     try:
-        out = subprocess.run(["git", "rev-parse", "--short", "HEAD"], cwd=root,
-                             capture_output=True, text=True, timeout=10)
-        dirty = subprocess.run(["git", "status", "--porcelain", "--untracked-files=no", "--", ".", ":(exclude)results"],
-                               cwd=root, capture_output=True, text=True, timeout=10)
-        if out.returncode != 0:
-            return "unknown"
-        return out.stdout.strip() + ("-dirty" if dirty.stdout.strip() else "")
+        head = subprocess.run(["git", "rev-parse", "--short", "HEAD"], cwd=root, capture_output=True, text=True,
+                              timeout=10)
+        if head.returncode != 0:
+            return unknown
+        diff = subprocess.run(["git", "diff", "HEAD", "--binary", "--", ".", ":(exclude)results"], cwd=root,
+                              capture_output=True, timeout=30)
     except (OSError, subprocess.SubprocessError):
-        return "unknown"
+        return unknown
+    dirty = diff.returncode != 0 or bool(diff.stdout)
+    return {"commit": head.stdout.strip(), "dirty": dirty,
+            "diff_sha256": hashlib.sha256(diff.stdout).hexdigest() if dirty else ""}
+
+
+def git_commit(root: Path = REPO_ROOT) -> str:
+    """The code's commit, with "-dirty" for uncommitted code (see code_state)."""
+    state = code_state(root)
+    return state["commit"] + ("-dirty" if state["dirty"] else "")
+
+
+def publishes(out_root: Path, root: Path = REPO_ROOT) -> bool:
+    """Whether runs under ``out_root`` land in this checkout's published archive, results/."""
+    archive, target = (root / "results").resolve(), Path(out_root).resolve()
+    return target == archive or archive in target.parents
 
 
 def package_versions() -> dict[str, str]:
@@ -128,6 +145,29 @@ def package_versions() -> dict[str, str]:
         except metadata.PackageNotFoundError:
             versions[name] = "not installed"
     return versions
+
+
+# CPU features that change which kernels torch runs, and so a run's numbers in their last bits.
+ISA_FLAGS = ("avx2", "avx512f", "avx512_bf16", "avx512_vnni", "avx512_fp16", "amx_tile", "amx_bf16")
+
+
+def machine(device: str | torch.device = "cpu") -> dict[str, Any]:
+    """What a run's numbers depend on beyond its code: the device, the CPU's ISA flags, the
+    kernels torch picks for it, and the BLAS / oneDNN builds (from torch's build config)."""
+    try:
+        flags = set(next(line for line in Path("/proc/cpuinfo").read_text().splitlines()
+                         if line.startswith("flags")).split(":", 1)[1].split())
+    except (OSError, StopIteration):
+        flags = set()
+    config = torch.__config__.show()
+    def built_with(marker: str) -> str:
+        return next((line.strip(" -") for line in config.splitlines() if marker in line), "")
+    info = {"device": device_name(device), "cpu": device_name("cpu"), "cpu_isa_flags": [f for f in ISA_FLAGS if f in flags],
+            "torch_cpu_capability": torch.backends.cpu.get_cpu_capability(),
+            "mkl": built_with("Math Kernel Library"), "onednn": built_with("MKL-DNN")}
+    if torch.device(device).type == "cuda":
+        info |= {"cuda": torch.version.cuda, "cudnn": str(torch.backends.cudnn.version())}
+    return info
 
 
 def device_name(device: str | torch.device = "cpu") -> str:

@@ -33,7 +33,7 @@ from ddpp_bench.envs import make_env
 from ddpp_bench.io import exclusive_lock
 from ddpp_bench.reference import REFERENCE_RETURNS, plan_return_to_go, planner_plan
 from ddpp_bench.rollout import evaluate_greedy, planner_episode, resolve_device, run_episodes
-from ddpp_bench.run_folder import RunFolder, exploration_field
+from ddpp_bench.run_folder import RunFolder, check_reportable, exploration_field
 from ddpp_bench.tasks import task_class
 from ddpp_bench.tasks.planar_reach import INCREMENTS
 
@@ -75,6 +75,7 @@ def train_seeds(cfgs: list[RunConfig], progress: bool = True, root: Path | None 
     after every iteration's files are written. Returns the metric rows of each run."""
     _check_lockstep(cfgs)
     cfg = cfgs[0]
+    check_reportable(cfg.out_root, cfg.allow_dirty)
     torch.set_num_threads(cfg.torch_threads)
     device = resolve_device(cfg.device)
     folders = [RunFolder(c, None if root is None else Path(root) / c.run_subdir) for c in cfgs]
@@ -96,11 +97,11 @@ def train_seeds(cfgs: list[RunConfig], progress: bool = True, root: Path | None 
         start = loaded[0][0]
         rows = [r for _, r, _ in loaded]
         walls = [w for _, _, w in loaded]
-        for folder in folders:
-            folder.write_config(device)
         if start >= cfg.iterations:
             print(f"{', '.join(str(f.dir) for f in folders)}: already finished ({start} iterations)")
             return rows
+        for folder in folders:
+            folder.write_config(device, start)
         M, T, k = cfg.episodes_per_iteration, cfg.steps_per_episode, cfg.num_envs
         seed_bases = [c.seed * 100_003 for c in cfgs]
         task = task_class(cfg.task)

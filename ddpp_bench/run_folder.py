@@ -8,6 +8,7 @@ from __future__ import annotations
 
 import dataclasses
 import json
+from datetime import datetime, timezone
 import math
 import numbers
 from pathlib import Path
@@ -17,13 +18,21 @@ import torch
 from torch.utils.tensorboard import SummaryWriter
 
 from ddpp_bench.config import CONFIG_FIELDS, DemoConfig, RunConfig
-from ddpp_bench.io import (atomic_torch_save, atomic_write_csv, atomic_write_json, device_name, git_commit,
-                           package_versions, read_csv)
+from ddpp_bench.io import (atomic_torch_save, atomic_write_csv, atomic_write_json, code_state, device_name,
+                           machine, package_versions, publishes, read_csv)
 from ddpp_bench.tasks import task_class
 
 CHECKPOINT_FORMAT = 1
 # Where runs made before the reference table moved into the package recorded it.
 LEGACY_REFERENCE = "runs/reference_returns.csv"
+
+
+def check_reportable(out_root: Path, allow_dirty: bool) -> None:
+    """Refuse to train into the published archive (results/) from uncommitted code: a reported
+    run must name the code that made it. ``allow_dirty`` overrides (its record says dirty)."""
+    if not allow_dirty and publishes(out_root) and code_state()["dirty"]:
+        raise SystemExit(f"{out_root} is in the published archive (results/) and the code has uncommitted changes "
+                         "(git status); commit them first, or pass --allow-dirty to train anyway")
 
 
 def exploration_field(task: str) -> str:
@@ -204,11 +213,23 @@ class RunFolder:
             folder.rmdir()
             folder = folder.parent
 
-    def write_config(self, device: torch.device):
+    def write_config(self, device: torch.device, start: int):
+        """config.json: the run's settings and what made it. ``starts`` lists every start of the
+        run (the iteration it began at, its code: commit, dirty flag and diff hash, and the
+        machine); ``commit`` names the first start's code, ``versions``, ``hardware`` and
+        ``machine`` the latest start's."""
+        previous = read_run_record(self.dir) if start and (self.dir / "config.json").exists() else {}
+        starts = previous.get("starts")
+        if starts is None:  # a record made before starts were kept names only its latest start's code
+            starts = [{"iteration": None, "commit": previous["commit"]}] if "commit" in previous else []
+        code, here = code_state(), machine(device)
+        starts = starts + [{"iteration": start, **code, "torch_threads": self.cfg.torch_threads, "machine": here,
+                            "time": datetime.now(timezone.utc).isoformat(timespec="seconds")}]
         record = dataclasses.asdict(self.cfg) | {
             "agent_config": dataclasses.asdict(self.cfg.agent_config()),
-            "versions": package_versions(), "commit": git_commit(),
-            "hardware": device_name(device), "torch_device": str(device),
+            "versions": package_versions(),
+            "commit": previous.get("commit", code["commit"] + ("-dirty" if code["dirty"] else "")),
+            "hardware": device_name(device), "torch_device": str(device), "machine": here, "starts": starts,
         }
         atomic_write_json(self.dir / "config.json", record)
 

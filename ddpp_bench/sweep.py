@@ -31,7 +31,7 @@ import tyro
 from ddpp_bench.agents import AGENTS, AlgoName
 from ddpp_bench.config import CONFIG_FIELDS, AgentConfigGroups, DemoConfig, ProtocolName, RayConfig, RunConfig
 from ddpp_bench.run import run_job
-from ddpp_bench.run_folder import differing_settings, finished_iterations, load_run_config
+from ddpp_bench.run_folder import check_reportable, differing_settings, finished_iterations, load_run_config
 from ddpp_bench.task_env import AgentObs
 from ddpp_bench.tasks import TaskId
 
@@ -85,6 +85,8 @@ class SweepConfig(AgentConfigGroups):
     """local: --workers processes on this machine; ray: each job a Ray task on a Ray cluster
     (needs the ray extra: pip install 'ddpp-bench[ray]')."""
     ray: Annotated[RayConfig, tyro.conf.OmitArgPrefixes] = field(default_factory=RayConfig)
+    allow_dirty: bool = False
+    """Train into results/, the published archive, from a tree with uncommitted code (see ddpp_bench.run)."""
 
     def __post_init__(self) -> None:
         """Every setting checked before anything runs (tyro reports a ValueError in one line)."""
@@ -107,6 +109,7 @@ class SweepConfig(AgentConfigGroups):
                           sim_backend="cpu" if self.workers > 1 and self.backend == "local" else "auto",
                           out_root=self.out_root,
                           resume=True, protocol=self.protocol, agent_obs=self.agent_obs, demos=self.demos,
+                          allow_dirty=self.allow_dirty,
                           **{group: getattr(self, group) for group in CONFIG_FIELDS.values()})
                 for t in self.tasks for a in self.algos for s in parse_seeds(self.seeds)]
 
@@ -172,6 +175,7 @@ def made_otherwise(jobs: list[RunConfig]) -> list[str]:
 
 
 def sweep(cfg: SweepConfig) -> dict[str, str]:
+    check_reportable(cfg.out_root, cfg.allow_dirty)  # once, before any worker starts
     jobs = cfg.jobs()
     if others := made_otherwise(jobs):
         raise SystemExit(f"{len(others)} run folder(s) hold runs made with other settings than this sweep's: "

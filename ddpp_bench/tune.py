@@ -44,7 +44,7 @@ from ddpp_bench.agents import AgentConfig, AlgoName, AugDDPPConfig, DDPPConfig, 
 from ddpp_bench.config import CONFIG_FIELDS, AgentConfigGroups, RunConfig
 from ddpp_bench.io import atomic_write_csv, exclusive_lock, read_csv
 from ddpp_bench.run import RunDiverged, train
-from ddpp_bench.run_folder import finished_iterations
+from ddpp_bench.run_folder import check_reportable, finished_iterations
 from ddpp_bench.sweep import parse_seeds, worker_pool
 from ddpp_bench.tasks import TaskId, task_class
 
@@ -148,6 +148,8 @@ class TuneConfig(AgentConfigGroups):
     """Study name (default <task>_<algo>, or <task>_<protocol>_<algo> for a protocol other than
     the paper's): <out-root>/<study>.db and <out-root>/<study>/."""
     out_root: Path = Path("runs/tuning")
+    allow_dirty: bool = False
+    """Train into results/, the published archive, from a tree with uncommitted code (see ddpp_bench.run)."""
     iterations: int | None = None
     """Iterations per run; default: the paper's (14 reaching, 16 cloth), i.e. its sample budget."""
     episodes_per_iteration: int = 5
@@ -238,7 +240,7 @@ class TuneConfig(AgentConfigGroups):
         return [RunConfig(task=self.task, algo=self.algo, seed=seed, iterations=self.iterations,
                           episodes_per_iteration=self.episodes_per_iteration, steps_per_episode=self.steps_per_episode,
                           sim_backend="cpu" if self.workers > 1 else "auto", protocol=self.protocol,
-                          out_root=self.out_root / self.study_name / folder, resume=True,
+                          out_root=self.out_root / self.study_name / folder, resume=True, allow_dirty=self.allow_dirty,
                           **{self.config_group: self.agent_config(params)})
                 for seed in self.seed_list]
 
@@ -376,6 +378,7 @@ def storage_url(cfg: TuneConfig) -> str:
 
 def tune(cfg: TuneConfig) -> optuna.Study:
     """Run (or resume) the study until it holds ``cfg.trials`` finished trials."""
+    check_reportable(cfg.out_root, cfg.allow_dirty)
     with exclusive_lock(cfg.out_root / f"{cfg.study_name}.lock", "another process is tuning this study"):
         storage = optuna.storages.RDBStorage(storage_url(cfg))
         study = open_study(cfg, storage)

@@ -17,7 +17,7 @@ from tensorboard.backend.event_processing.event_accumulator import EventAccumula
 
 from ddpp_bench.agents import DDPPConfig, DQNConfig, DrQConfig
 from ddpp_bench.config import RunConfig
-from ddpp_bench.io import exclusive_lock, git_commit
+from ddpp_bench.io import code_state, exclusive_lock, git_commit, machine
 from ddpp_bench.leaderboard import FIELDS as LEADERBOARD_FIELDS
 from ddpp_bench.leaderboard import LeaderboardConfig, build
 from ddpp_bench.run import train, train_seeds
@@ -82,6 +82,40 @@ def test_two_iteration_run_writes_documented_files(tmp_path):
     config = json.loads((run_dir / "config.json").read_text())
     assert config["algo"] == "duel_ddpp" and config["agent_config"]["max_steps"] == 4
     assert {"torch", "mani-skill", "sapien"} <= set(config["versions"]) and config["commit"] and config["hardware"]
+
+
+def test_each_start_records_its_code_and_machine_and_commit_names_the_first(tmp_path, monkeypatch):
+    cfg = tiny(tmp_path, algo="dqn", iterations=1)
+    train(cfg, progress=False)
+    first = json.loads((cfg.run_dir / "config.json").read_text())
+    (start,) = first["starts"]
+    assert start["iteration"] == 0 and {k: start[k] for k in ("commit", "dirty", "diff_sha256")} == code_state()
+    assert start["machine"] == first["machine"] == machine("cpu") and start["torch_threads"] == cfg.torch_threads
+    assert {"cpu_isa_flags", "torch_cpu_capability", "mkl", "onednn"} <= set(first["machine"])
+    # The run resumed by other code: a second start, and commit still names the first start's code.
+    import ddpp_bench.run_folder as run_folder
+    monkeypatch.setattr(run_folder, "code_state", lambda: {"commit": "abc1234", "dirty": True, "diff_sha256": "f" * 64})
+    train(dataclasses.replace(cfg, iterations=2, resume=True), progress=False)
+    second = json.loads((cfg.run_dir / "config.json").read_text())
+    assert [s["iteration"] for s in second["starts"]] == [0, 1] and second["starts"][0] == start
+    assert second["starts"][1]["commit"] == "abc1234" and second["starts"][1]["dirty"]
+    assert second["commit"] == first["commit"]
+    train(dataclasses.replace(cfg, iterations=2, resume=True), progress=False)  # finished: nothing recorded
+    assert json.loads((cfg.run_dir / "config.json").read_text()) == second
+
+
+def test_runs_into_the_published_archive_refuse_uncommitted_code(tmp_path, monkeypatch):
+    import ddpp_bench.run_folder as run_folder
+    from ddpp_bench.io import REPO_ROOT
+    monkeypatch.setattr(run_folder, "code_state", lambda: {"commit": "abc1234", "dirty": True, "diff_sha256": "f" * 64})
+    archive = REPO_ROOT / "results" / "no_such_folder"
+    with pytest.raises(SystemExit, match="published archive .* uncommitted changes .* --allow-dirty"):
+        train(tiny(archive, algo="dqn", iterations=1), progress=False)
+    with pytest.raises(SystemExit, match="uncommitted changes"):
+        sweep(SweepConfig(tasks=["PlanarReach6-v1"], algos=["dqn"], seeds="0", out_root=archive, workers=1))
+    assert not archive.exists()  # refused before anything was written
+    run_folder.check_reportable(archive, allow_dirty=True)  # told otherwise
+    run_folder.check_reportable(tmp_path, allow_dirty=False)  # scratch output: any code
 
 
 @pytest.mark.parametrize("algo", ["dqn", "ddpp", "drq"])
@@ -272,9 +306,12 @@ def test_commit_is_dirty_for_changed_code_not_for_changed_results(tmp_path):
     head = git("rev-parse", "--short", "HEAD").stdout.strip()
     (tmp_path / "results" / "study.db").write_text("trials: 2\n")  # a tuning study moved on
     (tmp_path / "notes.txt").write_text("untracked\n")
-    assert git_commit(tmp_path) == head
+    assert git_commit(tmp_path) == head and code_state(tmp_path) == {"commit": head, "dirty": False, "diff_sha256": ""}
     (tmp_path / "code.py").write_text("x = 2\n")
     assert git_commit(tmp_path) == f"{head}-dirty"
+    one = code_state(tmp_path)["diff_sha256"]
+    (tmp_path / "code.py").write_text("x = 3\n")
+    assert len(one) == 64 and code_state(tmp_path)["diff_sha256"] not in ("", one)  # two dirty trees told apart
 
 
 def test_leaderboard_bad_input(tmp_path):
