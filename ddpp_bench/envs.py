@@ -97,7 +97,8 @@ class GymTaskEnv(gym.Env):
                 _single_info(info))
 
     def render(self):
-        """The task's human-view camera as an (H, W, 3) uint8 array (render_mode="rgb_array")."""
+        """The task's render as an (H, W, 3) uint8 array (render_mode="rgb_array"): its scene
+        camera with the agent's observation beside it."""
         if self.render_mode is None:
             return None  # gymnasium: no render_mode, nothing rendered
         return self.env.render()[0].cpu().numpy()

@@ -156,12 +156,13 @@ class ManiSkillTaskEnv(TaskEnv):
         if video_dir is not None:
             from mani_skill.utils.wrappers import RecordEpisode
 
-            # Videos come from the task's human-view camera, not the 84x84 observation.
-            # render_substeps: tasks whose one action is a long motion (FlipCloth's pick and
-            # place) render their intermediate frames too.
+            # Videos show the task's render (the scene camera and the agent's observation beside
+            # it), each step's reward and info written on it. render_substeps: tasks whose one
+            # action is a long motion (FlipCloth's pick and place) render their intermediate frames too.
             self.env = RecordEpisode(self.env, output_dir=str(video_dir), save_trajectory=False,
                                      max_steps_per_video=self.env.unwrapped.spec.max_episode_steps,
-                                     avoid_overwriting_video=True, video_fps=10, render_substeps=True)
+                                     avoid_overwriting_video=True, video_fps=10, render_substeps=True,
+                                     info_on_video=True)
         task = self.env.unwrapped
         self.channels = task.obs_channels
         self._set_shapes(task.num_actions, (task.num_actions // 5,) if agent_obs == "joint_angles"  # 5 increments per joint

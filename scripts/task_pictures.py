@@ -1,5 +1,5 @@
-"""The README's picture of each task: ManiSkill's render of the scene beside the agent's 84x84
-observation (enlarged), after a few random actions. Writes docs/img/<task>.png.
+"""The README's picture of each task: its render (the scene camera beside the agent's 84x84
+observation, as its videos show it), after a few random actions. Writes docs/img/<task>.png.
 
     .venv/bin/python scripts/task_pictures.py [--tasks PlanarReach6-v1 ...] [--steps 3]
 """
@@ -20,32 +20,24 @@ OUT = Path(__file__).resolve().parents[1] / "docs" / "img"
 HEIGHT = 256
 
 
-def _image(array) -> Image.Image:
-    array = np.asarray(array.cpu() if torch.is_tensor(array) else array).squeeze()
-    if array.ndim == 3 and array.shape[0] in (1, 3):  # channels first
-        array = array.transpose(1, 2, 0).squeeze()
-    image = Image.fromarray(array.astype(np.uint8))
-    return image.resize((round(HEIGHT * image.width / image.height), HEIGHT), Image.NEAREST)
+def _image(array: torch.Tensor) -> Image.Image:
+    image = Image.fromarray(array.cpu().numpy().astype(np.uint8))
+    return image.resize((round(HEIGHT * image.width / image.height), HEIGHT), Image.LANCZOS)
 
 
 def picture(task: str, steps: int, seed: int) -> Path:
     env = gym.make(task, obs_mode="rgb", render_mode="rgb_array", num_envs=1)
     try:
-        obs, _ = env.reset(seed=seed)
+        env.reset(seed=seed)
         generator = torch.Generator().manual_seed(seed)
         for _ in range(steps):
-            obs, *_ = env.step(torch.randint(env.action_space.n, (1,), generator=generator))
-        scene = _image(env.render()[0])
-        camera = next(iter(obs["sensor_data"].values()))["rgb"][0]
-        view = _image(camera)
+            env.step(torch.randint(env.action_space.n, (1,), generator=generator))
+        frame = _image(env.render()[0])
     finally:
         env.close()
-    canvas = Image.new("RGB", (scene.width + view.width + 8, HEIGHT), "white")
-    canvas.paste(scene, (0, 0))
-    canvas.paste(view.convert("RGB"), (scene.width + 8, 0))
     path = OUT / f"{task}.png"
     path.parent.mkdir(parents=True, exist_ok=True)
-    canvas.save(path)
+    frame.save(path)
     return path
 
 

@@ -92,7 +92,9 @@ def test_spaces_obs_and_spec(envs):
     obs, _ = video_env.reset(seed=3)
     rgb = obs["sensor_data"][Nextage.HEAD_CAMERA_UID]["rgb"]
     assert rgb.dtype == torch.uint8 and tuple(rgb.shape) == (1, 84, 84, 3)
-    assert tuple(video_env.render().shape) == (1, 64, 64, 3)
+    frame = video_env.render()  # the scene camera, a gap, and the agent's view at the same height
+    assert tuple(frame.shape) == (1, 64, 64 + 8 + 64, 3)
+    assert torch.equal(frame[0, ::16, 72::16].cpu(), rgb[0, ::21, ::21].cpu())  # nearest: 84 -> 64 px
     spec = task_class(TASK)
     assert spec.paper_iterations == 16 and not spec.deterministic and spec.episode_metrics == ("red_fraction",)
 

@@ -69,3 +69,23 @@ def test_maniskill_vector_env_wraps_every_task(task):
     _, reward, terminated, truncated, _ = env.step(env.action_space.sample())
     assert reward.shape == terminated.shape == truncated.shape == (1,)
     env.close()
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("task", ["PlanarReach6-v1", "FlipCloth-v0"])
+def test_record_episode_saves_trajectories_of_sampled_actions(task, tmp_path):
+    """ManiSkill's RecordEpisode, saving the trajectory, with the actions a user samples."""
+    import h5py
+    from mani_skill.utils.wrappers import RecordEpisode
+
+    env = RecordEpisode(gym.make(task, obs_mode="rgb", render_backend="cpu"), output_dir=str(tmp_path),
+                        save_trajectory=True, save_video=False)
+    env.reset(seed=0)
+    env.action_space.seed(0)
+    actions = [env.action_space.sample() for _ in range(2)]
+    for action in actions:
+        env.step(action)
+    env.close()
+    (path,) = tmp_path.glob("*.h5")
+    with h5py.File(path) as f:
+        assert f["traj_0"]["actions"][:].ravel().tolist() == actions

@@ -335,3 +335,25 @@ def test_unsupported_modes_are_refused_by_name_and_normalized_dense_is_in_0_1():
     batch.reset()
     rewards = batch.step(torch.tensor([2, 7]))[1]
     assert torch.all((rewards > 0) & (rewards <= 1))
+
+
+def test_the_render_shows_target_and_floor_beside_the_agents_view():
+    env = gym.make("PlanarReach6-v1", obs_mode="rgb", render_mode="rgb_array")
+    try:
+        obs, _ = env.reset(seed=0)
+        frame = env.render()[0]
+        height = frame.shape[0]
+        view = obs["sensor_data"]["top_view"]["rgb"][0]
+        assert frame.shape == (height, 2 * height + 8, 3)
+        # the agent's view, enlarged by nearest neighbours, right of an 8-px white gap
+        assert (frame[:, height:height + 8] == 255).all()
+        idx = (torch.arange(height) * 84 // height).tolist()
+        assert torch.equal(frame[::8, height + 8::8].cpu(), view[idx[::8]][:, idx[::8]].cpu())
+        # the scene shows the red target and the floor, which the agent's view never does
+        scene = frame[:, :height].cpu().int()
+        assert ((scene[..., 0] > 150) & (scene[..., 1] < 60)).any()  # red target
+        floor = (scene.sum(-1) > 60) & (scene.max(-1).values < 200)  # neither the black sky nor the white arm
+        assert floor.float().mean() > 0.3
+        assert torch.equal(view[..., 0], view[..., 1])  # still grayscale: no colour reaches the agent
+    finally:
+        env.close()

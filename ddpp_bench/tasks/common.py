@@ -63,6 +63,14 @@ def push_qpos_to_gpu(env: BaseEnv, qvel: bool = False):
     env.scene._gpu_fetch_all()
 
 
+class IntDiscrete(spaces.Discrete):
+    """``Discrete`` whose samples are Python ints: ManiSkill 3.0.1's RecordEpisode batches an
+    int action when it saves a trajectory, but leaves a numpy scalar 0-d and fails on it."""
+
+    def sample(self, mask=None) -> int:
+        return int(super().sample(mask))
+
+
 class DiscreteTaskEnv(BaseEnv):
     """Base of the ddpp-bench tasks: a ``Discrete(num_actions)`` action space (``MultiDiscrete``
     over envs), episodes that never terminate (the paper's are truncated after T steps; success
@@ -84,7 +92,7 @@ class DiscreteTaskEnv(BaseEnv):
 
     def __init__(self, *args, **kwargs):
         super().__init__(*args, **kwargs)
-        self.single_action_space = spaces.Discrete(self.num_actions)
+        self.single_action_space = IntDiscrete(self.num_actions)
         self._orig_single_action_space = self.single_action_space
         self.action_space = (
             self.single_action_space
@@ -114,3 +122,17 @@ class DiscreteTaskEnv(BaseEnv):
     def step(self, action):
         obs, reward, _, truncated, info = super().step(action)
         return obs, reward, torch.zeros_like(truncated), truncated, info
+
+    def render_rgb_array(self, camera_name: str | None = None):
+        """The scene camera's image with the agent's 84x84 observation beside it, enlarged to
+        the same height: what videos (RecordEpisode) and ``render()`` show. With ``camera_name``,
+        that camera's image alone."""
+        scene = super().render_rgb_array(camera_name)
+        if scene is None or camera_name is not None:
+            return scene
+        (view,) = (images["rgb"] for images in self._get_obs_sensor_data().values())
+        height = scene.shape[1]
+        view = torch.nn.functional.interpolate(view.to(scene.device).permute(0, 3, 1, 2).float(),
+                                               size=(height, height), mode="nearest-exact")  # pixels kept square
+        gap = torch.full_like(scene[:, :, :8], 255)
+        return torch.cat([scene, gap, view.permute(0, 2, 3, 1).to(scene.dtype)], dim=2)

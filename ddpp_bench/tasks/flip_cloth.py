@@ -190,8 +190,9 @@ class FlipClothEnv(DiscreteTaskEnv):
 
     @property
     def _default_human_render_camera_configs(self):
-        pose = sapien_utils.look_at(eye=[1.45, -1.05, 1.75], target=[0.22, 0.0, 1.0])
-        return CameraConfig("render_camera", pose, 512, 512, 0.85, 0.01, 10)
+        # the cloth's strip of the table and both hands, from the front right and above
+        pose = sapien_utils.look_at(eye=[0.78, -0.34, 1.22], target=[0.30, 0.0, 0.80])
+        return CameraConfig("render_camera", pose, 512, 512, 0.95, 0.01, 10)
 
     def _load_lighting(self, options: dict):
         # the lights the cloth colours were checked under (ddpp_bench.cloth.render preview)

@@ -211,7 +211,7 @@ class PlanarReachEnv(DiscreteTaskEnv):
 
     @property
     def _default_human_render_camera_configs(self):
-        pose = sapien_utils.look_at(eye=[0, -1.6, 2.2], target=[0.1, 0, 0], up=[0, 0, 1])
+        pose = sapien_utils.look_at(eye=[0.35, -1.15, 1.45], target=[0.35, 0, 0], up=[0, 0, 1])
         return CameraConfig("render_camera", pose, 512, 512, 1.0, 0.01, 10)
 
     @property
@@ -267,8 +267,18 @@ class PlanarReachEnv(DiscreteTaskEnv):
             body_type="kinematic", add_collision=False,
             initial_pose=sapien.Pose([TARGET_XY[0], TARGET_XY[1], 0]),
         )
-        # The agent sees the arm only, as in the paper; videos show the target.
-        self._hidden_objects.append(self.target)
+        # A floor with a 0.1 m grid under the arm, for the videos' sense of scale and motion.
+        floor = self.scene.create_actor_builder()
+        floor.add_box_visual(pose=sapien.Pose([0, 0, -0.012]), half_size=[1.2, 1.2, 0.002],
+                             material=sapien.render.RenderMaterial(base_color=[0.16, 0.18, 0.22, 1]))
+        line = sapien.render.RenderMaterial(base_color=[0.32, 0.35, 0.42, 1])
+        for k in range(-12, 13):
+            floor.add_box_visual(pose=sapien.Pose([k * 0.1, 0, -0.009]), half_size=[0.003, 1.2, 0.001], material=line)
+            floor.add_box_visual(pose=sapien.Pose([0, k * 0.1, -0.009]), half_size=[1.2, 0.003, 0.001], material=line)
+        floor.initial_pose = sapien.Pose()
+        self.floor = floor.build_kinematic(name="floor_grid")
+        # The agent sees the arm only, as in the paper; videos show the target and the floor.
+        self._hidden_objects += [self.target, self.floor]
 
     def _initialize_episode(self, env_idx: torch.Tensor, options: dict):
         # One row per reset env: during a reset, ManiSkill's GPU setters write only the rows of
