@@ -29,18 +29,21 @@ Leaderboard columns:
   curve divided by its length; higher is better, rewards early learning).
 - ``normalized_*``: (R - R_random) / (R_planner - R_random), per seed; blank where the task has
   no planner row in the reference table.
+- ``last3_*``: the mean greedy return of the last 3 iterations, a less noisy final score.
 - ``*_iqm``, ``*_iqm_ci_low``, ``*_iqm_ci_high``: the interquartile mean over seeds
-  (rliable's ``aggregate_iqm``) with its 95% stratified-bootstrap percentile interval
-  (``get_interval_estimates``), for the final greedy return, its AUC, the training episodes'
-  AUC (what the paper's curves plot), and each normalized.
+  (rliable's ``aggregate_iqm``) with its 95% bootstrap percentile interval
+  (``ddpp_bench.stats``), for the final greedy return, the last-3 mean, the greedy AUC, the
+  training episodes' AUC (what the paper's curves plot), and each normalized.
 - ``random_return``, ``never_move_return``, ``planner_return``: the reference returns.
 
 Claims: the probability of improvement P(better > worse) over seeds (rliable's
 ``probability_of_improvement``, i.e. the Mann-Whitney U statistic / (n_better·n_worse)) with
 its 95% bootstrap interval, resampling the two algorithms' seeds independently. Verdict rule:
 "holds" when the interval lies above 0.5, "refuted" when it lies below 0.5, otherwise
-"undecided at n+m seeds". Every bootstrap is seeded (``bootstrap_seed``), so the CSVs are
-reproducible.
+"undecided at n+m seeds". ``verdict_holm`` is the verdict with the family-wise error held at 5%
+over the family of every claim tested in the folder (every claim, task and score: Holm's
+procedure on the bootstrap p-values). Every bootstrap is seeded (``bootstrap_seed``), so the
+CSVs are reproducible.
 """
 
 from __future__ import annotations
@@ -57,10 +60,11 @@ import matplotlib
 import matplotlib.pyplot as plt
 import numpy as np
 import tyro
-from rliable import library, metrics, plot_utils
+from rliable import library, plot_utils
 
 from ddpp_bench.agents import AlgoName
 from ddpp_bench.choices import check_choice
+from ddpp_bench import stats
 from ddpp_bench.claims import CLAIMS
 from ddpp_bench.io import atomic_write_csv, atomic_write_text, check_replaceable
 from ddpp_bench.reference import load_reference
@@ -70,7 +74,8 @@ from ddpp_bench.tasks import TaskId
 # Per-seed scores with an IQM and its interval in the leaderboard: (raw name, normalized name).
 # The training episodes' AUC is what the paper's learning curves plot (total reward per episode
 # while learning, DDPP.md §5-6); the greedy ones are this benchmark's evaluation.
-SCORES = {"final_greedy_return": "normalized_score", "auc_greedy_return": "normalized_auc",
+SCORES = {"final_greedy_return": "normalized_score", "last3_greedy_return": "normalized_last3",
+          "auc_greedy_return": "normalized_auc",
           "auc_train_return": "normalized_auc_train"}
 REFERENCE_POLICIES = ("random", "never_move", "planner")
 FIELDS = (["task", "algo", "protocol", "seeds", "samples", "final_train_return_mean", "final_train_return_std",
@@ -82,7 +87,7 @@ FIELDS = (["task", "algo", "protocol", "seeds", "samples", "final_train_return_m
 
 
 CLAIM_FIELDS = ["claim", "task", "protocol", "score", "seeds_better", "seeds_worse", "probability_of_improvement",
-                "ci_low", "ci_high", "verdict", "source"]
+                "ci_low", "ci_high", "p_value", "verdict", "verdict_holm", "source"]
 
 
 @dataclass
@@ -98,14 +103,19 @@ class LeaderboardConfig:
     reference: Path | None = None
     """Reference returns (default: the table shipped with the package)."""
     plots: bool = True
-    bootstrap_reps: int = 2000
-    """Bootstrap resamples per interval estimate (rliable's default of 50,000 takes minutes here)."""
+    bootstrap_reps: int = 50_000
+    """Bootstrap draws per interval estimate (rliable's default; the interval ends then move by
+    less than 0.01 with the bootstrap seed)."""
+    profile_reps: int = 2_000
+    """Bootstrap draws of the performance profiles' bands (rliable's own loop: slow)."""
     bootstrap_seed: int = 0
-    """Seed of every bootstrap (numpy's global RNG, which rliable draws from, is restored after)."""
+    """Seed of every bootstrap (numpy's global RNG, which rliable's profiles draw from, is
+    restored after)."""
 
     def __post_init__(self):
-        if self.bootstrap_reps < 1:
-            raise ValueError(f"bootstrap_reps must be >= 1, got {self.bootstrap_reps}")
+        for name in ("bootstrap_reps", "profile_reps"):
+            if getattr(self, name) < 1:
+                raise ValueError(f"{name} must be >= 1, got {getattr(self, name)}")
 
 
 def _mean_std(values: list[float]) -> tuple[float, float]:
@@ -163,12 +173,15 @@ def longest_runs(pair: tuple[str, str], seeds: list[dict]) -> list[dict]:
 
 
 def seed_scores(seeds: list[dict]) -> dict[str, np.ndarray]:
-    """Per seed with greedy evaluations: the final greedy return, its AUC (the mean greedy
-    return over all iterations) and the training episodes' AUC, as arrays over seeds."""
+    """Per seed with greedy evaluations: the final greedy return, the mean greedy return of the
+    last 3 iterations (rliable's advice for a noisy final score), the greedy AUC (the mean
+    greedy return over all iterations) and the training episodes' AUC, as arrays over seeds."""
     evaluated = [s["rows"] for s in seeds if s["rows"][-1]["greedy_return"] != ""]
     def auc(column):
         return np.array([statistics.mean(float(r[column]) for r in rows) for rows in evaluated])
     return {"final_greedy_return": np.array([float(rows[-1]["greedy_return"]) for rows in evaluated]),
+            "last3_greedy_return": np.array([statistics.mean(float(r["greedy_return"]) for r in rows[-3:])
+                                             for rows in evaluated]),
             "auc_greedy_return": auc("greedy_return"), "auc_train_return": auc("train_return_mean")}
 
 
@@ -193,20 +206,8 @@ def seeded_bootstrap(seed: int) -> Iterator[None]:
 
 
 def iqm_interval(scores: np.ndarray, cfg: LeaderboardConfig) -> tuple[float, float, float]:
-    """IQM over seeds and its 95% stratified-bootstrap interval: (iqm, low, high)."""
-    with seeded_bootstrap(cfg.bootstrap_seed):
-        point, interval = library.get_interval_estimates(
-            {"runs": scores[:, None]}, lambda x: np.array([metrics.aggregate_iqm(x)]), reps=cfg.bootstrap_reps)
-    return float(point["runs"][0]), float(interval["runs"][0, 0]), float(interval["runs"][1, 0])
-
-
-def improvement_interval(better: np.ndarray, worse: np.ndarray, cfg: LeaderboardConfig) -> tuple[float, float, float]:
-    """P(better > worse) over seeds and its 95% interval (each side's seeds resampled independently)."""
-    with seeded_bootstrap(cfg.bootstrap_seed):
-        point, interval = library.get_interval_estimates(
-            {"pair": [better[:, None], worse[:, None]]},
-            lambda x, y: np.array([metrics.probability_of_improvement(x, y)]), reps=cfg.bootstrap_reps)
-    return float(point["pair"][0]), float(interval["pair"][0, 0]), float(interval["pair"][1, 0])
+    """IQM over seeds and its 95% bootstrap interval: (iqm, low, high)."""
+    return stats.iqm_interval(scores, cfg.bootstrap_reps, cfg.bootstrap_seed)
 
 
 def verdict(low: float, high: float, n_better: int, n_worse: int) -> str:
@@ -271,11 +272,16 @@ def claim_rows(scores: dict[tuple[str, str], dict[str, np.ndarray]], protocols: 
                 better, worse = scores[(task, claim.better)][name], scores[(task, claim.worse)][name]
                 if not len(better) or not len(worse):
                     continue
-                p, low, high = improvement_interval(better, worse, cfg)
+                p, low, high, p_value = stats.improvement_interval(better, worse, cfg.bootstrap_reps, cfg.bootstrap_seed)
                 rows.append(dict(claim=f"{claim.better} > {claim.worse}", task=task, protocol=protocols[task], score=name,
                                  seeds_better=len(better), seeds_worse=len(worse),
                                  probability_of_improvement=round(p, 4), ci_low=round(low, 4), ci_high=round(high, 4),
-                                 verdict=verdict(low, high, len(better), len(worse)), source=claim.source))
+                                 p_value=round(p_value, 5), verdict=verdict(low, high, len(better), len(worse)),
+                                 source=claim.source))
+    # The family: every claim tested on every task and score of this folder.
+    for row, rejected in zip(rows, stats.holm([r["p_value"] for r in rows])):
+        row["verdict_holm"] = (("holds" if row["probability_of_improvement"] > 0.5 else "refuted") if rejected
+                               else "undecided")
     return rows
 
 
@@ -299,15 +305,18 @@ def _rank(row: dict) -> float:
 
 def markdown_tables(table: list[dict], claims: list[dict]) -> str:
     """Per task, the leaderboard's interval estimates (best normalized IQM first); then every
-    claim with its three probabilities of improvement and their verdicts."""
+    claim with its probabilities of improvement, their verdicts, and the Holm-adjusted verdict
+    after the slash."""
     lines = []
     for task in sorted({r["task"] for r in table}):
         rows = sorted((r for r in table if r["task"] == task), key=_rank)
         lines += [f"**{task}** ({rows[0]['protocol']}, {rows[0]['samples']} samples)", "",
-                  "| algo | seeds | final greedy IQM [95% CI] | normalized IQM [CI] | normalized greedy AUC IQM [CI] "
-                  "| normalized training AUC IQM [CI] | grad steps | wall s |", "|---|---|---|---|---|---|---|---|"]
+                  "| algo | seeds | final greedy IQM [95% CI] | normalized IQM [CI] | normalized last-3 IQM [CI] "
+                  "| normalized greedy AUC IQM [CI] | normalized training AUC IQM [CI] | grad steps | wall s |",
+                  "|---|---|---|---|---|---|---|---|---|"]
         lines += [f"| {r['algo']} | {r['seeds']} | {_interval(r, 'final_greedy_return_iqm')} "
-                  f"| {_interval(r, 'normalized_score_iqm')} | {_interval(r, 'normalized_auc_iqm')} "
+                  f"| {_interval(r, 'normalized_score_iqm')} | {_interval(r, 'normalized_last3_iqm')} "
+                  f"| {_interval(r, 'normalized_auc_iqm')} "
                   f"| {_interval(r, 'normalized_auc_train_iqm')} | {r['gradient_steps_mean']:.0f} "
                   f"| {r['wall_seconds_mean']:.0f} |" for r in rows]
         lines.append("")
@@ -318,8 +327,8 @@ def markdown_tables(table: list[dict], claims: list[dict]) -> str:
         for c in claims:
             grouped[(c["task"], c["claim"], c["source"], f"{c['seeds_better']}+{c['seeds_worse']}")][c["score"]] = c
         for (task, claim, source, seeds), by_score in grouped.items():
-            cells = [f"{_interval(c, 'probability_of_improvement')} {c['verdict'].split(' ')[0]}" if (c := by_score.get(name))
-                     else "" for name in SCORES]
+            cells = [f"{_interval(c, 'probability_of_improvement')} {c['verdict'].split(' ')[0]} / {c['verdict_holm']}"
+                     if (c := by_score.get(name)) else "" for name in SCORES]
             lines.append(f"| {task} | {claim} | {source} | {seeds} | " + " | ".join(cells) + " |")
     return "\n".join(lines) + "\n"
 
@@ -374,7 +383,7 @@ def plot_profile(task: str, scores: dict[tuple[str, str], dict[str, np.ndarray]]
     taus = np.linspace(values.min() - pad, values.max() + pad, 201)
     with seeded_bootstrap(cfg.bootstrap_seed):
         profiles, bands = library.create_performance_profile(
-            finals, taus, reps=cfg.bootstrap_reps,
+            finals, taus, reps=cfg.profile_reps,
             custom_profile_func=lambda runs, tau: (runs.ravel()[:, None] > tau).mean(0))  # vectorized score distribution
     fig, ax = plt.subplots(figsize=(7, 4.2))
     plot_utils.plot_performance_profiles(

@@ -36,7 +36,8 @@ FOLDERS = tuple(folder for folder, _ in VERDICT_FOLDERS) + (".",)
 CLOTH_AT_DEFAULTS = "defaults"
 ALGO_LABELS = {"ddpp": "DDPP", "duel_ddpp": "Duel DDPP", "dqn": "DQN", "duel_dqn": "Duel DQN", "mdqn": "M-DQN",
                "drq": "DrQ(ε)", "duel_ddpp_aug": "Duel DDPP + aug."}
-SCORE_LABELS = {"final_greedy_return": "final", "auc_greedy_return": "greedy AUC", "auc_train_return": "training AUC"}
+SCORE_LABELS = {"final_greedy_return": "final", "last3_greedy_return": "last-3 mean", "auc_greedy_return": "greedy AUC",
+                "auc_train_return": "training AUC"}
 # A generated block in a doc: the named file of results/, quoted whole between these lines.
 BLOCK_BEGIN = "<!-- BEGIN {name}: python -m ddpp_bench.results writes this block -->"
 BLOCK_END = "<!-- END {name} -->"
@@ -52,8 +53,8 @@ class ResultsConfig:
     docs_root: Path | None = Path(".")
     """Where DOCS lie, whose generated blocks are rewritten (None: leave them)."""
     plots: bool = True
-    bootstrap_reps: int = 2000
-    """Bootstrap resamples per interval (the leaderboard's; the committed tables use its default)."""
+    bootstrap_reps: int = 50_000
+    """Bootstrap draws per interval (the leaderboard's default, which the committed tables use)."""
 
 
 def _label(claim: str) -> str:
@@ -65,12 +66,12 @@ def _interval(row: dict) -> str:
     return f"{float(row['probability_of_improvement']):.2f} [{float(row['ci_low']):.2f}, {float(row['ci_high']):.2f}]"
 
 
-def _verdict(by_score: dict[str, dict]) -> str:
-    """One word where the three scores agree (bold when decided), else each score's."""
-    words = {name: row["verdict"].split(" ")[0] for name, row in by_score.items()}
+def _verdict(by_score: dict[str, dict], column: str) -> str:
+    """One word where every score's verdict in ``column`` agrees (bold when decided), else each score's."""
+    words = {name: row[column].split(" ")[0] for name, row in by_score.items()}
     if len(set(words.values())) == 1:
         word = next(iter(words.values()))
-        return f"**{word}**" if word != "undecided" else next(iter(by_score.values()))["verdict"].split(" (")[0]
+        return f"**{word}**" if word != "undecided" else "undecided"
     return "; ".join(f"{SCORE_LABELS[name]}: {word}" for name, word in words.items())
 
 
@@ -88,7 +89,7 @@ def verdicts_markdown(root: Path) -> str:
             grouped[(row["claim"], row["task"], folder_index, where,
                      f"{row['seeds_better']}+{row['seeds_worse']}")][row["score"]] = row
     lines = ["| claim | task, condition | seeds | " + " | ".join(f"P, {label} [CI]" for label in SCORE_LABELS.values())
-             + " | verdict |", "|---|---|---|" + "---|" * len(SCORE_LABELS) + "---|"]
+             + " | verdict | over the family (Holm) |", "|---|---|---|" + "---|" * len(SCORE_LABELS) + "---|---|"]
     for claim in CLAIMS:
         name = f"{claim.better} > {claim.worse}"
         keys = sorted((k for k in grouped if k[0] == name and k[1] in claim.tasks),
@@ -97,7 +98,7 @@ def verdicts_markdown(root: Path) -> str:
             by_score = grouped[keys[i]]
             cells = [_interval(by_score[score]) if score in by_score else "" for score in SCORE_LABELS]
             lines.append(f"| {f'{_label(name)} ({claim.source})' if i == 0 else ''} | {task}, {where} | {seeds} | "
-                         + " | ".join(cells) + f" | {_verdict(by_score)} |")
+                         + " | ".join(cells) + f" | {_verdict(by_score, 'verdict')} | {_verdict(by_score, 'verdict_holm')} |")
     return "\n".join(lines) + "\n"
 
 

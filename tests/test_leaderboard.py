@@ -102,7 +102,12 @@ def test_claims_and_their_verdicts(board):
     unsure = claims[(CLOTH, "duel_ddpp > duel_dqn", "auc_greedy_return")]
     assert float(unsure["probability_of_improvement"]) == pytest.approx(7 / 9, abs=1e-4)
     assert float(unsure["ci_low"]) < 0.5 < float(unsure["ci_high"]) and unsure["source"] == "Fig. 9"
-    assert unsure["verdict"] == "undecided at 3+3 seeds (CI contains 0.5)"
+    assert unsure["verdict"] == "undecided at 3+3 seeds (CI contains 0.5)" and unsure["verdict_holm"] == "undecided"
+    # seeds all on one side: every bootstrap draw agrees (p = 0), which survives the family's correction
+    assert worse["verdict_holm"] == "refuted" and better["verdict_holm"] == "holds" and float(worse["p_value"]) == 0
+    # the family's verdict is never bolder than the claim's own
+    for claim in claims.values():
+        assert claim["verdict_holm"] == "undecided" or claim["verdict"].startswith(claim["verdict_holm"])
     # the training episodes' AUC (what the paper's curves plot) is its own score: 10, 11, 12 against 12, 12.5, 13
     trained = claims[(CLOTH, "duel_ddpp > duel_dqn", "auc_train_return")]
     assert float(trained["probability_of_improvement"]) == pytest.approx(0.5 / 9, abs=1e-4)
@@ -140,9 +145,9 @@ def test_the_markdown_tables_quote_the_csvs(board):
     # best normalized IQM first: drq (-7: 0.83), ddpp (about -8: 0.67), duel_ddpp (-9: 0.5), dqn (-11)
     assert [r[0].strip("| ") for r in rows[:4]] == ["drq", "ddpp", "duel_ddpp", "dqn"]
     assert rows[2][1:5] == ["4", "−9.00 [−9.00, −9.00]", "0.50 [0.50, 0.50]", "0.42 [0.42, 0.42]"]
-    assert (f"| {REACH} | ddpp > dqn | Figs. 5-6 | 8+8 | 1.00 [1.00, 1.00] holds | 1.00 [1.00, 1.00] holds "
-            "| 1.00 [1.00, 1.00] holds |") in text
-    assert f"| {CLOTH} | duel_ddpp > duel_dqn | Fig. 9 | 3+3 | 0.00 [0.00, 0.00] refuted | 0.78 [" in text
+    assert (f"| {REACH} | ddpp > dqn | Figs. 5-6 | 8+8 | " + " | ".join(["1.00 [1.00, 1.00] holds / holds"] * 4)
+            + " |") in text
+    assert f"| {CLOTH} | duel_ddpp > duel_dqn | Fig. 9 | 3+3 | 0.00 [0.00, 0.00] refuted / refuted | " in text
 
 
 def test_rows_and_claims_carry_the_protocol_and_one_task_never_mixes_two(board, tmp_path):
