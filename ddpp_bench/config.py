@@ -103,8 +103,10 @@ class RunConfig(AgentConfigGroups):
     """Simulation backend: auto (GPU where CUDA is present), cpu or gpu."""
     device: TorchDevice = "auto"
     """Torch device of the agent: auto (CUDA where present), cpu or cuda."""
-    torch_threads: int = 1
-    """torch CPU threads. 1 by default: lavapipe's render threads share the cores."""
+    torch_threads: int | None = None
+    """torch CPU threads; default: the cores this process may use, shared out among the
+    processes of its sweep or study (a lone run takes them all). A resumed run keeps the count
+    recorded when it started: the count changes a run's numbers in their last bits."""
     out_root: Path = Path("runs")
     """Runs are written to <out-root>/<task>/<algo>/seed_<seed>/."""
     resume: bool = False
@@ -136,7 +138,7 @@ class RunConfig(AgentConfigGroups):
         if self.eval_episodes is None:
             self.eval_episodes = 1 if task.deterministic else 3
         for name in ("iterations", "episodes_per_iteration", "steps_per_episode", "num_envs", "torch_threads"):
-            if getattr(self, name) < 1:
+            if getattr(self, name) is not None and getattr(self, name) < 1:
                 raise ValueError(f"{name} must be >= 1, got {getattr(self, name)}")
         if self.eval_episodes < 0:
             raise ValueError(f"eval_episodes must be >= 0, got {self.eval_episodes}")

@@ -33,7 +33,7 @@ from ddpp_bench.envs import make_env
 from ddpp_bench.io import exclusive_lock
 from ddpp_bench.reference import REFERENCE_RETURNS, plan_return_to_go, planner_plan
 from ddpp_bench.rollout import evaluate_greedy, planner_episode, resolve_device, run_episodes
-from ddpp_bench.run_folder import RunFolder, check_reportable, exploration_field
+from ddpp_bench.run_folder import RunFolder, check_reportable, exploration_field, with_threads
 from ddpp_bench.tasks import task_class
 from ddpp_bench.tasks.planar_reach import INCREMENTS
 
@@ -73,6 +73,9 @@ def train_seeds(cfgs: list[RunConfig], progress: bool = True, root: Path | None 
     agent RNG; on CPU bit for bit, wall_seconds aside: each run is charged the lockstep time).
     ``root``: the run folders' root instead of out_root (see RunFolder); ``on_saved`` is called
     after every iteration's files are written. Returns the metric rows of each run."""
+    # one thread count for the lockstep: the first run's (given, recorded, or this machine's cores)
+    threads = with_threads(cfgs[0], run_dir=None if root is None else Path(root) / cfgs[0].run_subdir).torch_threads
+    cfgs = [dataclasses.replace(c, torch_threads=threads) for c in cfgs]
     _check_lockstep(cfgs)
     cfg = cfgs[0]
     check_reportable(cfg.out_root, cfg.allow_dirty)

@@ -8,6 +8,7 @@ from __future__ import annotations
 
 import dataclasses
 import json
+import os
 from datetime import datetime, timezone
 import math
 import numbers
@@ -25,6 +26,22 @@ from ddpp_bench.tasks import task_class
 CHECKPOINT_FORMAT = 1
 # Where runs made before the reference table moved into the package recorded it.
 LEGACY_REFERENCE = "runs/reference_returns.csv"
+
+
+def available_cores() -> int:
+    return len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else os.cpu_count() or 1
+
+
+def with_threads(cfg: RunConfig, processes: int = 1, run_dir: Path | None = None) -> RunConfig:
+    """``cfg`` with its torch thread count resolved: as given; else as the run's config.json
+    recorded it (a resumed run keeps its numbers); else this machine's cores shared among
+    ``processes`` processes training side by side. ``run_dir``: where the run's folder lies
+    (default cfg.run_dir)."""
+    if cfg.torch_threads is not None:
+        return cfg
+    record = Path(run_dir or cfg.run_dir) / "config.json"
+    recorded = read_run_record(record.parent).get("torch_threads") if record.exists() else None
+    return dataclasses.replace(cfg, torch_threads=recorded or max(1, available_cores() // processes))
 
 
 def check_reportable(out_root: Path, allow_dirty: bool) -> None:

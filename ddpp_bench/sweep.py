@@ -31,7 +31,8 @@ import tyro
 from ddpp_bench.agents import AGENTS, AlgoName
 from ddpp_bench.config import CONFIG_FIELDS, AgentConfigGroups, DemoConfig, ProtocolName, RayConfig, RunConfig
 from ddpp_bench.run import run_job
-from ddpp_bench.run_folder import check_reportable, differing_settings, finished_iterations, load_run_config
+from ddpp_bench.run_folder import (available_cores, check_reportable, differing_settings, finished_iterations,
+                                   load_run_config, with_threads)
 from ddpp_bench.task_env import AgentObs
 from ddpp_bench.tasks import TaskId
 
@@ -61,7 +62,7 @@ class SweepConfig(AgentConfigGroups):
     seeds: str = "0-4"
     """Seeds as a range '0-4' or a list '0,2,7'."""
     workers: int = 2
-    """Parallel worker processes (one torch thread each); with --backend ray and no
+    """Parallel worker processes (the cores shared among them); with --backend ray and no
     --ray-address, the CPUs of the local Ray cluster the sweep starts."""
     out_root: Path = Path("runs")
     iterations: int | None = None
@@ -104,13 +105,16 @@ class SweepConfig(AgentConfigGroups):
             raise ValueError(f"ray_gpus_per_run must be >= 0, got {self.ray.ray_gpus_per_run}")
 
     def jobs(self) -> list[RunConfig]:
-        return [RunConfig(task=t, algo=a, seed=s, iterations=self.iterations, num_envs=self.num_envs,
+        # The cores are shared among the workers (a Ray task has one CPU); a run started before
+        # keeps its recorded thread count.
+        processes = self.workers if self.backend == "local" else available_cores()
+        return [with_threads(RunConfig(task=t, algo=a, seed=s, iterations=self.iterations, num_envs=self.num_envs,
                           episodes_per_iteration=self.episodes_per_iteration, steps_per_episode=self.steps_per_episode,
                           sim_backend="cpu" if self.workers > 1 and self.backend == "local" else "auto",
                           out_root=self.out_root,
                           resume=True, protocol=self.protocol, agent_obs=self.agent_obs, demos=self.demos,
                           allow_dirty=self.allow_dirty,
-                          **{group: getattr(self, group) for group in CONFIG_FIELDS.values()})
+                          **{group: getattr(self, group) for group in CONFIG_FIELDS.values()}), processes)
                 for t in self.tasks for a in self.algos for s in parse_seeds(self.seeds)]
 
     def groups(self, runs: list[RunConfig]) -> list[list[RunConfig]]:

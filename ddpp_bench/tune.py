@@ -44,7 +44,7 @@ from ddpp_bench.agents import AgentConfig, AlgoName, AugDDPPConfig, DDPPConfig, 
 from ddpp_bench.config import CONFIG_FIELDS, AgentConfigGroups, RunConfig
 from ddpp_bench.io import atomic_write_csv, exclusive_lock, read_csv
 from ddpp_bench.run import RunDiverged, train
-from ddpp_bench.run_folder import check_reportable, finished_iterations
+from ddpp_bench.run_folder import check_reportable, finished_iterations, with_threads
 from ddpp_bench.sweep import parse_seeds, worker_pool
 from ddpp_bench.tasks import TaskId, task_class
 
@@ -237,11 +237,13 @@ class TuneConfig(AgentConfigGroups):
 
     def run_configs(self, params: dict, folder: str) -> list[RunConfig]:
         """The runs of a trial with ``params``, one per tuning seed, in its run folder."""
-        return [RunConfig(task=self.task, algo=self.algo, seed=seed, iterations=self.iterations,
-                          episodes_per_iteration=self.episodes_per_iteration, steps_per_episode=self.steps_per_episode,
-                          sim_backend="cpu" if self.workers > 1 else "auto", protocol=self.protocol,
-                          out_root=self.out_root / self.study_name / folder, resume=True, allow_dirty=self.allow_dirty,
-                          **{self.config_group: self.agent_config(params)})
+        return [with_threads(RunConfig(task=self.task, algo=self.algo, seed=seed, iterations=self.iterations,
+                                       episodes_per_iteration=self.episodes_per_iteration,
+                                       steps_per_episode=self.steps_per_episode,
+                                       sim_backend="cpu" if self.workers > 1 else "auto", protocol=self.protocol,
+                                       out_root=self.out_root / self.study_name / folder, resume=True,
+                                       allow_dirty=self.allow_dirty, **{self.config_group: self.agent_config(params)}),
+                             self.workers)
                 for seed in self.seed_list]
 
     def sweep_flags(self, params: dict, with_protocol: bool = True) -> str:

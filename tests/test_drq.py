@@ -264,7 +264,7 @@ def test_run_config_cli_and_config_json_round_trip(tmp_path):
                                     "--out-root", str(tmp_path)])
     assert cfg.agent_config() is cfg.drq and cfg.drq.n_step == 5 and cfg.ddpp_aug.eta == 2.0
     assert type(RunConfig(algo="duel_ddpp_aug").agent_config()) is AugDDPPConfig
-    RunFolder(cfg).write_config(torch.device("cpu"))
+    RunFolder(cfg).write_config(torch.device("cpu"), start=0)
     assert load_run_config(cfg.run_dir) == cfg
     # a run folder written before the drq groups existed still loads (the new groups get defaults)
     record = json.loads((cfg.run_dir / "config.json").read_text())

@@ -90,7 +90,7 @@ def test_each_start_records_its_code_and_machine_and_commit_names_the_first(tmp_
     first = json.loads((cfg.run_dir / "config.json").read_text())
     (start,) = first["starts"]
     assert start["iteration"] == 0 and {k: start[k] for k in ("commit", "dirty", "diff_sha256")} == code_state()
-    assert start["machine"] == first["machine"] == machine("cpu") and start["torch_threads"] == cfg.torch_threads
+    assert start["machine"] == first["machine"] == machine("cpu") and start["torch_threads"] == first["torch_threads"] >= 1
     assert {"cpu_isa_flags", "torch_cpu_capability", "mkl", "onednn"} <= set(first["machine"])
     # The run resumed by other code: a second start, and commit still names the first start's code.
     import ddpp_bench.run_folder as run_folder
@@ -457,3 +457,21 @@ def test_a_full_disk_keeps_the_old_file_and_names_the_new_one(tmp_path, monkeypa
     with pytest.raises(WriteError, match=r"cannot write .*metrics.csv: No space left on device \(ENOSPC\)"):
         atomic_write_csv(table, [dict(a=2)], ["a"])
     assert table.read_text() == "a\n1\n" and [p.name for p in tmp_path.iterdir()] == ["metrics.csv"]
+
+
+def test_threads_follow_the_machine_and_a_resumed_run_keeps_its_count(tmp_path, monkeypatch):
+    import ddpp_bench.run_folder as run_folder
+    monkeypatch.setattr(run_folder, "available_cores", lambda: 4)
+    cfg = tiny(tmp_path, algo="dqn", iterations=1)
+    assert cfg.torch_threads is None and run_folder.with_threads(cfg).torch_threads == 4  # a lone run: every core
+    jobs = SweepConfig(tasks=["PlanarReach6-v1"], algos=["dqn"], seeds="0-1", workers=2, out_root=tmp_path).jobs()
+    assert [j.torch_threads for j in jobs] == [2, 2]  # a sweep shares them out
+    train(dataclasses.replace(cfg, torch_threads=1), progress=False)
+    record = json.loads((cfg.run_dir / "config.json").read_text())
+    assert record["torch_threads"] == 1 and record["starts"][0]["torch_threads"] == 1
+    # resumed without a count: the recorded one, whatever the machine now has
+    assert run_folder.with_threads(cfg).torch_threads == 1
+    assert SweepConfig(tasks=["PlanarReach6-v1"], algos=["dqn"], seeds="0", workers=2,
+                       out_root=tmp_path).jobs()[0].torch_threads == 1
+    train(dataclasses.replace(cfg, iterations=2, resume=True), progress=False)
+    assert json.loads((cfg.run_dir / "config.json").read_text())["starts"][1]["torch_threads"] == 1
