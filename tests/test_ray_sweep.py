@@ -68,9 +68,12 @@ def test_ray_sweep_matches_local_backend(tmp_path, capsys):
         assert {p.relative_to(remote).as_posix() for p in remote.rglob("*") if not p.name.startswith("events.")} == names
         assert len(event_files(remote)) == 1
         assert without_wall(read_csv(remote / "metrics.csv")) == without_wall(read_csv(local / "metrics.csv"))
+        # the same settings; each records its own start (time, threads: all cores for the one local
+        # worker, the one CPU a Ray task gets)
         config_local, config_remote = ({k: v for k, v in json.loads((d / "config.json").read_text()).items()
-                                        if k != "out_root"} for d in (local, remote))
+                                        if k not in ("out_root", "starts", "torch_threads")} for d in (local, remote))
         assert config_remote == config_local
+        assert json.loads((remote / "config.json").read_text())["torch_threads"] == 1
         tb_local, tb_remote = scalars(local), scalars(remote)
         del tb_local["wall_seconds"], tb_remote["wall_seconds"]
         assert tb_remote == tb_local
