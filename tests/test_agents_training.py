@@ -111,6 +111,7 @@ LEARN["duel_dqn"], LEARN["duel_ddpp"] = LEARN["dqn"], LEARN["ddpp"]
 EPISODES = 25
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("algo", list(AGENTS))
 def test_agent_learns_chain(algo):
     env = ChainEnv()
@@ -132,6 +133,7 @@ RESUME = {
 RESUME["duel_dqn"], RESUME["duel_ddpp"], RESUME["duel_ddpp_aug"] = RESUME["dqn"], RESUME["ddpp"], RESUME["ddpp"]
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("algo", list(AGENTS))
 def test_state_dict_resume_is_bit_identical(algo):
     cfg = config_type(algo)(**RESUME[algo])

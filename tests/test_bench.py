@@ -34,6 +34,7 @@ def test_env_bench_times_the_torch_path_alone(tmp_path):
     assert [(r["sim_backend"], r["anchor_task"]) for r in saved] == [("torch", "none")] * 2
 
 
+@pytest.mark.slow
 def test_collect_bench_compares_worker_counts(tmp_path):
     rows = collect_main(CollectBenchConfig(task="PlanarReach6-v1", algo="dqn", episodes=2, steps_per_episode=5,
                                            num_envs=2, num_workers=[0, 1], repeats=2, sim_backend="cpu",

@@ -16,6 +16,9 @@ REPO = Path(__file__).resolve().parent.parent
 sys.path.insert(0, str(REPO / "scripts"))
 import gpu_bundle  # noqa: E402
 
+# Every test here downloads the bundle from PyPI (~40 s): the full tier only.
+pytestmark = pytest.mark.slow
+
 TRAVEL_LIMIT = 60 * 2**20  # bundle + working tree: what one device call may carry, with a margin
 
 
@@ -38,7 +41,6 @@ def working_tree_bytes() -> int:
     return sum((REPO / f).stat().st_size for f in files if f and (REPO / f).is_file())
 
 
-@pytest.mark.slow
 def test_bundle_fits_beside_the_working_tree(bundle):
     wheels = sum(w.stat().st_size for w in bundle.glob("*.whl"))
     assert wheels + working_tree_bytes() < TRAVEL_LIMIT, f"{wheels / 2**20:.1f} MiB of wheels"

@@ -118,6 +118,7 @@ def test_runs_into_the_published_archive_refuse_uncommitted_code(tmp_path, monke
     run_folder.check_reportable(tmp_path, allow_dirty=False)  # scratch output: any code
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("algo", ["dqn", "ddpp", "drq"])
 def test_resume_reproduces_uninterrupted_metrics(tmp_path, algo):
     full = train(tiny(tmp_path / "a", algo=algo, iterations=3), progress=False)
@@ -165,6 +166,7 @@ def test_killed_mid_iteration_then_resumed_matches(tmp_path):
     assert_events_match_metrics(metrics.parent)  # nothing the killed run logged is duplicated
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("algo", ["ddpp", "dqn"])
 def test_parallel_collection_keeps_the_schedule(tmp_path, algo):
     """M = 2 episodes collected by 2 CPU envs at once (one in a worker process): the same
@@ -249,6 +251,7 @@ def test_bad_run_settings(tmp_path, kw, match):
         tiny(tmp_path, **kw)
 
 
+@pytest.mark.slow
 def test_cli_help_documents_fields():
     out = subprocess.run([sys.executable, "-m", "ddpp_bench.run", "--help"], capture_output=True, text=True,
                          cwd=REPO, check=True).stdout
