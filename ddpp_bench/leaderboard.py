@@ -205,11 +205,6 @@ def seeded_bootstrap(seed: int) -> Iterator[None]:
         np.random.set_state(state)
 
 
-def iqm_interval(scores: np.ndarray, cfg: LeaderboardConfig) -> tuple[float, float, float]:
-    """IQM over seeds and its 95% bootstrap interval: (iqm, low, high)."""
-    return stats.iqm_interval(scores, cfg.bootstrap_reps, cfg.bootstrap_seed)
-
-
 def verdict(low: float, high: float, n_better: int, n_worse: int) -> str:
     if low > 0.5:
         return "holds (CI above 0.5)"
@@ -235,7 +230,7 @@ def summarize(found, scores: dict[tuple[str, str], dict[str, np.ndarray]], refer
             if normalize:
                 row["normalized_score_mean"], row["normalized_score_std"] = _mean_std([normalize(g) for g in greedy])
             for name, normalized_name in SCORES.items():
-                estimate = iqm_interval(scores[(task, algo)][name], cfg)
+                estimate = stats.iqm_interval(scores[(task, algo)][name], cfg.bootstrap_reps, cfg.bootstrap_seed)
                 row |= dict(zip((f"{name}_iqm", f"{name}_iqm_ci_low", f"{name}_iqm_ci_high"), estimate))
                 if normalize:
                     # The normalization is affine with a positive slope: it maps the IQM and the

@@ -169,7 +169,8 @@ def demonstration(env, cfg: RunConfig) -> tuple[torch.Tensor, ...]:
     plan = _planner_plan(cfg)
     if plan is None:
         raise SystemExit(f"--demos needs a planner plan for {cfg.task} in {cfg.reference or REFERENCE_RETURNS}; "
-                         f"run python -m ddpp_bench.reference --tasks {cfg.task} --out <table> and pass --reference <table> (deterministic reaching tasks only)")
+                         f"run python -m ddpp_bench.reference --tasks {cfg.task} --out <table> and pass "
+                         "--reference <table> (deterministic reaching tasks only)")
     return planner_episode(env, plan, cfg.steps_per_episode, DEMO_SEED)
 
 

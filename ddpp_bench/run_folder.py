@@ -8,10 +8,10 @@ from __future__ import annotations
 
 import dataclasses
 import json
-import os
-from datetime import datetime, timezone
 import math
 import numbers
+import os
+from datetime import datetime, timezone
 from pathlib import Path
 
 import numpy as np
@@ -39,8 +39,8 @@ def with_threads(cfg: RunConfig, processes: int = 1, run_dir: Path | None = None
     (default cfg.run_dir)."""
     if cfg.torch_threads is not None:
         return cfg
-    record = Path(run_dir or cfg.run_dir) / "config.json"
-    recorded = read_run_record(record.parent).get("torch_threads") if record.exists() else None
+    run_dir = Path(run_dir or cfg.run_dir)
+    recorded = read_run_record(run_dir).get("torch_threads") if (run_dir / "config.json").exists() else None
     return dataclasses.replace(cfg, torch_threads=recorded or max(1, available_cores() // processes))
 
 

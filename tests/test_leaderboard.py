@@ -8,7 +8,8 @@ import numpy as np
 import pytest
 
 from ddpp_bench.io import atomic_write_csv, read_csv
-from ddpp_bench.leaderboard import CLAIM_FIELDS, FIELDS, LeaderboardConfig, build, iqm_interval
+from ddpp_bench.leaderboard import CLAIM_FIELDS, FIELDS, LeaderboardConfig, build
+from ddpp_bench.stats import iqm_interval
 from ddpp_bench.run_folder import metric_fields
 
 REACH, CLOTH = "PlanarReach6-v1", "FlipCloth-v0"
@@ -76,7 +77,7 @@ def test_iqm_trims_the_outer_quarters_and_its_interval_contains_it(board):
     assert float(row["final_greedy_return_mean"]) == pytest.approx(-8.0 + np.mean(SKEWED) / 1000, abs=1e-4)
     # the normalized interval (mapped from the raw one) is what rliable gives on normalized scores
     normalized = (np.array([-8.0 + f / 1000 for f in SKEWED]) + 12.0) / 6.0
-    direct = iqm_interval(normalized, cfg)
+    direct = iqm_interval(normalized, cfg.bootstrap_reps, cfg.bootstrap_seed)
     assert [float(row[f"normalized_score_iqm{end}"]) for end in ("", "_ci_low", "_ci_high")] == pytest.approx(
         direct, abs=1e-4)
     assert float(table[(CLOTH, "mdqn")]["final_greedy_return_iqm"]) == pytest.approx(SKEWED[-1])
