@@ -12,6 +12,7 @@ COMMANDS = {
     "run": ("ddpp_bench.run", "main", "train (or resume) one run"),
     "evaluate": ("ddpp_bench.evaluate", "main", "greedy episodes of a run's checkpoint, optionally as videos"),
     "sweep": ("ddpp_bench.sweep", "main", "a grid of runs over tasks, algorithms and seeds"),
+    "rerun": ("ddpp_bench.rerun", "main", "train published runs again from their config.json and compare"),
     "tune": ("ddpp_bench.tune", "main", "an Optuna study of an algorithm's settings"),
     "leaderboard": ("ddpp_bench.leaderboard", "main", "interval estimates, claims and plots of a runs folder"),
     "reference": ("ddpp_bench.reference", "main", "the random, never-move and planner reference returns"),

@@ -1,0 +1,78 @@
+"""Train published runs again from their recorded settings, with this checkout's code.
+
+``python -m ddpp_bench.rerun results/final/paper/PlanarReach6-v1/ddpp/seed_2 ... --out-root runs/rerun``
+
+Each run folder's ``config.json`` gives the run's settings; the run is trained again (or
+resumed: rerunning the command continues where it stopped) into
+``<out-root>/<task>/<algo>/seed_<k>/``, one run after another. Once a rerun has finished, it
+is compared with the original: the metrics either match value for value (``wall_seconds``
+aside), or the first differing iteration and column are named. This is how a run trained from
+code that was never committed is replaced by one that names its commit, and how a reader checks
+that a published run reproduces.
+"""
+
+from __future__ import annotations
+
+import csv
+import dataclasses
+from dataclasses import dataclass
+from pathlib import Path
+
+import tyro
+
+from ddpp_bench.run import train
+from ddpp_bench.run_folder import load_run_config
+
+UNCOMPARED = {"wall_seconds"}  # the only column a machine's speed changes
+
+
+@dataclass
+class RerunConfig:
+    runs: tuple[Path, ...]
+    """Run folders (each holds a config.json) to train again."""
+    out_root: Path = Path("runs/rerun")
+    """Where the reruns go, as <out-root>/<task>/<algo>/seed_<k>/."""
+    allow_dirty: bool = False
+    """Allow reruns into results/ from uncommitted code (their record says dirty)."""
+
+
+def _rows(path: Path) -> list[dict[str, str]]:
+    with open(path, newline="") as f:
+        return list(csv.DictReader(f))
+
+
+def first_difference(original: Path, rerun: Path) -> str | None:
+    """Where two runs' metrics.csv first differ (None when every compared value is equal)."""
+    a, b = _rows(original / "metrics.csv"), _rows(rerun / "metrics.csv")
+    if len(a) != len(b):
+        return f"{len(a)} iterations in the original, {len(b)} in the rerun"
+    for i, (ra, rb) in enumerate(zip(a, b), start=1):
+        for key in sorted((ra.keys() | rb.keys()) - UNCOMPARED):
+            if ra.get(key) != rb.get(key):
+                return f"iteration {i}, {key}: {ra.get(key)} in the original, {rb.get(key)} in the rerun"
+    return None
+
+
+def rerun(cfg: RerunConfig) -> list[tuple[Path, str | None]]:
+    """Train every run again; returns (rerun folder, first difference or None) per run."""
+    recorded = [load_run_config(run) for run in cfg.runs]  # every config.json is read before any training
+    out = []
+    for original, run_cfg in zip(cfg.runs, recorded):
+        again = dataclasses.replace(run_cfg, out_root=cfg.out_root, resume=True, video=False,
+                                    allow_dirty=cfg.allow_dirty)
+        if again.run_dir.resolve() == Path(original).resolve():
+            raise SystemExit(f"{original}: the rerun would train into the original's folder; choose another --out-root")
+        train(again)
+        diff = first_difference(Path(original), again.run_dir)
+        print(f"{original} -> {again.run_dir}: " + ("metrics identical (wall_seconds aside)" if diff is None
+                                                     else f"differs at {diff}"))
+        out.append((again.run_dir, diff))
+    return out
+
+
+def main() -> None:
+    rerun(tyro.cli(RerunConfig))
+
+
+if __name__ == "__main__":
+    main()

@@ -1,0 +1,44 @@
+"""rerun: a run trained again from its config.json reproduces it, and a difference is named."""
+
+import csv
+from pathlib import Path
+
+import pytest
+
+from ddpp_bench.agents import DDPPConfig
+from ddpp_bench.config import RunConfig
+from ddpp_bench.rerun import RerunConfig, first_difference, rerun
+from ddpp_bench.run import train
+
+
+def test_rerun_reproduces_and_names_a_difference(tmp_path):
+    original = RunConfig(task="PlanarReach6-v1", algo="ddpp", seed=3, iterations=2, episodes_per_iteration=2,
+                         steps_per_episode=10, sim_backend="cpu", device="cpu", out_root=tmp_path / "published",
+                         ddpp=DDPPConfig(batch_size=8, num_subproblems=1, min_steps=2, max_steps=4))
+    train(original, progress=False)
+    [(again, diff)] = rerun(RerunConfig(runs=(original.run_dir,), out_root=tmp_path / "again"))
+    assert again == tmp_path / "again" / "PlanarReach6-v1" / "ddpp" / "seed_3"
+    assert diff is None
+    # a published value that the code does not give is named, with its iteration and column
+    path = original.run_dir / "metrics.csv"
+    with open(path, newline="") as f:
+        rows = list(csv.DictReader(f))
+    rows[1]["greedy_return"] = "123.0"
+    with open(path, "w", newline="") as f:
+        w = csv.DictWriter(f, fieldnames=list(rows[0]))
+        w.writeheader()
+        w.writerows(rows)
+    assert first_difference(original.run_dir, again).startswith("iteration 2, greedy_return: 123.0 in the original")
+    # rerunning resumes the finished rerun (nothing trained) and compares again
+    [(_, diff)] = rerun(RerunConfig(runs=(original.run_dir,), out_root=tmp_path / "again"))
+    assert diff.startswith("iteration 2, greedy_return")
+
+
+def test_rerun_refuses_the_original_folder_and_a_folder_without_settings(tmp_path):
+    original = RunConfig(task="PlanarReach6-v1", algo="dqn", iterations=1, episodes_per_iteration=1,
+                         steps_per_episode=5, sim_backend="cpu", device="cpu", out_root=tmp_path)
+    train(original, progress=False)
+    with pytest.raises(SystemExit, match="into the original's folder"):
+        rerun(RerunConfig(runs=(original.run_dir,), out_root=tmp_path))
+    with pytest.raises(SystemExit, match="config.json"):
+        rerun(RerunConfig(runs=(Path(tmp_path / "nothing"),), out_root=tmp_path / "again"))
