@@ -28,7 +28,7 @@ UNCOMPARED = {"wall_seconds"}  # the only column a machine's speed changes
 
 @dataclass
 class RerunConfig:
-    runs: tuple[Path, ...]
+    runs: tyro.conf.Positional[tuple[Path, ...]]
     """Run folders (each holds a config.json) to train again."""
     out_root: Path = Path("runs/rerun")
     """Where the reruns go, as <out-root>/<task>/<algo>/seed_<k>/."""

@@ -4,6 +4,7 @@ import csv
 from pathlib import Path
 
 import pytest
+import tyro
 
 from ddpp_bench.agents import DDPPConfig
 from ddpp_bench.config import RunConfig
@@ -42,3 +43,8 @@ def test_rerun_refuses_the_original_folder_and_a_folder_without_settings(tmp_pat
         rerun(RerunConfig(runs=(original.run_dir,), out_root=tmp_path))
     with pytest.raises(SystemExit, match="config.json"):
         rerun(RerunConfig(runs=(Path(tmp_path / "nothing"),), out_root=tmp_path / "again"))
+
+
+def test_rerun_cli_takes_run_folders_as_arguments():
+    cfg = tyro.cli(RerunConfig, args=["a/seed_0", "b/seed_1", "--out-root", "x"])
+    assert cfg.runs == (Path("a/seed_0"), Path("b/seed_1")) and cfg.out_root == Path("x")
