@@ -32,4 +32,12 @@ PEER_QUESTIONS = (
     *(Claim("drq", rival, EVERY_TASK, "modern peer") for rival in ("ddpp", "duel_ddpp", "mdqn")),
     Claim("duel_ddpp_aug", "duel_ddpp", EVERY_TASK, "augmentation"),
 )
-CLAIMS = PAPER_CLAIMS + PEER_QUESTIONS
+# Deep exploration (beyond the paper): does committing to one ensemble head per episode find
+# what dithering does not, and does RND's novelty bonus add to it?
+EXPLORATION_QUESTIONS = (
+    Claim("bootstrapped_ddpp", "ddpp", EVERY_TASK, "deep exploration"),
+    Claim("bootstrapped_ddpp", "duel_dqn", EVERY_TASK, "deep exploration"),
+    Claim("bootstrapped_ddpp_rnd", "bootstrapped_ddpp", EVERY_TASK, "novelty bonus"),
+    Claim("bootstrapped_dqn_rnd", "bootstrapped_dqn", EVERY_TASK, "novelty bonus"),
+)
+CLAIMS = PAPER_CLAIMS + PEER_QUESTIONS + EXPLORATION_QUESTIONS

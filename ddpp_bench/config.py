@@ -9,7 +9,9 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Literal
 
-from ddpp_bench.agents import AlgoName, AugDDPPConfig, DDPPConfig, DQNConfig, DrQConfig, MDQNConfig, config_type
+from ddpp_bench.agents import (AlgoName, AugDDPPConfig, BootstrappedDDPPConfig, BootstrappedDDPPRNDConfig,
+                               BootstrappedDQNConfig, BootstrappedDQNRNDConfig, DDPPConfig, DQNConfig, DrQConfig,
+                               MDQNConfig, config_type)
 from ddpp_bench.choices import check_choice
 from ddpp_bench.task_env import AgentObs, SimBackend
 from ddpp_bench.tasks import TaskId, task_class
@@ -17,7 +19,8 @@ from ddpp_bench.tasks import TaskId, task_class
 TorchDevice = Literal["auto", "cpu", "cuda"]
 # Which RunConfig field holds each algorithm's hyperparameters (the CLI groups --ddpp.*, ...).
 CONFIG_FIELDS = {DDPPConfig: "ddpp", DQNConfig: "dqn", MDQNConfig: "mdqn", DrQConfig: "drq",
-                 AugDDPPConfig: "ddpp_aug"}
+                 AugDDPPConfig: "ddpp_aug", BootstrappedDDPPConfig: "boot_ddpp", BootstrappedDQNConfig: "boot_dqn",
+                 BootstrappedDDPPRNDConfig: "boot_ddpp_rnd", BootstrappedDQNRNDConfig: "boot_dqn_rnd"}
 
 
 @dataclass
@@ -77,6 +80,14 @@ class AgentConfigGroups:
     """Hyperparameters of drq (DrQ(ε))."""
     ddpp_aug: AugDDPPConfig = field(default_factory=AugDDPPConfig)
     """Hyperparameters of duel_ddpp_aug (Duel DDPP on DrQ-augmented minibatches)."""
+    boot_ddpp: BootstrappedDDPPConfig = field(default_factory=BootstrappedDDPPConfig)
+    """Hyperparameters of bootstrapped_ddpp (K heads with random priors, one per episode)."""
+    boot_dqn: BootstrappedDQNConfig = field(default_factory=BootstrappedDQNConfig)
+    """Hyperparameters of bootstrapped_dqn."""
+    boot_ddpp_rnd: BootstrappedDDPPRNDConfig = field(default_factory=BootstrappedDDPPRNDConfig)
+    """Hyperparameters of bootstrapped_ddpp_rnd (bootstrapped DDPP with RND's bonus)."""
+    boot_dqn_rnd: BootstrappedDQNRNDConfig = field(default_factory=BootstrappedDQNRNDConfig)
+    """Hyperparameters of bootstrapped_dqn_rnd."""
 
 
 @dataclass

@@ -35,7 +35,9 @@ FOLDERS = tuple(folder for folder, _ in VERDICT_FOLDERS) + (".",)
 # The cloth under final/paper runs at the config defaults: the paper's protocol, untuned.
 CLOTH_AT_DEFAULTS = "defaults"
 ALGO_LABELS = {"ddpp": "DDPP", "duel_ddpp": "Duel DDPP", "dqn": "DQN", "duel_dqn": "Duel DQN", "mdqn": "M-DQN",
-               "drq": "DrQ(ε)", "duel_ddpp_aug": "Duel DDPP + aug."}
+               "drq": "DrQ(ε)", "duel_ddpp_aug": "Duel DDPP + aug.", "bootstrapped_ddpp": "Bootstrapped DDPP",
+               "bootstrapped_dqn": "Bootstrapped DQN", "bootstrapped_ddpp_rnd": "Bootstrapped DDPP + RND",
+               "bootstrapped_dqn_rnd": "Bootstrapped DQN + RND"}
 SCORE_LABELS = {"final_greedy_return": "final", "last3_greedy_return": "last-3 mean", "auc_greedy_return": "greedy AUC",
                 "auc_train_return": "training AUC"}
 # A generated block in a doc: the named file of results/, quoted whole between these lines.

@@ -40,7 +40,9 @@ import optuna
 import tyro
 from optuna.trial import FrozenTrial, TrialState
 
-from ddpp_bench.agents import AgentConfig, AlgoName, AugDDPPConfig, DDPPConfig, DQNConfig, DrQConfig, MDQNConfig, config_type
+from ddpp_bench.agents import (AgentConfig, AlgoName, AugDDPPConfig, BootstrappedDDPPConfig, BootstrappedDDPPRNDConfig,
+                               BootstrappedDQNConfig, BootstrappedDQNRNDConfig, DDPPConfig, DQNConfig, DrQConfig,
+                               MDQNConfig, config_type)
 from ddpp_bench.config import CONFIG_FIELDS, AgentConfigGroups, RunConfig
 from ddpp_bench.io import atomic_write_csv, exclusive_lock, read_csv
 from ddpp_bench.run import RunDiverged, train
@@ -125,6 +127,18 @@ SEARCH_SPACES: dict[type[AgentConfig], dict[str, Param]] = {
 }
 # The control of DrQ's augmentation tunes as Duel DDPP does, so only the augmentation differs.
 SEARCH_SPACES[AugDDPPConfig] = SEARCH_SPACES[DDPPConfig]
+# The ensembles tune their base agent's settings and the ensemble's (K = 10 heads fixed: the
+# head count sets the compute); the sampled head explores, so bootstrapped DQN keeps ε = 0.
+ENSEMBLE_SPACE: dict[str, Param] = {
+    "prior_scale": FloatRange(1.0, 30.0, log=True),
+    "mask_prob": Choice((0.5, 1.0)),
+}
+RND_SPACE: dict[str, Param] = {"rnd_weight": FloatRange(0.01, 1.0, log=True)}
+SEARCH_SPACES[BootstrappedDDPPConfig] = SEARCH_SPACES[DDPPConfig] | ENSEMBLE_SPACE
+SEARCH_SPACES[BootstrappedDQNConfig] = {k: v for k, v in REPLAY_SPACE.items()
+                                        if k not in ("epsilon_end", "exploration_steps")} | ENSEMBLE_SPACE
+SEARCH_SPACES[BootstrappedDDPPRNDConfig] = SEARCH_SPACES[BootstrappedDDPPConfig] | RND_SPACE
+SEARCH_SPACES[BootstrappedDQNRNDConfig] = SEARCH_SPACES[BootstrappedDQNConfig] | RND_SPACE
 
 
 def search_space(algo: str) -> dict[str, Param]:

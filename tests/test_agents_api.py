@@ -15,7 +15,8 @@ torch.set_num_threads(1)
 
 
 def test_registry_names_and_config_types():
-    assert list(AGENTS) == ["dqn", "duel_dqn", "ddpp", "duel_ddpp", "mdqn", "drq", "duel_ddpp_aug"]
+    assert list(AGENTS) == ["dqn", "duel_dqn", "ddpp", "duel_ddpp", "mdqn", "drq", "duel_ddpp_aug", "bootstrapped_ddpp",
+                            "bootstrapped_dqn", "bootstrapped_ddpp_rnd", "bootstrapped_dqn_rnd"]
     assert config_type("ddpp") is DDPPConfig and config_type("duel_ddpp") is DDPPConfig
     assert config_type("dqn") is DQNConfig and config_type("duel_dqn") is DQNConfig
     assert config_type("mdqn") is MDQNConfig

@@ -108,6 +108,8 @@ LEARN = {
     "duel_ddpp_aug": dict(QUICK, eta=1.0, num_subproblems=1, min_steps=8, max_steps=12, threshold=1e-3),
 }
 LEARN["duel_dqn"], LEARN["duel_ddpp"] = LEARN["dqn"], LEARN["ddpp"]
+LEARN["bootstrapped_ddpp"] = LEARN["bootstrapped_ddpp_rnd"] = dict(LEARN["ddpp"], heads=4)
+LEARN["bootstrapped_dqn"] = LEARN["bootstrapped_dqn_rnd"] = dict(LEARN["dqn"], heads=4)
 EPISODES = 25
 
 
@@ -131,6 +133,8 @@ RESUME = {
     "drq": dict(batch_size=8, learning_starts=6, n_step=3),  # 2 envs: 3 steps each fill a window
 }
 RESUME["duel_dqn"], RESUME["duel_ddpp"], RESUME["duel_ddpp_aug"] = RESUME["dqn"], RESUME["ddpp"], RESUME["ddpp"]
+RESUME["bootstrapped_ddpp"] = RESUME["bootstrapped_ddpp_rnd"] = dict(RESUME["ddpp"], heads=3)
+RESUME["bootstrapped_dqn"] = RESUME["bootstrapped_dqn_rnd"] = dict(RESUME["dqn"], heads=3, epsilon_start=0.5)
 
 
 @pytest.mark.slow

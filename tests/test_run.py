@@ -242,7 +242,7 @@ def test_divergence_stops_with_message_and_keeps_last_good(tmp_path, monkeypatch
 
 @pytest.mark.parametrize("kw, match", [
     (dict(task="Nope-v0"), "unknown task 'Nope-v0'; valid: PlanarReach6-v1"),
-    (dict(algo="ppo"), "unknown algo 'ppo'; valid: dqn, duel_dqn, ddpp, duel_ddpp, mdqn, drq, duel_ddpp_aug"),
+    (dict(algo="ppo"), "unknown algo 'ppo'; valid: dqn, duel_dqn, ddpp, duel_ddpp, mdqn, drq, duel_ddpp_aug, bootstrapped_ddpp"),
     (dict(num_envs=2, episodes_per_iteration=5), "must divide"),
     (dict(iterations=0), "iterations must be >= 1"),
 ])

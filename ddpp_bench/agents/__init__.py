@@ -12,12 +12,16 @@ import torch
 from ddpp_bench.choices import check_choice
 
 from .base import Agent, AgentConfig, DivergenceError
+from .bootstrapped import (BootstrappedDDPPAgent, BootstrappedDDPPConfig, BootstrappedDDPPRNDAgent,
+                           BootstrappedDDPPRNDConfig, BootstrappedDQNAgent, BootstrappedDQNConfig,
+                           BootstrappedDQNRNDAgent, BootstrappedDQNRNDConfig)
 from .ddpp import DDPPAgent, DDPPConfig, DuelDDPPAgent
 from .dqn import DQNAgent, DQNConfig, DuelDQNAgent
 from .drq import AugDDPPConfig, DrQAgent, DrQConfig, DuelDDPPAugAgent
 from .mdqn import MDQNAgent, MDQNConfig
 
-AlgoName = Literal["dqn", "duel_dqn", "ddpp", "duel_ddpp", "mdqn", "drq", "duel_ddpp_aug"]
+AlgoName = Literal["dqn", "duel_dqn", "ddpp", "duel_ddpp", "mdqn", "drq", "duel_ddpp_aug", "bootstrapped_ddpp",
+                   "bootstrapped_dqn", "bootstrapped_ddpp_rnd", "bootstrapped_dqn_rnd"]
 AGENTS: dict[AlgoName, type[Agent]] = {
     "dqn": DQNAgent,
     "duel_dqn": DuelDQNAgent,
@@ -26,6 +30,10 @@ AGENTS: dict[AlgoName, type[Agent]] = {
     "mdqn": MDQNAgent,
     "drq": DrQAgent,
     "duel_ddpp_aug": DuelDDPPAugAgent,
+    "bootstrapped_ddpp": BootstrappedDDPPAgent,
+    "bootstrapped_dqn": BootstrappedDQNAgent,
+    "bootstrapped_ddpp_rnd": BootstrappedDDPPRNDAgent,
+    "bootstrapped_dqn_rnd": BootstrappedDQNRNDAgent,
 }
 
 
@@ -37,8 +45,7 @@ def _agent_class(name: str) -> type[Agent]:
 
 
 def config_type(name: str) -> type[AgentConfig]:
-    """The config dataclass of algorithm ``name`` (DQNConfig, DDPPConfig, MDQNConfig, DrQConfig
-    or AugDDPPConfig)."""
+    """The config dataclass of algorithm ``name`` (DQNConfig, DDPPConfig, ...)."""
     return _agent_class(name).config_cls
 
 
@@ -48,5 +55,6 @@ def make_agent(name: str, obs_shape: tuple[int, int, int], num_actions: int, con
     return _agent_class(name)(obs_shape, num_actions, config, device, seed)
 
 
-__all__ = ["AGENTS", "Agent", "AlgoName", "AgentConfig", "AugDDPPConfig", "DDPPConfig", "DQNConfig", "DivergenceError",
-           "DrQConfig", "MDQNConfig", "config_type", "make_agent"]
+__all__ = ["AGENTS", "Agent", "AlgoName", "AgentConfig", "AugDDPPConfig", "BootstrappedDDPPConfig",
+           "BootstrappedDDPPRNDConfig", "BootstrappedDQNConfig", "BootstrappedDQNRNDConfig", "DDPPConfig", "DQNConfig",
+           "DivergenceError", "DrQConfig", "MDQNConfig", "config_type", "make_agent"]

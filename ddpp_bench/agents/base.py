@@ -26,6 +26,7 @@ from torch import nn
 from .augment import augment
 from .memory import ReplayMemory, Transitions
 from .policies import ActionHolds, entropy, greedy
+from .rnd import RND
 
 
 LossKind = Literal["mse", "huber"]
@@ -89,6 +90,12 @@ class AgentConfig:
     """Exponent μ > 1 of the zeta distribution of hold lengths (Dabney et al.'s μ = 2)."""
     hold_max: int = 30
     """Longest hold, in steps (one episode)."""
+    rnd_weight: float = 0.0
+    """Weight of random network distillation's intrinsic reward in the stored reward (Burda et
+    al. 2019; agents/rnd.py); 0: off, as in the paper. The bonus is normalised to RMS 1, and a
+    step's reward is ≈ −0.3 to −0.6 on the reaching tasks, so 0.1–1 is the useful range."""
+    rnd_lr: float = 1e-4
+    """Adam learning rate of RND's predictor (Burda et al.'s)."""
 
     def __post_init__(self) -> None:
         for field in dataclasses.fields(self):  # inf and nan pass every comparison below or fail late
@@ -109,6 +116,8 @@ class AgentConfig:
         require(self, "exploration_hold", self.exploration_hold in ("none", "zeta"), "'none' or 'zeta'")
         require(self, "hold_mu", self.hold_mu > 1.0, "> 1")
         require(self, "hold_max", self.hold_max >= 1, ">= 1")
+        require(self, "rnd_weight", self.rnd_weight >= 0.0, ">= 0")
+        require(self, "rnd_lr", self.rnd_lr > 0.0, "> 0")
 
     @property
     def augments(self) -> bool:
@@ -122,8 +131,34 @@ def make_optimizer(params, config: AgentConfig) -> torch.optim.Optimizer:
                                centered=config.rms_centered)
 
 
-def regression_loss(pred: torch.Tensor, target: torch.Tensor, kind: str) -> torch.Tensor:
-    return F.mse_loss(pred, target) if kind == "mse" else F.huber_loss(pred, target, delta=1.0)
+def regression_loss(pred: torch.Tensor, target: torch.Tensor, kind: str,
+                    mask: torch.Tensor | None = None) -> torch.Tensor:
+    """The mean loss; with an ensemble's bootstrap ``mask`` (B, K), the mean over the
+    (sample, head) pairs the mask keeps."""
+    if mask is None:
+        return F.mse_loss(pred, target) if kind == "mse" else F.huber_loss(pred, target, delta=1.0)
+    each = (F.mse_loss(pred, target, reduction="none") if kind == "mse"
+            else F.huber_loss(pred, target, delta=1.0, reduction="none"))
+    return (each * mask).sum() / mask.sum().clamp_min(1.0)
+
+
+def action_values(out: torch.Tensor, actions: torch.Tensor) -> torch.Tensor:
+    """The output for the taken actions: (B, m) -> (B,), or an ensemble's (B, K, m) -> (B, K)."""
+    index = actions.view(-1, *([1] * (out.dim() - 1))).expand(*out.shape[:-1], 1)
+    return out.gather(-1, index).squeeze(-1)
+
+
+def each_head(signal: Callable[..., torch.Tensor], out: torch.Tensor, next_out: torch.Tensor | None,
+              batch: Transitions, *args) -> torch.Tensor:
+    """A teaching signal written for one network's (B, m) outputs, applied to every head of an
+    ensemble's (B, K, m) ones with the same transitions: (B, K), each head its own target."""
+    if out.dim() == 2:
+        return signal(out, next_out, batch, *args)
+    B, K, m = out.shape
+    repeated = Transitions(None, batch.actions.repeat_interleave(K), batch.rewards.repeat_interleave(K), None,
+                           batch.discount.repeat_interleave(K))
+    flat = None if next_out is None else next_out.reshape(B * K, m)
+    return signal(out.reshape(B * K, m), flat, repeated, *args).view(B, K)
 
 
 def fit_minibatch(net: nn.Module, optimizer: torch.optim.Optimizer, memory: ReplayMemory,
@@ -144,8 +179,8 @@ def fit_minibatch(net: nn.Module, optimizer: torch.optim.Optimizer, memory: Repl
             obs=augment(batch.obs, config.augment_pad, config.augment_intensity, generator),
             next_obs=augment(batch.next_obs, config.augment_pad, config.augment_intensity, generator))
     y = memory.targets(slots, targets) if cache_targets and not config.augments else targets(batch)
-    pred = net(batch.obs).gather(1, batch.actions[:, None]).squeeze(1)
-    value = regression_loss(pred, y, config.loss)  # DDPP: Eq. 13, (y_j − P(s_j,a_j;θ))²; DQN: Huber TD error
+    pred = action_values(net(batch.obs), batch.actions)
+    value = regression_loss(pred, y, config.loss, batch.mask)  # DDPP: Eq. 13, (y_j − P(s_j,a_j;θ))²; DQN: Huber TD error
     optimizer.zero_grad(set_to_none=True)
     value.backward()
     optimizer.step()
@@ -184,13 +219,19 @@ class Agent(abc.ABC):
             net = self.build_network()
         self.net = net.to(self.device)
         self.target_net = copy.deepcopy(self.net).requires_grad_(False)
-        self.optimizer = make_optimizer(self.net.parameters(), config)
+        # frozen parameters (an ensemble's prior functions) are not the optimiser's
+        self.optimizer = make_optimizer([p for p in self.net.parameters() if p.requires_grad], config)
         self.memory = self.build_memory()
         for name in self.counters:  # env_steps counts transitions observed
             setattr(self, name, 0)
         self.last_loss = math.nan
         self._last_output: torch.Tensor | None = None  # network output of the last act()
         self.holds = ActionHolds(config.hold_mu, config.hold_max) if config.exploration_hold == "zeta" else None
+        self.rnd = None
+        if config.rnd_weight > 0:
+            with torch.random.fork_rng(devices=[]):
+                torch.manual_seed(seed + 1)  # its own random nets, the agent's unchanged
+                self.rnd = RND(self.obs_shape, config.rnd_lr, self.device)
 
     # --- what each algorithm defines ----------------------------------------------------
     @abc.abstractmethod
@@ -215,16 +256,24 @@ class Agent(abc.ABC):
     def behaviour_probs(self, values: torch.Tensor) -> torch.Tensor:
         """π(·|s) (B, m) that ``act(obs, explore=True)`` samples from, given the network output."""
 
+    def greedy_values(self, values: torch.Tensor) -> torch.Tensor:
+        """(B, m) values the greedy action maximises (an ensemble: its mean over heads)."""
+        return values
+
+    def exploring_values(self, values: torch.Tensor, env_ids) -> torch.Tensor:
+        """(B, m) values ``explore`` acts on (an ensemble: each env's head of the episode)."""
+        return values
+
     def act(self, obs: torch.Tensor, explore: bool, env_ids=None) -> torch.Tensor:
         """uint8 (B, C, H, W) -> int64 (B,) actions on the CPU: greedy, or ``explore(values)``
         with the exploration holds of the envs ``env_ids`` (default: rows 0..B−1) applied."""
         values = self.values(obs)
         if not explore:
-            return greedy(values)
-        actions = self.explore(values)
+            return greedy(self.greedy_values(values))
+        env_ids = range(values.shape[0]) if env_ids is None else env_ids
+        actions = self.explore(self.exploring_values(values, env_ids))
         if self.holds is not None:
-            env_ids = range(len(actions)) if env_ids is None else env_ids
-            actions = self.holds.apply(actions, greedy(values), env_ids, self.generator)
+            actions = self.holds.apply(actions, greedy(self.greedy_values(values)), env_ids, self.generator)
         return actions
 
     # --- hooks --------------------------------------------------------------------------
@@ -232,7 +281,7 @@ class Agent(abc.ABC):
         """Store one episode of transitions that are not the agent's own samples (e.g. a
         planner's), in order: they go to the memory like observed ones, but count as no env
         steps, so they move no schedule (ε decay, gradient steps per sample)."""
-        self.memory.add_episode(obs, torch.as_tensor(actions), torch.as_tensor(rewards), next_obs,
+        self.memory.add_episode(obs, torch.as_tensor(actions), self._stored_rewards(rewards, next_obs), next_obs,
                                 torch.as_tensor(terminated), torch.as_tensor(truncated))
         self.demo_transitions += obs.shape[0]
 
@@ -241,9 +290,16 @@ class Agent(abc.ABC):
         n-step transition with the bootstrap discount γ^k·(1 − terminated): a time-limit end
         (``truncated``) only closes the n-step window and bootstraps; ``terminated`` drops the
         γ^k·(next value) term."""
-        self.memory.add(obs, torch.as_tensor(actions), torch.as_tensor(rewards), next_obs,
+        self.memory.add(obs, torch.as_tensor(actions), self._stored_rewards(rewards, next_obs), next_obs,
                         torch.as_tensor(terminated), torch.as_tensor(truncated))
         self.env_steps += obs.shape[0]
+
+    def _stored_rewards(self, rewards, next_obs) -> torch.Tensor:
+        """The task's rewards, plus RND's weighted bonus where it is on."""
+        rewards = torch.as_tensor(rewards)
+        if self.rnd is None:
+            return rewards
+        return rewards.float() + self.config.rnd_weight * self.rnd.bonus(next_obs).view(rewards.shape)
 
     def on_step_end(self) -> None:
         """After each observed transition batch (DQN family: one gradient step per transition)."""
@@ -309,10 +365,13 @@ class Agent(abc.ABC):
             "counters": {name: getattr(self, name) for name in self.counters},
             "generator": self.generator.get_state(),
             "holds": dict(self.holds.held) if self.holds is not None else None,
+            "rnd": self.rnd.state_dict() if self.rnd is not None else None,
         }
 
     def load_state_dict(self, state: dict) -> None:
-        if state["config"] != dataclasses.asdict(self.config):
+        # a setting added since the checkpoint was written had its default (off) then
+        recorded = dataclasses.asdict(self.config_cls()) | state["config"]
+        if recorded != dataclasses.asdict(self.config):
             raise ValueError(f"checkpoint config {state['config']} != agent config {dataclasses.asdict(self.config)}")
         self.net.load_state_dict(state["net"])
         self.target_net.load_state_dict(state["target_net"])
@@ -323,3 +382,5 @@ class Agent(abc.ABC):
         self.generator.set_state(state["generator"])
         if self.holds is not None:
             self.holds.held = dict(state["holds"])
+        if self.rnd is not None:
+            self.rnd.load_state_dict(state["rnd"])

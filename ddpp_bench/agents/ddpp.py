@@ -16,7 +16,7 @@ from typing import Callable, Literal, NamedTuple
 import torch
 from torch import nn
 
-from .base import Agent, AgentConfig, fit_minibatch, require, sync_target
+from .base import Agent, AgentConfig, each_head, fit_minibatch, require, sync_target
 from .memory import LocalMemory, ReplayMemory, Transitions
 from .networks import build_network
 from .policies import sample_softmax, softmax_log_policy
@@ -86,10 +86,10 @@ def dpp_teaching_signal(prefs: torch.Tensor, next_prefs: torch.Tensor, batch: Tr
 
 
 def dpp_targets(target_net: nn.Module, batch: Transitions, config: DDPPConfig) -> torch.Tensor:
-    """Eq. 12 for a batch, with one forward pass of θ⁻ over [s; s']."""
+    """Eq. 12 for a batch, with one forward pass of θ⁻ over [s; s'] (an ensemble's: per head)."""
     with torch.no_grad():
         prefs, next_prefs = target_net(torch.cat([batch.obs, batch.next_obs])).chunk(2)
-    return dpp_teaching_signal(prefs, next_prefs, batch, config.eta, config.operator)
+    return each_head(dpp_teaching_signal, prefs, next_prefs, batch, config.eta, config.operator)
 
 
 class SubproblemResult(NamedTuple):

@@ -15,7 +15,7 @@ from dataclasses import dataclass
 import torch
 from torch import nn
 
-from .base import Agent, AgentConfig, LossKind, require
+from .base import Agent, AgentConfig, LossKind, each_head, require
 from .memory import ReplayMemory, Transitions
 from .networks import build_network
 from .policies import epsilon_greedy, epsilon_greedy_probs, linear_schedule
@@ -104,7 +104,7 @@ class DQNAgent(Agent):
         with torch.no_grad():
             next_q = self.target_net(batch.next_obs)
             next_online = self.net(batch.next_obs) if self.online_argmax else None
-        return dqn_target(next_q, batch, next_online)
+        return each_head(lambda q, online, b: dqn_target(q, b, online), next_q, next_online, batch)
 
     @property
     def epsilon(self) -> float:

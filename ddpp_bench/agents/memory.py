@@ -17,6 +17,10 @@ in each env's order and stores, for the transition at t,
 with k = n, or fewer steps when the episode ends first (truncated or terminated) — so that a
 target y = R + discount · V(next_obs) bootstraps with γ^k after a truncation and not at all
 after a termination. n = 1 gives the one-step transition with discount γ·(1 − terminated).
+
+Ensembles (``heads`` = K > 0, the bootstrapped agents): every stored sample also draws a
+bootstrap mask, one Bernoulli(``mask_prob``) weight per head (Osband et al. 2016), from the
+memory's own generator, and caches one teaching signal per head.
 """
 
 from __future__ import annotations
@@ -39,6 +43,7 @@ class Transitions(NamedTuple):
     rewards: torch.Tensor  # float32 (B,)
     next_obs: torch.Tensor  # like obs: s_{t+k}
     discount: torch.Tensor  # float32 (B,): γ^k·(1 − terminated), the weight of V(next_obs) in a target
+    mask: torch.Tensor | None = None  # float32 (B, K): an ensemble's bootstrap mask (None: no ensemble)
 
 
 class ReplayMemory:
@@ -52,12 +57,13 @@ class ReplayMemory:
     (the local memory) never silently loses samples.
     """
 
-    FIELDS = ("obs", "next_obs", "actions", "rewards", "discount", "target", "target_valid")
-
     def __init__(self, capacity: int, obs_shape: tuple[int, ...], gamma: float, n_step: int = 1,
-                 device: torch.device | str = "cpu", overwrite: bool = True):
+                 device: torch.device | str = "cpu", overwrite: bool = True, heads: int = 0,
+                 mask_prob: float = 1.0, mask_seed: int = 0):
         if n_step < 1:
             raise ValueError(f"n_step={n_step}: must be >= 1")
+        if heads < 0 or not 0.0 < mask_prob <= 1.0:
+            raise ValueError(f"heads={heads}, mask_prob={mask_prob}: must be >= 0 and in (0, 1]")
         self.capacity, self.obs_shape, self.device, self.overwrite = capacity, tuple(obs_shape), device, overwrite
         self.gamma, self.n_step = gamma, n_step
         obs_dtype = observation_dtype(obs_shape)
@@ -66,8 +72,14 @@ class ReplayMemory:
         self.actions = torch.zeros(capacity, dtype=torch.int64, device=device)
         self.rewards = torch.zeros(capacity, dtype=torch.float32, device=device)
         self.discount = torch.zeros(capacity, dtype=torch.float32, device=device)
-        self.target = torch.zeros(capacity, dtype=torch.float32, device=device)
+        self.target = torch.zeros((capacity, heads) if heads else capacity, dtype=torch.float32, device=device)
         self.target_valid = torch.zeros(capacity, dtype=torch.bool, device=device)
+        self.fields = ("obs", "next_obs", "actions", "rewards", "discount", "target", "target_valid")
+        self.heads, self.mask_prob = heads, mask_prob
+        if heads:
+            self.mask = torch.zeros(capacity, heads, dtype=torch.float32, device=device)
+            self.mask_generator = torch.Generator().manual_seed(mask_seed)
+            self.fields += ("mask",)
         self.head = 0  # slot of the oldest sample
         self.size = 0
         # per env, the (obs, action, reward) of the steps whose n-step transition is not complete yet
@@ -133,6 +145,9 @@ class ReplayMemory:
         self.rewards[slots] = rewards.to(self.device, torch.float32).reshape(n)
         self.discount[slots] = discount.to(self.device, torch.float32).reshape(n)
         self.target_valid[slots] = False
+        if self.heads:
+            draw = torch.rand(n, self.heads, generator=self.mask_generator) < self.mask_prob
+            self.mask[slots] = draw.to(self.device, torch.float32)
         self.size += n
 
     def drop_oldest(self, n: int) -> None:
@@ -151,7 +166,7 @@ class ReplayMemory:
 
     def gather(self, slots: torch.Tensor) -> Transitions:
         return Transitions(self.obs[slots], self.actions[slots], self.rewards[slots],
-                           self.next_obs[slots], self.discount[slots])
+                           self.next_obs[slots], self.discount[slots], self.mask[slots] if self.heads else None)
 
     def targets(self, slots: torch.Tensor, compute: Callable[[Transitions], torch.Tensor]) -> torch.Tensor:
         """Teaching signals of ``slots``, computing (with ``compute``) only those not cached."""
@@ -167,17 +182,20 @@ class ReplayMemory:
 
     def state_dict(self) -> dict:
         slots = self._slots(torch.arange(self.size, device=self.device))
-        data = {k: getattr(self, k)[slots].cpu() for k in self.FIELDS}
+        data = {k: getattr(self, k)[slots].cpu() for k in self.fields}
         windows = [[(o.cpu(), a, r) for o, a, r in window] for window in self.windows]
-        return {"capacity": self.capacity, "head": self.head, "size": self.size, "windows": windows, **data}
+        masks = {"mask_generator": self.mask_generator.get_state()} if self.heads else {}
+        return {"capacity": self.capacity, "head": self.head, "size": self.size, "windows": windows, **data, **masks}
 
     def load_state_dict(self, state: dict) -> None:
         if state["capacity"] != self.capacity:
             raise ValueError(f"memory capacity {state['capacity']} in the checkpoint != {self.capacity}")
         self.head, self.size = state["head"], state["size"]
         slots = self._slots(torch.arange(self.size, device=self.device))
-        for k in self.FIELDS:
+        for k in self.fields:
             getattr(self, k)[slots] = state[k].to(self.device)
+        if self.heads:
+            self.mask_generator.set_state(state["mask_generator"])
         self.windows = [[(o.clone(), a, r) for o, a, r in window] for window in state["windows"]]
 
 
@@ -189,8 +207,9 @@ class LocalMemory(ReplayMemory):
     """
 
     def __init__(self, capacity: int, obs_shape: tuple[int, ...], gamma: float, iterations: int,
-                 device: torch.device | str = "cpu"):
-        super().__init__(capacity, obs_shape, gamma, n_step=1, device=device, overwrite=False)
+                 device: torch.device | str = "cpu", heads: int = 0, mask_prob: float = 1.0, mask_seed: int = 0):
+        super().__init__(capacity, obs_shape, gamma, n_step=1, device=device, overwrite=False, heads=heads,
+                         mask_prob=mask_prob, mask_seed=mask_seed)
         self.iterations = iterations
         self.segments = [0]  # samples per held iteration, oldest first; the last is the current one
 

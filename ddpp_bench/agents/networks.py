@@ -84,15 +84,63 @@ class DuelingHead(nn.Module):
         return value + torch.log_softmax(self.eta * adv, dim=1) / self.eta  # Eq. 15
 
 
+class EnsembleHeads(nn.Module):
+    """K linear heads, (B, F) -> (B, K, m), as one batched matmul; each initialised as its own
+    nn.Linear would be."""
+
+    def __init__(self, in_features: int, num_actions: int, heads: int):
+        super().__init__()
+        layers = [nn.Linear(in_features, num_actions) for _ in range(heads)]
+        self.weight = nn.Parameter(torch.stack([layer.weight.t() for layer in layers]))  # (K, F, m)
+        self.bias = nn.Parameter(torch.stack([layer.bias for layer in layers]).unsqueeze(1))  # (K, 1, m)
+
+    def forward(self, features: torch.Tensor) -> torch.Tensor:
+        K = self.weight.shape[0]
+        return torch.baddbmm(self.bias, features.unsqueeze(0).expand(K, -1, -1), self.weight).transpose(0, 1)
+
+
+class EnsembleNetwork(nn.Module):
+    """Bootstrapped ensemble with randomized prior functions (Osband et al. 2016, 2018): one
+    trained torso (the Nature CNN or MLP body, then 512 ReLU units, as PlainHead's first layer)
+    under K linear heads, Q_k(s) = f_k(s) + β·p_k(s), where the priors p_k are K heads on a
+    second torso, all random and frozen. One prior torso for all K (K prior networks would cost
+    K CNNs): the priors differ in their heads. Output (B, K, m)."""
+
+    def __init__(self, obs_shape: tuple[int, ...], num_actions: int, heads: int, prior_scale: float):
+        super().__init__()
+        self.torso = _torso(obs_shape)
+        self.heads = EnsembleHeads(512, num_actions, heads)
+        self.prior_torso = _torso(obs_shape).requires_grad_(False)
+        self.prior_heads = EnsembleHeads(512, num_actions, heads).requires_grad_(False)
+        self.prior_scale = prior_scale
+
+    def forward(self, obs: torch.Tensor) -> torch.Tensor:
+        out = self.heads(self.torso(obs))
+        if self.prior_scale == 0:
+            return out
+        with torch.no_grad():
+            prior = self.prior_heads(self.prior_torso(obs))
+        return out + self.prior_scale * prior
+
+
+def _torso(obs_shape: tuple[int, ...]) -> nn.Module:
+    body = _body(obs_shape)
+    return nn.Sequential(body, nn.Linear(body.out_features, 512), nn.ReLU())
+
+
+def _body(obs_shape: tuple[int, ...]) -> nn.Module:
+    if len(obs_shape) not in (1, 3):
+        raise ValueError(f"observations must be images (C, H, W) or vectors (d,), got shape {tuple(obs_shape)}")
+    return NatureCNN(obs_shape) if len(obs_shape) == 3 else MLPTorso(obs_shape)
+
+
 Head = Literal["plain", "dueling_q", "dueling_dpp"]
 
 
 def build_network(obs_shape: tuple[int, ...], num_actions: int, head: Head, eta: float = 1.0) -> nn.Module:
     """Nature CNN body (images) or MLP body (state vectors) with the requested head; ``eta`` is
     used by the Duel DDPP head only."""
-    if len(obs_shape) not in (1, 3):
-        raise ValueError(f"observations must be images (C, H, W) or vectors (d,), got shape {tuple(obs_shape)}")
-    body = NatureCNN(obs_shape) if len(obs_shape) == 3 else MLPTorso(obs_shape)
+    body = _body(obs_shape)
     heads = {"plain": lambda: PlainHead(body.out_features, num_actions),
              "dueling_q": lambda: DuelingHead(body.out_features, num_actions, "mean"),
              "dueling_dpp": lambda: DuelingHead(body.out_features, num_actions, "log_softmax", eta)}
