@@ -106,7 +106,9 @@ class RunConfig(AgentConfigGroups):
     """T, steps per episode (paper: 30; the tasks truncate there)."""
     eval_episodes: int | None = None
     """Greedy evaluation episodes after each iteration; default 1 for deterministic tasks
-    (one episode says everything), 3 for the others."""
+    (one episode says everything), 10 for the others (the cloth's greedy return varies widely
+    from one episode to the next; runs made before 2026-12-19 used 3). Episode k of
+    iteration i has env seed seed·100003 + 1000000 + i·eval_episodes + k."""
     num_envs: int = 1
     """Envs collecting in parallel (1 = sequential, as in the paper). Must divide M; with k envs,
     an iteration is M/k rounds of k simultaneous episodes and agents update per round."""
@@ -147,7 +149,7 @@ class RunConfig(AgentConfigGroups):
         if self.iterations is None:
             self.iterations = task.paper_iterations
         if self.eval_episodes is None:
-            self.eval_episodes = 1 if task.deterministic else 3
+            self.eval_episodes = 1 if task.deterministic else 10
         for name in ("iterations", "episodes_per_iteration", "steps_per_episode", "num_envs", "torch_threads"):
             if getattr(self, name) is not None and getattr(self, name) < 1:
                 raise ValueError(f"{name} must be >= 1, got {getattr(self, name)}")
@@ -177,7 +179,8 @@ class RunConfig(AgentConfigGroups):
 
     def identity(self) -> dict:
         """Settings that must match for a checkpoint to be resumed into this run."""
-        keys = ("task", "algo", "seed", "episodes_per_iteration", "steps_per_episode", "num_envs", "agent_obs")
+        keys = ("task", "algo", "seed", "episodes_per_iteration", "steps_per_episode", "num_envs", "agent_obs",
+                "eval_episodes")
         return ({k: getattr(self, k) for k in keys} | {"agent": dataclasses.asdict(self.agent_config())}
                 | {"demos": dataclasses.asdict(self.demos)})
 

@@ -34,6 +34,10 @@ class RerunConfig:
     """Where the reruns go, as <out-root>/<task>/<algo>/seed_<k>/."""
     allow_dirty: bool = False
     """Allow reruns into results/ from uncommitted code (their record says dirty)."""
+    eval_episodes: int | None = None
+    """Evaluate with this many greedy episodes per iteration instead of the recorded count (the
+    cloth's runs made with 3, before 10 became its default). Training is the same either way:
+    evaluation episodes have seeds of their own and greedy acting draws no random numbers."""
 
 
 def _rows(path: Path) -> list[dict[str, str]]:
@@ -59,7 +63,8 @@ def rerun(cfg: RerunConfig) -> list[tuple[Path, str | None]]:
     out = []
     for original, run_cfg in zip(cfg.runs, recorded):
         again = dataclasses.replace(run_cfg, out_root=cfg.out_root, resume=True, video=False,
-                                    allow_dirty=cfg.allow_dirty)
+                                    allow_dirty=cfg.allow_dirty,
+                                    eval_episodes=cfg.eval_episodes or run_cfg.eval_episodes)
         if again.run_dir.resolve() == Path(original).resolve():
             raise SystemExit(f"{original}: the rerun would train into the original's folder; choose another --out-root")
         train(again)

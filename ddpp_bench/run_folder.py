@@ -18,6 +18,7 @@ import numpy as np
 import torch
 from torch.utils.tensorboard import SummaryWriter
 
+from ddpp_bench.agents import config_type
 from ddpp_bench.config import CONFIG_FIELDS, DemoConfig, RunConfig
 from ddpp_bench.io import (atomic_torch_save, atomic_write_csv, atomic_write_json, code_state, device_name,
                            machine, package_versions, publishes, read_csv)
@@ -214,10 +215,20 @@ class RunFolder:
         """The checkpoint's contents (see read_checkpoint), refused if other settings than
         cfg's made it."""
         state = read_checkpoint(self.checkpoint)
-        if diff := differing_settings(state["identity"], self.cfg.identity()):
+        if diff := differing_settings(self._completed_identity(state["identity"]), self.cfg.identity()):
             raise SystemExit(f"checkpoint {self.checkpoint} was made with other settings ({', '.join(diff)} "
                              "differ); resume with the run's own settings, or start a new run folder")
         return state
+
+    def _completed_identity(self, identity: dict) -> dict:
+        """A checkpoint's identity with the settings added since it was written, as they were
+        then: the agent's new fields at their defaults (off), the evaluation count of its
+        config.json."""
+        identity = dict(identity)
+        identity["agent"] = dataclasses.asdict(config_type(identity["algo"])()) | identity["agent"]
+        if "eval_episodes" not in identity:
+            identity["eval_episodes"] = read_run_record(self.dir).get("eval_episodes")
+        return identity
 
     def remove_if_unused(self, root: Path) -> None:
         """Remove the folder (its lock, and the parents this run created below ``root``) if

@@ -1,12 +1,13 @@
 """rerun: a run trained again from its config.json reproduces it, and a difference is named."""
 
 import csv
+import json
 from pathlib import Path
 
 import pytest
 import tyro
 
-from ddpp_bench.agents import DDPPConfig
+from ddpp_bench.agents import DDPPConfig, DQNConfig
 from ddpp_bench.config import RunConfig
 from ddpp_bench.rerun import RerunConfig, first_difference, rerun
 from ddpp_bench.run import train
@@ -48,3 +49,20 @@ def test_rerun_refuses_the_original_folder_and_a_folder_without_settings(tmp_pat
 def test_rerun_cli_takes_run_folders_as_arguments():
     cfg = tyro.cli(RerunConfig, args=["a/seed_0", "b/seed_1", "--out-root", "x"])
     assert cfg.runs == (Path("a/seed_0"), Path("b/seed_1")) and cfg.out_root == Path("x")
+
+
+def test_rerun_with_more_evaluation_episodes_trains_the_same(tmp_path):
+    """Evaluation draws nothing from training's randomness: more greedy episodes change the
+    greedy columns only."""
+    original = RunConfig(task="PlanarReach6-v1", algo="dqn", iterations=2, episodes_per_iteration=2,
+                         steps_per_episode=10, eval_episodes=1, sim_backend="cpu", device="cpu",
+                         out_root=tmp_path / "published", dqn=DQNConfig(learning_starts=8, batch_size=8))
+    train(original, progress=False)
+    [(again, _)] = rerun(RerunConfig(runs=(original.run_dir,), out_root=tmp_path / "again", eval_episodes=3))
+    read = lambda d: list(csv.DictReader(open(d / "metrics.csv", newline="")))
+    for a, b in zip(read(original.run_dir), read(again)):
+        for key in a:
+            if not key.startswith("greedy") and key != "wall_seconds":
+                assert a[key] == b[key], key
+    assert int(a["gradient_steps"]) > 0
+    assert json.loads((again / "config.json").read_text())["eval_episodes"] == 3

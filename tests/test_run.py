@@ -478,3 +478,20 @@ def test_threads_follow_the_machine_and_a_resumed_run_keeps_its_count(tmp_path, 
                        out_root=tmp_path).jobs()[0].torch_threads == 1
     train(dataclasses.replace(cfg, iterations=2, resume=True), progress=False)
     assert json.loads((cfg.run_dir / "config.json").read_text())["starts"][1]["torch_threads"] == 1
+
+
+def test_a_checkpoint_from_before_newer_settings_resumes(tmp_path):
+    """A checkpoint written before a setting existed (the evaluation count in the identity, the
+    agent's RND fields) resumes into the settings it was made with, and refuses others."""
+    cfg = tiny(tmp_path, algo="dqn", iterations=2)
+    train(dataclasses.replace(cfg, iterations=1), progress=False)
+    checkpoint = cfg.run_dir / "checkpoint.pt"
+    state = torch.load(checkpoint, weights_only=False)
+    del state["identity"]["eval_episodes"]
+    for group in (state["identity"]["agent"], state["agent"]["config"]):
+        del group["rnd_weight"], group["rnd_lr"]
+    torch.save(state, checkpoint)
+    rows = train(dataclasses.replace(cfg, resume=True), progress=False)
+    assert len(rows) == 2
+    with pytest.raises(SystemExit, match="eval_episodes differ"):
+        train(dataclasses.replace(cfg, iterations=3, resume=True, eval_episodes=4), progress=False)
