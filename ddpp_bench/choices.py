@@ -1,10 +1,12 @@
 """Checking a value against a ``Literal`` of choices: tyro does it for the CLIs; the Python API
 (``make_env``, ``make_agent``, the configs) does it here, with an error that names the valid
-choices."""
+choices. Also the choices that several layers share."""
 
 from __future__ import annotations
 
-from typing import get_args
+from typing import Literal, get_args
+
+TorchDevice = Literal["auto", "cpu", "cuda"]
 
 
 def check_choice(value, choices, what: str):

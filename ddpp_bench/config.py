@@ -12,11 +12,10 @@ from typing import Literal
 from ddpp_bench.agents import (AlgoName, AugDDPPConfig, BootstrappedDDPPConfig, BootstrappedDDPPRNDConfig,
                                BootstrappedDQNConfig, BootstrappedDQNRNDConfig, DDPPConfig, DQNConfig, DrQConfig,
                                MDQNConfig, config_type)
-from ddpp_bench.choices import check_choice
+from ddpp_bench.choices import TorchDevice, check_choice
 from ddpp_bench.task_env import AgentObs, SimBackend
 from ddpp_bench.tasks import TaskId, task_class
 
-TorchDevice = Literal["auto", "cpu", "cuda"]
 # Which RunConfig field holds each algorithm's hyperparameters (the CLI groups --ddpp.*, ...).
 CONFIG_FIELDS = {DDPPConfig: "ddpp", DQNConfig: "dqn", MDQNConfig: "mdqn", DrQConfig: "drq",
                  AugDDPPConfig: "ddpp_aug", BootstrappedDDPPConfig: "boot_ddpp", BootstrappedDQNConfig: "boot_dqn",

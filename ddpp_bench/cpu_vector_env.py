@@ -13,7 +13,7 @@ import traceback
 import numpy as np
 import torch
 
-from ddpp_bench.agents.memory import observation_dtype
+from ddpp_bench.observations import observation_dtype
 from ddpp_bench.task_env import ManiSkillTaskEnv, TaskEnv
 from ddpp_bench.tasks.common import validate_discrete_actions
 

@@ -8,8 +8,7 @@ from typing import NamedTuple
 
 import torch
 
-from ddpp_bench.choices import check_choice
-from ddpp_bench.config import TorchDevice
+from ddpp_bench.choices import TorchDevice, check_choice
 
 
 def resolve_device(device: TorchDevice) -> torch.device:

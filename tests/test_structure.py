@@ -1,4 +1,5 @@
-"""The package's structure: no import cycles, and the typed CLI choices match what is registered."""
+"""The package's structure: no import cycles, every import from its own layer group or a lower
+layer (the README's layout), and the typed CLI choices match what is registered."""
 
 from __future__ import annotations
 
@@ -58,6 +59,47 @@ def test_no_import_cycles():
     for name in sorted(graph):
         if name not in state:
             visit(name, [name])
+
+
+# The README's layers, lowest first: (layer, group, module prefixes). A module may import its
+# own group and any lower layer; groups of one layer (the agents and the envs) do not know each
+# other.
+LAYERS = [
+    (0, "foundation", ("ddpp_bench", "ddpp_bench.choices", "ddpp_bench.io", "ddpp_bench.package_data",
+                       "ddpp_bench.observations", "ddpp_bench.stats", "ddpp_bench.claims", "ddpp_bench.assets")),
+    (1, "simulation", ("ddpp_bench.tasks", "ddpp_bench.robots", "ddpp_bench.cloth")),
+    (2, "agents", ("ddpp_bench.agents",)),
+    (2, "envs", ("ddpp_bench.task_env", "ddpp_bench.cpu_vector_env", "ddpp_bench.envs")),
+    (3, "experiment", ("ddpp_bench.config", "ddpp_bench.rollout", "ddpp_bench.run_folder", "ddpp_bench.reference",
+                       "ddpp_bench.evaluate")),
+    (4, "training", ("ddpp_bench.run",)),
+    (5, "commands", ("ddpp_bench.sweep", "ddpp_bench.ray_backend", "ddpp_bench.tune", "ddpp_bench.leaderboard",
+                     "ddpp_bench.diagnosis", "ddpp_bench.results", "ddpp_bench.rerun", "ddpp_bench.bench",
+                     "ddpp_bench.__main__")),
+]
+
+
+def _layer(module: str) -> tuple[int, str]:
+    """The (layer, group) of the longest prefix that names ``module`` or a package above it."""
+    matches = [(len(prefix), layer, group) for layer, group, prefixes in LAYERS for prefix in prefixes
+               if module == prefix or module.startswith(prefix + ".")]
+    assert matches, f"{module} is in no layer of tests/test_structure.py's LAYERS (and the README's layout)"
+    _, layer, group = max(matches)
+    return layer, group
+
+
+def test_every_import_goes_to_its_own_group_or_a_lower_layer():
+    files = {_module_name(p): p for p in PACKAGE.rglob("*.py")}
+    wrong = []
+    for name, path in sorted(files.items()):
+        layer, group = _layer(name)
+        for dep in sorted(_imports(path, set(files))):
+            if name.startswith(dep + "."):  # a package's __init__ is its own
+                continue
+            dep_layer, dep_group = _layer(dep)
+            if dep_group != group and dep_layer >= layer:
+                wrong.append(f"{name} ({group}) imports {dep} ({dep_group})")
+    assert not wrong, "layer inversions: " + "; ".join(wrong)
 
 
 def test_typed_choices_match_the_registries():

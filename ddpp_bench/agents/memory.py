@@ -29,10 +29,7 @@ from typing import Callable, NamedTuple
 
 import torch
 
-
-def observation_dtype(obs_shape: tuple[int, ...]) -> torch.dtype:
-    """uint8 for images (C, H, W), float32 for state vectors (d,)."""
-    return torch.uint8 if len(obs_shape) == 3 else torch.float32
+from ddpp_bench.observations import observation_dtype
 
 
 class Transitions(NamedTuple):
