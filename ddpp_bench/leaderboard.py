@@ -73,7 +73,7 @@ from ddpp_bench.tasks import TaskId
 
 # Per-seed scores with an IQM and its interval in the leaderboard: (raw name, normalized name).
 # The training episodes' AUC is what the paper's learning curves plot (total reward per episode
-# while learning, DDPP.md §5-6); the greedy ones are this benchmark's evaluation.
+# while learning, docs/method.md §5-6); the greedy ones are this benchmark's evaluation.
 SCORES = {"final_greedy_return": "normalized_score", "last3_greedy_return": "normalized_last3",
           "auc_greedy_return": "normalized_auc",
           "auc_train_return": "normalized_auc_train"}

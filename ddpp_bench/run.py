@@ -2,7 +2,7 @@
 
 ``python -m ddpp_bench.run --task PlanarReach6-v1 --algo duel_ddpp --seed 0``
 
-Schedule (DDPP.md §2, §5): ``iterations`` x M = 5 episodes x T = 30 steps; after every
+Schedule (docs/method.md §2, §5): ``iterations`` x M = 5 episodes x T = 30 steps; after every
 iteration, greedy evaluation episodes. Writes ``<out-root>/<task>/<algo>/seed_<k>/``:
 ``config.json``, ``metrics.csv`` (one row per iteration), ``checkpoint.pt`` (after every
 iteration, atomically), TensorBoard event files (every numeric column of each metrics row, at

@@ -48,7 +48,7 @@ class AgentConfig:
     """Fields every agent has: discount, minibatch, loss, memory size, the optimiser and the
     (optional) augmentation of replayed minibatches.
 
-    The paper names RMSprop and Keras (DDPP.md §2, §5) but gives no setting; the optimiser
+    The paper names RMSprop and Keras (docs/method.md §2, §5) but gives no setting; the optimiser
     defaults are Keras's RMSprop (rho = 0.9, eps added outside the square root, not centred)
     with Nature DQN's learning rate, and are the same for every algorithm so that the
     comparison is fair, unless the method itself prescribes another (DrQ: Adam).

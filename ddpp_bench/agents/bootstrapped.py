@@ -30,7 +30,7 @@ from .networks import EnsembleNetwork
 
 @dataclass
 class EnsembleConfig(AgentConfig):
-    """The ensemble's settings (none are DDPP.md's: the paper has no ensemble)."""
+    """The ensemble's settings (none are the paper's: it has no ensemble)."""
 
     heads: int = 10
     """K, heads on the shared body (Osband et al. 2016: 10)."""

@@ -1,10 +1,10 @@
-"""Deep Dynamic Policy Programming (Tsurumine et al. 2017, Algorithm 1; DDPP.md §1–2).
+"""Deep Dynamic Policy Programming (Tsurumine et al. 2017, Algorithm 1; docs/method.md §1–2).
 
 One DPP step = one sub-problem: regress P(·;θ) on the teaching signal of Eq. 12, computed
 with the target preferences θ⁻, until a bias-corrected moving average of the loss is below
 ``threshold`` (at least ``min_steps``, at most ``max_steps`` gradient steps), then θ⁻ = θ.
 θ⁻ is synced after EACH sub-problem, so that N sub-problems are N distinct DPP steps (with a
-single sync after all N they would all fit the same target; DDPP.md §2 leaves this open).
+single sync after all N they would all fit the same target; docs/method.md §2 leaves this open).
 """
 
 from __future__ import annotations
@@ -27,7 +27,7 @@ Operator = Literal["lse", "boltzmann"]
 @dataclass
 class DDPPConfig(AgentConfig):
     """DDPP and Duel DDPP (the registry picks the head). The paper gives E = 3 only; every
-    other number here is a choice (DDPP.md §2), sized so that a 2100-sample run needs at most
+    other number here is a choice (docs/method.md §2), sized so that a 2100-sample run needs at most
     70 episodes · N · max_steps = 3 500 gradient steps, a few minutes on one CPU core
     (docs/tuning.md: N and the cap are set by that compute budget)."""
 
@@ -69,7 +69,7 @@ class DDPPConfig(AgentConfig):
 
 
 def soft_max_operator(prefs: torch.Tensor, eta: float, operator: Operator) -> torch.Tensor:
-    """L_η P(s) = (1/η)·log Σ_a exp(η·P(s,a))  or  M_η P(s) = Σ_a π(a|s)·P(s,a)  (DDPP.md §1)."""
+    """L_η P(s) = (1/η)·log Σ_a exp(η·P(s,a))  or  M_η P(s) = Σ_a π(a|s)·P(s,a)  (docs/method.md §1)."""
     if operator == "lse":
         return torch.logsumexp(eta * prefs, dim=-1) / eta
     return (torch.softmax(eta * prefs, dim=-1) * prefs).sum(dim=-1)

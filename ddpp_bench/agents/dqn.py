@@ -1,4 +1,4 @@
-"""DQN (Mnih et al. 2015) and Duel DQN (Wang et al. 2016), DDPP.md §4.
+"""DQN (Mnih et al. 2015) and Duel DQN (Wang et al. 2016), docs/method.md §4.
 
 Global replay memory of every sample (n-step transitions, n = 1 by default), ε-greedy with a
 linear schedule, ``replay_ratio`` gradient steps per observed transition from the
@@ -42,7 +42,7 @@ class ReplayConfig(AgentConfig):
     """n of the n-step return R = Σ_{i<n} γ^i·r_{t+i} bootstrapped with γ^n (Nature DQN, M-DQN: 1;
     with M-DQN the Munchausen bonus stays the first step's)."""
     replay_ratio: float = 1.0
-    """Gradient steps per observed transition (1: DDPP.md §4's DQN, one step per env step, so
+    """Gradient steps per observed transition (1: docs/method.md §4's DQN, one step per env step, so
     that the DQN family uses the small budget fully; Nature DQN: 1/4)."""
 
     def __post_init__(self) -> None:

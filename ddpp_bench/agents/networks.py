@@ -1,4 +1,4 @@
-"""Networks shared by every agent (DDPP.md §3): the Nature CNN body and its three heads.
+"""Networks shared by every agent (docs/method.md §3): the Nature CNN body and its three heads.
 
 All networks map uint8 images (B, C, H, W) to one value per action (B, m): Q-values for the
 DQN family, action preferences P(s, ·) for the DDPP family. Scaling to [0, 1] happens inside.

@@ -64,7 +64,7 @@ NEXTAGE_URDF = package_file("assets", "nextage", "nextage.urdf")
 TOOL_TIP_OFFSET = 0.199  # m, JOINT5 origin -> chuck tip along the tool axis (-x of JOINT5)
 ARM_DOF = 6
 
-# home pose (NEXTAGE.md "Initial / home", SRDF init_rtm), rad, J0..J5
+# home pose (docs/robot.md: the vendor's goInitial, SRDF init_rtm), rad, J0..J5
 HOME_RARM = (-0.010472, 0.0, -1.745329, 0.265290, 0.164061, 0.055851)
 HOME_LARM = (0.010472, 0.0, -1.745329, -0.265290, 0.164061, -0.055851)
 

@@ -27,7 +27,7 @@ EPISODE_STEPS = 30
 
 # ---- scene layout (world frame; the robot's WAIST is at (0, 0, 0.97), axis-aligned) -------- #
 ROOT_Z = Nextage.ROOT_HEIGHT  # 0.97 m
-TABLE_TOP_Z = 0.775  # m above the floor = WAIST z -0.195 (NEXTAGE.md, Gazebo cafe_table)
+TABLE_TOP_Z = 0.775  # m above the floor = WAIST z -0.195 (docs/robot.md: Gazebo's cafe_table)
 TABLE_X = (0.12, 0.82)  # front edge 1 cm ahead of the pedestal front (x 0.11), 0.70 m deep
 TABLE_HALF_WIDTH = 0.45  # y -0.45 .. +0.45
 TABLE_THICKNESS = 0.04

@@ -4,7 +4,7 @@
     python ddpp_bench/assets/nextage/build_urdf.py            # writes ddpp_bench/assets/nextage/nextage.urdf
     python ddpp_bench/assets/nextage/build_urdf.py --check    # exit 1 if the committed URDF is stale
 
-Source data (copied from the project's reference notes, see NEXTAGE.md):
+Source data (public NEXTAGE OPEN facts, docs/robot.md):
   * ``nextage_joints.csv``: every joint of the vendor URDF with its exact origin, axis,
     limits, velocity and effort, plus the camera frames.
   * ``nextage_links.csv``: mass / CoM / inertia from the vendor URDF and box/cylinder
