@@ -12,6 +12,7 @@ COMMANDS = {
     "run": ("ddpp_bench.run", "main", "train (or resume) one run"),
     "evaluate": ("ddpp_bench.evaluate", "main", "greedy episodes of a run's checkpoint, optionally as videos"),
     "sweep": ("ddpp_bench.sweep", "main", "a grid of runs over tasks, algorithms and seeds"),
+    "verdict-check": ("ddpp_bench.verdict_check", "main", "retrain a claim's seeds here and compare the verdicts"),
     "rerun": ("ddpp_bench.rerun", "main", "train published runs again from their config.json and compare"),
     "tune": ("ddpp_bench.tune", "main", "an Optuna study of an algorithm's settings"),
     "leaderboard": ("ddpp_bench.leaderboard", "main", "interval estimates, claims and plots of a runs folder"),

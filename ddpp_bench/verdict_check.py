@@ -1,0 +1,104 @@
+"""Does a published verdict survive a rerun on this machine? Retrain a small fixed subset of its
+runs here and compare the verdict those seeds give with the one the committed runs give.
+
+``python -m ddpp_bench.verdict_check --runs results/final/paper --task PlanarReach6-v1 --better ddpp --worse dqn --seeds 2-4``
+
+Each seed of both algorithms is trained again from its config.json (``ddpp_bench.rerun``:
+resumable, so a killed check continues), then, for every score of the leaderboard, the
+probability of improvement P(better > worse) over those seeds and its interval are computed
+from the committed runs and from the reruns, with the same bootstrap. A row per score says
+whether the two verdicts (holds, refuted, undecided) match, on which machine and at which
+commit; the rows go to ``<out-root>/verdict_check.csv``. Bit-identical reruns need the same
+commit, CPU instruction set and torch build (docs/reproducing.md); what this check asks is
+whether the conclusion survives when they differ.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from pathlib import Path
+
+import tyro
+
+from ddpp_bench.agents import AlgoName
+from ddpp_bench.io import atomic_write_csv, code_state, machine, read_csv
+from ddpp_bench.leaderboard import SCORES, seed_scores, verdict
+from ddpp_bench.rerun import RerunConfig, rerun
+from ddpp_bench.run_folder import read_metrics
+from ddpp_bench.stats import improvement_interval
+from ddpp_bench.sweep import parse_seeds
+from ddpp_bench.tasks import TaskId
+
+FIELDS = ["task", "claim", "seeds", "score", "committed", "committed_verdict", "rerun", "rerun_verdict", "match",
+          "cpu", "commit"]
+
+
+@dataclass
+class VerdictCheckConfig:
+    runs: Path = Path("results/final/paper")
+    """The published runs folder (<runs>/<task>/<algo>/seed_<k>/)."""
+    task: TaskId = "PlanarReach6-v1"
+    better: AlgoName = "ddpp"
+    """The claim's better algorithm."""
+    worse: AlgoName = "dqn"
+    seeds: str = "2-4"
+    """The seeds of both algorithms to retrain, a range '2-4' or a list '0,5,7'."""
+    out_root: Path = Path("runs/verdict_check")
+    """Where the reruns and verdict_check.csv go."""
+    bootstrap_reps: int = 50_000
+    """Bootstrap draws per interval (the leaderboard's)."""
+    bootstrap_seed: int = 0
+
+
+def _seeds(folder: Path, algo: str, seeds: list[int]) -> list[Path]:
+    dirs = [folder / algo / f"seed_{s}" for s in seeds]
+    missing = [str(d) for d in dirs if not (d / "metrics.csv").exists()]
+    if missing:
+        raise SystemExit(f"no finished run in {', '.join(missing)}")
+    return dirs
+
+
+def _scores(dirs: list[Path]) -> dict:
+    return seed_scores([{"rows": read_metrics(d / "metrics.csv")} for d in dirs])
+
+
+def _estimate(better: dict, worse: dict, score: str, cfg: VerdictCheckConfig) -> tuple[str, str]:
+    p, low, high, _ = improvement_interval(better[score], worse[score], cfg.bootstrap_reps, cfg.bootstrap_seed)
+    return f"{p:.2f} [{low:.2f}, {high:.2f}]", verdict(low, high, len(better[score]), len(worse[score])).split(" (")[0]
+
+
+def check(cfg: VerdictCheckConfig) -> list[dict]:
+    seeds = parse_seeds(cfg.seeds)
+    out = cfg.out_root / "verdict_check.csv"
+    claim = f"{cfg.better} > {cfg.worse}"
+    keys = [dict(task=cfg.task, claim=claim, seeds=cfg.seeds, score=score) for score in SCORES]
+    committed = {algo: _seeds(cfg.runs / cfg.task, algo, seeds) for algo in (cfg.better, cfg.worse)}
+    again = {algo: [d for d, _ in rerun(RerunConfig(runs=tuple(dirs), out_root=cfg.out_root))]
+             for algo, dirs in committed.items()}
+    before = {algo: _scores(dirs) for algo, dirs in committed.items()}
+    after = {algo: _scores(dirs) for algo, dirs in again.items()}
+    here, code = machine()["cpu"], code_state()
+    rows = []
+    for key in keys:
+        score = key["score"]
+        old, old_verdict = _estimate(before[cfg.better], before[cfg.worse], score, cfg)
+        new, new_verdict = _estimate(after[cfg.better], after[cfg.worse], score, cfg)
+        rows.append(key | dict(committed=old, committed_verdict=old_verdict, rerun=new, rerun_verdict=new_verdict,
+                               match=old_verdict == new_verdict, cpu=here,
+                               commit=code["commit"] + ("-dirty" if code["dirty"] else "")))
+        print(f"{cfg.task} {claim} on seeds {cfg.seeds}, {score}: committed {old} {old_verdict}; "
+              f"rerun here {new} {new_verdict}: {'same verdict' if rows[-1]['match'] else 'VERDICT CHANGES'}")
+    # the file keeps the other checks' rows: a check replaces its own only
+    kept = [r for r in (read_csv(out) if out.exists() else [])
+            if (r["task"], r["claim"], r["seeds"], r["score"]) not in {tuple(k.values()) for k in keys}]
+    atomic_write_csv(out, kept + rows, FIELDS)
+    print(f"wrote {out}")
+    return rows
+
+
+def main() -> None:
+    check(tyro.cli(VerdictCheckConfig))
+
+
+if __name__ == "__main__":
+    main()
