@@ -5,7 +5,7 @@
 Reads every ``<runs>/<experiment>/<task>/<algo>/seed_<k>/metrics.csv`` (the sweeps of
 ``scripts/diagnose_reach.sh``) and writes ``<runs>/summary.csv``: over the finished seeds of each
 (experiment, task, algo), the final greedy return (mean, std, min, max), how many seeds beat
-never moving (the return of holding the start pose, 30 x -0.317 = -9.51 on PlanarReach), the
+never moving (the return of holding the start pose, the reference table's never_move row), the
 mean greedy return of the last 5 iterations and how many seeds beat never moving on it (the
 tuner's objective: a greedy policy can jump between iterations), the best greedy return of
 any iteration, the closest any training episode came to the target, and
@@ -23,10 +23,8 @@ from pathlib import Path
 import tyro
 
 from ddpp_bench.io import atomic_write_csv, check_replaceable, read_csv
+from ddpp_bench.reference import load_reference
 from ddpp_bench.run_folder import exploration_field
-from ddpp_bench.tasks.planar_reach import EPISODE_STEPS, TARGET_XY
-
-NEVER_MOVE_RETURN = -EPISODE_STEPS * (abs(1.0 - TARGET_XY[0]) + abs(TARGET_XY[1]))  # the arm straight along +x
 
 FIELDS = ["experiment", "task", "algo", "seeds", "seeds_running", "samples", "greedy_final_mean", "greedy_final_std",
           "greedy_final_min", "greedy_final_max", "seeds_beating_never_move", "greedy_last5_mean",
@@ -41,6 +39,8 @@ class DiagnosisConfig:
     """Folder of experiments: <runs>/<experiment>/<task>/<algo>/seed_<k>/."""
     out: Path | None = None
     """The summary table to write (default: <runs>/summary.csv)."""
+    reference: Path | None = None
+    """Reference returns (default: the table shipped with the package): never moving's."""
 
 
 def _mean(values: list[float]) -> float:
@@ -55,6 +55,7 @@ def summarize(cfg: DiagnosisConfig) -> list[dict]:
         seed_dir = metrics.parent
         key = (seed_dir.parents[2].name, seed_dir.parents[1].name, seed_dir.parent.name)
         groups.setdefault(key, []).append(seed_dir)
+    reference = load_reference(cfg.reference)
     table = []
     for (experiment, task, algo), seed_dirs in sorted(groups.items()):
         runs = [(d, read_csv(d / "metrics.csv"), json.loads((d / "config.json").read_text())) for d in seed_dirs]
@@ -77,9 +78,10 @@ def summarize(cfg: DiagnosisConfig) -> list[dict]:
                    gradient_steps=_mean([float(r["gradient_steps"]) for r in final]),
                    wall_seconds_mean=_mean([float(r["wall_seconds"]) for r in final]),
                    commits=" ".join(sorted({c["commit"] for _, c in done})))
-        if task.startswith("PlanarReach"):
-            row["seeds_beating_never_move"] = sum(g > NEVER_MOVE_RETURN + 1e-6 for g in greedy)
-            row["seeds_last5_beating_never_move"] = sum(g > NEVER_MOVE_RETURN + 1e-6 for g in last5)
+        never_move = reference.get((task, "never_move"))
+        if never_move is not None:  # the tasks where standing still is a policy to beat
+            row["seeds_beating_never_move"] = sum(g > never_move + 1e-6 for g in greedy)
+            row["seeds_last5_beating_never_move"] = sum(g > never_move + 1e-6 for g in last5)
             row["closest_l1_dist_mean"] = _mean([min(float(r[exploration_field(task)]) for r in rows) for rows, _ in done])
         table.append(row)
     out = cfg.runs / "summary.csv" if cfg.out is None else cfg.out

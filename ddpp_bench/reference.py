@@ -360,6 +360,13 @@ def plan_return_to_go(plan: list[int], n_links: int, gamma: float) -> float:
     return float((discounts * rewards).sum() + gamma ** len(plan) * rewards[-1] / (1.0 - gamma))
 
 
+def planner_start_value(task: str, gamma: float, path: Path | None = None) -> float | None:
+    """The planner's discounted return-to-go from the start state at discount ``gamma``
+    (plan_return_to_go), for a task with one plan in the reference table; else None."""
+    plan = planner_plan(task, path)
+    return None if plan is None else plan_return_to_go(plan, task_class(task).default_n_links, gamma)
+
+
 def load_reference(path: Path | None = None) -> dict[tuple[str, str], float]:
     """{(task, policy): return_mean} from the reference table (default: the one shipped with the
     package; {} if it does not exist)."""

@@ -31,11 +31,10 @@ from ddpp_bench.agents.base import DivergenceError
 from ddpp_bench.config import RunConfig
 from ddpp_bench.envs import make_env
 from ddpp_bench.io import exclusive_lock
-from ddpp_bench.reference import REFERENCE_RETURNS, plan_return_to_go, planner_plan
+from ddpp_bench.reference import REFERENCE_RETURNS, planner_plan, planner_start_value
 from ddpp_bench.rollout import evaluate_greedy, planner_episode, resolve_device, run_episodes
 from ddpp_bench.run_folder import RunFolder, check_reportable, exploration_field, with_threads
 from ddpp_bench.tasks import task_class
-from ddpp_bench.tasks.planar_reach import INCREMENTS
 
 EVAL_SEED_OFFSET = 1_000_000  # evaluation episodes never reuse a training episode's env seed
 DEMO_SEED = 3_000_000  # the planner's demonstration episode (the reaching tasks ignore it: no randomness)
@@ -109,7 +108,7 @@ def train_seeds(cfgs: list[RunConfig], progress: bool = True, root: Path | None 
         seed_bases = [c.seed * 100_003 for c in cfgs]
         task = task_class(cfg.task)
         track = (task.exploration_metric,)
-        planner_values = [planner_start_value(c, env.num_actions) for c in cfgs]
+        planner_values = [planner_start_value(c.task, c.agent_config().gamma, c.reference) for c in cfgs]
         demo = demonstration(env, cfg) if cfg.demos.episodes_per_iteration else None
         name = f"s{cfg.seed}" if len(cfgs) == 1 else f"seeds {','.join(str(c.seed) for c in cfgs)}"
         bar = tqdm(range(start, cfg.iterations), initial=start, total=cfg.iterations,
@@ -172,13 +171,6 @@ def demonstration(env, cfg: RunConfig) -> tuple[torch.Tensor, ...]:
                          f"run python -m ddpp_bench.reference --tasks {cfg.task} --out <table> and pass "
                          "--reference <table> (deterministic reaching tasks only)")
     return planner_episode(env, plan, cfg.steps_per_episode, DEMO_SEED)
-
-
-def planner_start_value(cfg: RunConfig, num_actions: int) -> float | None:
-    """The planner's discounted return-to-go from the start state with the run's γ (reaching
-    tasks with a plan in the reference table; None otherwise)."""
-    plan = _planner_plan(cfg)
-    return None if plan is None else plan_return_to_go(plan, num_actions // len(INCREMENTS), cfg.agent_config().gamma)
 
 
 def _belief_fields(belief: dict, planner_value: float | None) -> dict:

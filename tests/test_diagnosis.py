@@ -15,9 +15,9 @@ from ddpp_bench.agents import DDPPConfig, DQNConfig, MDQNConfig, make_agent
 from ddpp_bench.agents.policies import ActionHolds, entropy, epsilon_greedy_probs
 from ddpp_bench.envs import make_env
 from ddpp_bench.config import DemoConfig, RunConfig
-from ddpp_bench.diagnosis import NEVER_MOVE_RETURN, DiagnosisConfig, summarize
+from ddpp_bench.diagnosis import DiagnosisConfig, summarize
 from ddpp_bench.io import atomic_write_csv, atomic_write_json
-from ddpp_bench.reference import REFERENCE_RETURNS, plan_return_to_go, planner_plan
+from ddpp_bench.reference import REFERENCE_RETURNS, load_reference, plan_return_to_go, planner_plan
 from ddpp_bench.run import train
 from ddpp_bench.tasks.planar_reach import TARGET_XY, planar_fk
 
@@ -177,9 +177,9 @@ def test_metrics_report_beliefs_exploration_and_subproblems(tmp_path):
 
 
 def test_cloth_metrics_have_no_planner_value():
-    from ddpp_bench.run import planner_start_value
+    from ddpp_bench.reference import planner_start_value
 
-    assert planner_start_value(RunConfig(task="FlipCloth-v0", reference=REFERENCE_RETURNS), 36) is None
+    assert planner_start_value("FlipCloth-v0", 0.95, REFERENCE_RETURNS) is None
 
 
 def test_demonstrations_need_a_plan(tmp_path):
@@ -273,7 +273,8 @@ def _diagnosis_run(root: Path, seed: int, greedy: list[float], iterations: int |
 
 
 def test_summary_counts_seeds_beating_never_move_at_the_end_and_over_the_last_five(tmp_path):
-    above, below = NEVER_MOVE_RETURN + 1.0, NEVER_MOVE_RETURN - 1.0
+    never_move = load_reference()[("PlanarReach6-v1", "never_move")]
+    above, below = never_move + 1.0, never_move - 1.0
     _diagnosis_run(tmp_path, 0, [below] * 5 + [above])  # last iteration above, its last five mostly below
     _diagnosis_run(tmp_path, 1, [below] + [above] * 5)
     _diagnosis_run(tmp_path, 2, [above] * 3, iterations=14)  # still running: left out
