@@ -14,6 +14,7 @@ COMMANDS = {
     "sweep": ("ddpp_bench.sweep", "main", "a grid of runs over tasks, algorithms and seeds"),
     "verdict-check": ("ddpp_bench.verdict_check", "main", "retrain a claim's seeds here and compare the verdicts"),
     "rerun": ("ddpp_bench.rerun", "main", "train published runs again from their config.json and compare"),
+    "experiments": ("ddpp_bench.experiments", "main", "the reported stages (results/final/) as sweeps, resumable"),
     "tune": ("ddpp_bench.tune", "main", "an Optuna study of an algorithm's settings"),
     "leaderboard": ("ddpp_bench.leaderboard", "main", "interval estimates, claims and plots of a runs folder"),
     "reference": ("ddpp_bench.reference", "main", "the random, never-move and planner reference returns"),

@@ -417,10 +417,11 @@ def tune(cfg: TuneConfig) -> optuna.Study:
     return study
 
 
-def best_sweep_flags(cfg: TuneConfig) -> str:
-    """The best trial's settings as ddpp_bench.sweep flags, with the fixed settings the study
-    was made with (read-only: works while the study runs). The protocol is left out: the
-    reported runs use the settings under every protocol (docs/tuning.md), so the sweep names its own."""
+def best_trial(cfg: TuneConfig) -> tuple[TuneConfig, dict]:
+    """The study's settings as it was made (its task, algorithm, protocol, iterations and fixed
+    agent settings) and its best trial's parameters; refused while the study has no complete
+    trial, or fewer finished trials than its last tuning run asked for. Read-only: works while
+    the study runs."""
     if not cfg.db_path.exists():
         raise SystemExit(f"no study {cfg.db_path}; run the tuner first")
     study = optuna.load_study(study_name=cfg.study_name, storage=storage_url(cfg))
@@ -436,7 +437,21 @@ def best_sweep_flags(cfg: TuneConfig) -> str:
     if finished < target:
         raise SystemExit(f"study {study.study_name} has {finished} of its {target} trials finished, so its best "
                          "is not final; run the tuner again to finish it (its trials CSV has the best so far)")
-    return made_cfg.sweep_flags(study.best_trial.params, with_protocol=False)
+    return made_cfg, study.best_trial.params
+
+
+def best_agent_config(cfg: TuneConfig) -> AgentConfig:
+    """The best trial's agent settings (see best_trial)."""
+    made_cfg, params = best_trial(cfg)
+    return made_cfg.agent_config(params)
+
+
+def best_sweep_flags(cfg: TuneConfig) -> str:
+    """The best trial's settings as ddpp_bench.sweep flags, with the fixed settings the study
+    was made with. The protocol is left out: the reported runs use the settings under every
+    protocol (docs/tuning.md), so the sweep names its own."""
+    made_cfg, params = best_trial(cfg)
+    return made_cfg.sweep_flags(params, with_protocol=False)
 
 
 def main() -> None:
