@@ -71,6 +71,8 @@ class SweepConfig(AgentConfigGroups):
     """M, episodes per iteration (see ddpp_bench.run)."""
     steps_per_episode: int = 30
     """T, steps per episode (see ddpp_bench.run)."""
+    eval_episodes: int | None = None
+    """Greedy evaluation episodes per iteration; default: each task's (see ddpp_bench.run)."""
     num_envs: int = 1
     """Envs per run collecting in parallel (see ddpp_bench.run)."""
     seeds_per_process: int = 1
@@ -110,6 +112,7 @@ class SweepConfig(AgentConfigGroups):
         processes = self.workers if self.backend == "local" else available_cores()
         return [with_threads(RunConfig(task=t, algo=a, seed=s, iterations=self.iterations, num_envs=self.num_envs,
                           episodes_per_iteration=self.episodes_per_iteration, steps_per_episode=self.steps_per_episode,
+                          eval_episodes=self.eval_episodes,
                           sim_backend="cpu" if self.workers > 1 and self.backend == "local" else "auto",
                           out_root=self.out_root,
                           resume=True, protocol=self.protocol, agent_obs=self.agent_obs, demos=self.demos,

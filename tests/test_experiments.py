@@ -34,6 +34,8 @@ def test_tuned_stages_equal_the_sweeps_their_flags_give(name):
                                             out_root=REPO / "results/tuning"))
         args = ["--tasks", stage.task, "--seeds", stage.seeds, "--workers", "2", "--protocol", stage.protocol,
                 "--out-root", f"results/final/{stage.folder}", *shlex.split(flags)]
+        if stage.eval_episodes is not None:
+            args += ["--eval-episodes", str(stage.eval_episodes)]
         assert sweep_cfg == tyro.cli(SweepConfig, args=args), algo
 
 
