@@ -118,21 +118,25 @@ def test_drawing_window_from_the_link_length_draws_what_a_full_window_draws():
 
 
 @pytest.mark.filterwarnings("ignore:.*meta parameter")  # loading values into meta tensors keeps none
-def test_checkpoint_resumes_onto_another_device(tmp_path):
+@pytest.mark.parametrize("algo", ["duel_ddpp", "bootstrapped_dqn_rnd"])
+def test_checkpoint_resumes_onto_another_device(tmp_path, algo):
     from ddpp_bench.config import RunConfig
     from ddpp_bench.io import atomic_torch_save
     from ddpp_bench.run_folder import CHECKPOINT_FORMAT, RunFolder
 
-    cfg = RunConfig(task="PlanarReach6-v1", algo="duel_ddpp", out_root=tmp_path, resume=True,
+    cfg = RunConfig(task="PlanarReach6-v1", algo=algo, out_root=tmp_path, resume=True,
                     ddpp=DDPPConfig(batch_size=4, min_steps=1, max_steps=2))
-    trained = make_agent("duel_ddpp", (1, 84, 84), 30, cfg.agent_config(), "cpu", seed=3)
-    trained.act(torch.zeros(2, 1, 84, 84, dtype=torch.uint8), explore=True)  # advance the generator
+    trained = make_agent(algo, (1, 84, 84), 30, cfg.agent_config(), "cpu", seed=3)
+    obs = torch.zeros(2, 1, 84, 84, dtype=torch.uint8)
+    trained.act(obs, explore=True)  # advance the generator
+    trained.observe(obs, torch.tensor([0, 1]), torch.tensor([-0.5, -0.4]), obs, torch.tensor([False, False]),
+                    torch.tensor([True, True]))  # a memory with samples (and masks, RND statistics)
     folder = RunFolder(cfg)
     folder.dir.mkdir(parents=True)
     atomic_torch_save(folder.checkpoint, dict(format=CHECKPOINT_FORMAT, identity=cfg.identity(), iteration=1,
                                               metrics=[], wall_seconds=0.0, agent=trained.state_dict()))
     assert read_checkpoint(folder.checkpoint)["agent"]["generator"].device.type == "cpu"
-    elsewhere = make_agent("duel_ddpp", (1, 84, 84), 30, cfg.agent_config(), META, seed=0)
+    elsewhere = make_agent(algo, (1, 84, 84), 30, cfg.agent_config(), META, seed=0)
     assert folder.resume(elsewhere)[0] == 1  # a CUDA agent resumed as a meta one does
     assert torch.equal(elsewhere.generator.get_state(), trained.generator.get_state())
     assert next(elsewhere.net.parameters()).device == META
