@@ -16,6 +16,7 @@ the study, before anything trains: a tuned stage whose study is missing or unfin
 from __future__ import annotations
 
 import dataclasses
+import functools
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Literal
@@ -99,9 +100,15 @@ def stage_sweeps(stage: Stage, cfg: ExperimentsConfig) -> list[SweepConfig]:
                   out_root=cfg.out_root / stage.folder, eval_episodes=stage.eval_episodes)
     if stage.tuned_under is None:
         return [SweepConfig(algos=algos, **common)]
-    return [SweepConfig(algos=[algo], **common, **{CONFIG_FIELDS[config_type(algo)]: best_agent_config(
-                TuneConfig(task=TUNED_ON, algo=algo, protocol=stage.tuned_under, out_root=cfg.tuning_root))})
+    return [SweepConfig(algos=[algo], **common,
+                        **{CONFIG_FIELDS[config_type(algo)]: tuned(algo, stage.tuned_under, cfg.tuning_root)})
             for algo in algos]
+
+
+@functools.cache
+def tuned(algo: str, protocol: str, tuning_root: Path):
+    """The best settings of ``algo``'s study under ``protocol`` (read once per process)."""
+    return best_agent_config(TuneConfig(task=TUNED_ON, algo=algo, protocol=protocol, out_root=tuning_root))
 
 
 def plan(cfg: ExperimentsConfig) -> list[SweepConfig]:

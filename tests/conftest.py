@@ -9,6 +9,16 @@ os.environ.setdefault("XDG_RUNTIME_DIR", f"/tmp/runtime-{os.getuid()}")
 os.makedirs(os.environ["XDG_RUNTIME_DIR"], mode=0o700, exist_ok=True)
 
 
+@pytest.fixture(autouse=True)
+def one_torch_thread():
+    """Every test starts on one torch thread: a run trained in-process sets its own count (the
+    machine's cores), which would otherwise carry into the next tests of this worker, two
+    workers of two threads each then fighting over two cores."""
+    torch.set_num_threads(1)
+    yield
+    torch.set_num_threads(1)
+
+
 def pytest_collection_modifyitems(config, items):
     """Tests marked gpu need a CUDA device; those also marked gpu_sim need ManiSkill's GPU
     simulation, hence PhysX's GPU library, which SAPIEN otherwise downloads at first use."""

@@ -108,13 +108,15 @@ LEARN = {
     "duel_ddpp_aug": dict(QUICK, eta=1.0, num_subproblems=1, min_steps=8, max_steps=12, threshold=1e-3),
 }
 LEARN["duel_dqn"], LEARN["duel_ddpp"] = LEARN["dqn"], LEARN["ddpp"]
-LEARN["bootstrapped_ddpp"] = LEARN["bootstrapped_ddpp_rnd"] = dict(LEARN["ddpp"], heads=4)
-LEARN["bootstrapped_dqn"] = LEARN["bootstrapped_dqn_rnd"] = dict(LEARN["dqn"], heads=4)
+# the ensembles' update rules are their base agents' (RND adds a bonus to the stored reward only,
+# tested in test_bootstrapped.py); small priors, so that 25 episodes can outweigh them
+LEARN["bootstrapped_ddpp"] = dict(LEARN["ddpp"], heads=4, prior_scale=1.0)
+LEARN["bootstrapped_dqn"] = dict(LEARN["dqn"], heads=4)
 EPISODES = 25
 
 
 @pytest.mark.slow
-@pytest.mark.parametrize("algo", list(AGENTS))
+@pytest.mark.parametrize("algo", [a for a in AGENTS if not a.endswith("_rnd")])
 def test_agent_learns_chain(algo):
     env = ChainEnv()
     agent = make_agent(algo, (1, 84, 84), env.num_actions, config_type(algo)(**LEARN[algo]), seed=1)

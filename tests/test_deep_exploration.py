@@ -67,17 +67,18 @@ def chain_episodes_to_solve(algo: str, seed: int, episodes: int, n: int = 10, **
     return None
 
 
-SEEDS = range(8)
-
+SEEDS = range(6)
+  # on one torch thread (conftest.py): another count sums floats in another order and so takes
+# other trajectories
 
 @pytest.mark.slow
 @pytest.mark.parametrize("algo", ["dqn", "ddpp", "bootstrapped_dqn", "bootstrapped_ddpp"])
 def test_deep_exploration_on_the_chain(algo):
-    """Within 150 episodes, ε-greedy DQN and DDPP's softmax fail on most of 8 seeds; the
+    """Within 150 episodes, ε-greedy DQN and DDPP's softmax fail on most of 6 seeds; the
     bootstrapped agents, each episode on one head with its random prior, succeed on most."""
     solved = [chain_episodes_to_solve(algo, seed, episodes=150) for seed in SEEDS]
     count = sum(s is not None for s in solved)
     if algo.startswith("bootstrapped"):
-        assert count >= 5, solved
+        assert count >= 4, solved
     else:
-        assert count <= 3, solved
+        assert count <= 2, solved

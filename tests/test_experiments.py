@@ -1,6 +1,7 @@
 """The reported experiments as data: the stages build the sweeps the flag strings of the tuner
 build (the bash script they replace pasted those), and bad choices are refused."""
 
+import functools
 import shlex
 from pathlib import Path
 
@@ -20,6 +21,12 @@ def test_every_stage_is_named_and_the_reported_ones_are_the_default():
     assert ("PlanarReach15-v1", "paper") in folders and ("FlipCloth-v0", "cloth_transfer") in folders
 
 
+@functools.cache
+def tuned_flags(algo: str, protocol: str) -> str:
+    return best_sweep_flags(TuneConfig(task="PlanarReach6-v1", algo=algo, protocol=protocol,
+                                       out_root=REPO / "results/tuning"))
+
+
 @pytest.mark.parametrize("name", [n for n in REPORTED if STAGES[n].tuned_under is not None])
 def test_tuned_stages_equal_the_sweeps_their_flags_give(name):
     """Each algorithm's sweep equals the one ``tune --best``'s flags parse into (the route of
@@ -30,8 +37,7 @@ def test_tuned_stages_equal_the_sweeps_their_flags_give(name):
     assert [s.algos for s in built] == [[a] for a in stage.algos]
     for sweep_cfg in built:
         algo = sweep_cfg.algos[0]
-        flags = best_sweep_flags(TuneConfig(task="PlanarReach6-v1", algo=algo, protocol=stage.tuned_under,
-                                            out_root=REPO / "results/tuning"))
+        flags = tuned_flags(algo, stage.tuned_under)
         args = ["--tasks", stage.task, "--seeds", stage.seeds, "--workers", "2", "--protocol", stage.protocol,
                 "--out-root", f"results/final/{stage.folder}", *shlex.split(flags)]
         if stage.eval_episodes is not None:

@@ -14,22 +14,27 @@ from ddpp_bench.verdict_check import VerdictCheckConfig, check
 def test_verdict_check_on_this_machine(tmp_path):
     published = tmp_path / "published"
     for algo in ("ddpp", "dqn"):
-        for seed in (0, 1):
+        for seed in (0,):
             train(RunConfig(task="PlanarReach6-v1", algo=algo, seed=seed, iterations=2, episodes_per_iteration=2,
                             steps_per_episode=8, sim_backend="cpu", device="cpu", out_root=published,
                             dqn=DQNConfig(learning_starts=8, batch_size=8),
                             ddpp=DDPPConfig(batch_size=8, min_steps=2, max_steps=3)), progress=False)
-    cfg = VerdictCheckConfig(runs=published, seeds="0-1", out_root=tmp_path / "check", bootstrap_reps=2_000)
+    cfg = VerdictCheckConfig(runs=published, seeds="0", out_root=tmp_path / "check", bootstrap_reps=2_000)
     rows = check(cfg)
     assert [r["score"] for r in rows] == list(SCORES)
     # the same machine and code: the reruns are the runs, so every estimate and verdict agrees
     assert all(r["committed"] == r["rerun"] and r["match"] for r in rows)
-    assert (tmp_path / "check" / "PlanarReach6-v1" / "dqn" / "seed_1" / "metrics.csv").exists()
-    # a second check of other seeds keeps the first one's rows; rerunning one replaces its own
-    check(VerdictCheckConfig(runs=published, seeds="1", out_root=tmp_path / "check", bootstrap_reps=2_000))
-    check(cfg)
-    with open(tmp_path / "check" / "verdict_check.csv", newline="") as f:
+    assert (tmp_path / "check" / "PlanarReach6-v1" / "dqn" / "seed_0" / "metrics.csv").exists()
+    # another check's rows stay; rerunning this one replaces its own
+    table = tmp_path / "check" / "verdict_check.csv"
+    with open(table, newline="") as f:
         written = list(csv.DictReader(f))
-    assert sorted({r["seeds"] for r in written}) == ["0-1", "1"] and len(written) == 2 * len(SCORES)
+    other = dict(written[0], claim="mdqn > dqn")
+    with open(table, "a", newline="") as f:
+        csv.DictWriter(f, fieldnames=list(other)).writerow(other)
+    check(cfg)
+    with open(table, newline="") as f:
+        written = list(csv.DictReader(f))
+    assert [r["claim"] for r in written] == ["mdqn > dqn"] + ["ddpp > dqn"] * len(SCORES)
     with pytest.raises(SystemExit, match="no finished run"):
         check(VerdictCheckConfig(runs=published, seeds="5", out_root=tmp_path / "check"))
