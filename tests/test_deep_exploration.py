@@ -67,9 +67,9 @@ def chain_episodes_to_solve(algo: str, seed: int, episodes: int, n: int = 10, **
     return None
 
 
+# On one torch thread (conftest.py): another count sums floats in another order, and so takes
+# other trajectories.
 SEEDS = range(6)
-  # on one torch thread (conftest.py): another count sums floats in another order and so takes
-# other trajectories
 
 @pytest.mark.slow
 @pytest.mark.parametrize("algo", ["dqn", "ddpp", "bootstrapped_dqn", "bootstrapped_ddpp"])
