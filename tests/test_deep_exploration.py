@@ -71,6 +71,7 @@ def chain_episodes_to_solve(algo: str, seed: int, episodes: int, n: int = 10, **
 # other trajectories.
 SEEDS = range(6)
 
+
 @pytest.mark.slow
 @pytest.mark.parametrize("algo", ["dqn", "ddpp", "bootstrapped_dqn", "bootstrapped_ddpp"])
 def test_deep_exploration_on_the_chain(algo):
