@@ -29,20 +29,8 @@ tool frame's +y axis (the direction across the two chuck fingers) measured about
 from world +y. ``yaw=None`` keeps the home-pose heading (0: fingers across world y for both
 arms), so the hand does not twist from one pick to the next.
 
-Measured tool-down reach (this solver = multi-start search, joint limits only, no collision
-checks; left arm, the right arm mirrors y; table top at WAIST z -0.195). Largest reachable x
-(m) of the tool tip at height h above the table top, for each y:
-
-    y (left arm)   -0.25 -0.20 -0.15 -0.10 -0.05  0.00  0.05  0.10  0.15  0.20  0.25
-    h = +0.01       0.27  0.33  0.38  0.41  0.44  0.46  0.47  0.48  0.48  0.47  0.47
-    h = +0.05       0.32  0.37  0.41  0.44  0.47  0.49  0.50  0.50  0.51  0.50  0.50
-    h = +0.10       0.36  0.41  0.45  0.48  0.50  0.51  0.53  0.53  0.53  0.53  0.52
-    h = +0.15       0.39  0.44  0.47  0.50  0.52  0.54  0.55  0.55  0.56  0.55  0.55
-
-The reachable x range is contiguous from x ~0.10 (kinematically; the pedestal front is at
-x 0.10-0.11) up to these values, so every point with 0.20 <= x <= 0.45, 0 <= y*side <= 0.25
-and h in [0.01, 0.15] is reachable by the arm on its side (and x = 0.50 only from h ~ +0.05
-up). Use :meth:`NextageKinematics.reachable` to check a grid.
+The arms' measured tool-down reach is a table in docs/robot.md; :meth:`NextageKinematics.reachable`
+checks points against the solver itself.
 """
 
 from __future__ import annotations
@@ -98,7 +86,7 @@ class _ArmChain:
         # then moved to ``device`` (no host sync, and no mixed-device product).
         segs, cur = [], torch.eye(4, dtype=torch.float64)
         self.joint_names: list[str] = []
-        for frame in chain._serial_frames:
+        for frame in (chain.find_frame(name) for name in chain.get_frame_names(exclude_fixed=False)):  # root -> tip
             if frame.link.offset is not None:
                 cur = cur @ frame.link.offset.get_matrix()[0].to(torch.float64)
             if frame.joint.offset is not None:
