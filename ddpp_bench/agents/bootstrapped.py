@@ -118,16 +118,15 @@ class Bootstrapped:
         super().on_episode_end(num_episodes)
         self.episode_heads.clear()
 
-    def _per_head(self, values: torch.Tensor, of_one: str) -> torch.Tensor:
-        B, K, m = values.shape
-        return getattr(super(), of_one)(values.reshape(B * K, m)).view(B, K, -1).mean(dim=1).squeeze(-1)
-
     def state_value(self, values: torch.Tensor) -> torch.Tensor:
-        return self._per_head(values, "state_value")
+        """The heads' mean of the base agent's estimate."""
+        B, K, m = values.shape
+        return super().state_value(values.reshape(B * K, m)).view(B, K).mean(dim=1)
 
     def behaviour_probs(self, values: torch.Tensor) -> torch.Tensor:
         """The behaviour policy at s marginalised over the uniformly drawn head."""
-        return self._per_head(values, "behaviour_probs")
+        B, K, m = values.shape
+        return super().behaviour_probs(values.reshape(B * K, m)).view(B, K, m).mean(dim=1)
 
     def state_dict(self) -> dict:
         return {**super().state_dict(), "episode_heads": dict(self.episode_heads)}
