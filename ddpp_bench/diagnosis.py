@@ -15,14 +15,14 @@ left out (``seeds_running``).
 
 from __future__ import annotations
 
-import json
 import statistics
 from dataclasses import dataclass
 from pathlib import Path
 
 import tyro
 
-from ddpp_bench.io import atomic_write_csv, check_replaceable, read_csv
+from ddpp_bench.collect import finished_run
+from ddpp_bench.io import atomic_write_csv, check_replaceable
 from ddpp_bench.reference import load_reference
 from ddpp_bench.run_folder import exploration_field
 
@@ -58,14 +58,14 @@ def summarize(cfg: DiagnosisConfig) -> list[dict]:
     reference = load_reference(cfg.reference)
     table = []
     for (experiment, task, algo), seed_dirs in sorted(groups.items()):
-        runs = [(d, read_csv(d / "metrics.csv"), json.loads((d / "config.json").read_text())) for d in seed_dirs]
-        done = [(rows, config) for _, rows, config in runs if rows and len(rows) == config["iterations"]]
+        finished = [finished_run(d) for d in seed_dirs]
+        done = [(run["rows"], run["config"]) for run in finished if run is not None]
         if not done:
             continue
         final = [rows[-1] for rows, _ in done]
         greedy = [float(r["greedy_return"]) for r in final]
         last5 = [statistics.mean(float(r["greedy_return"]) for r in rows[-5:]) for rows, _ in done]
-        row = dict(experiment=experiment, task=task, algo=algo, seeds=len(done), seeds_running=len(runs) - len(done),
+        row = dict(experiment=experiment, task=task, algo=algo, seeds=len(done), seeds_running=len(seed_dirs) - len(done),
                    samples=int(final[0]["samples"]), greedy_final_mean=_mean(greedy),
                    greedy_final_std=round(statistics.pstdev(greedy), 4), greedy_final_min=min(greedy),
                    greedy_final_max=max(greedy),

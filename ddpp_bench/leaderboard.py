@@ -50,34 +50,22 @@ from __future__ import annotations
 
 import statistics
 import sys
-from collections import defaultdict
-from contextlib import contextmanager
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Iterator
 
 import matplotlib
-import matplotlib.pyplot as plt
 import numpy as np
 import tyro
-from rliable import library, plot_utils
 
-from ddpp_bench.agents import AlgoName
-from ddpp_bench.choices import check_choice
 from ddpp_bench import stats
+from ddpp_bench.agents import AlgoName
 from ddpp_bench.claims import CLAIMS
+from ddpp_bench.collect import SCORES, collect, seed_scores
 from ddpp_bench.io import atomic_write_csv, atomic_write_text, check_replaceable
-from ddpp_bench.reference import load_reference
-from ddpp_bench.run_folder import read_metrics, read_run_record, recorded_protocol
+from ddpp_bench.reference import REFERENCE_POLICIES, load_reference
+from ddpp_bench.report import markdown_tables, plot_profile, plot_task
 from ddpp_bench.tasks import TaskId
 
-# Per-seed scores with an IQM and its interval in the leaderboard: (raw name, normalized name).
-# The training episodes' AUC is what the paper's learning curves plot (total reward per episode
-# while learning, docs/method.md §5-6); the greedy ones are this benchmark's evaluation.
-SCORES = {"final_greedy_return": "normalized_score", "last3_greedy_return": "normalized_last3",
-          "auc_greedy_return": "normalized_auc",
-          "auc_train_return": "normalized_auc_train"}
-REFERENCE_POLICIES = ("random", "never_move", "planner")
 FIELDS = (["task", "algo", "protocol", "seeds", "samples", "final_train_return_mean", "final_train_return_std",
            "final_greedy_return_mean", "final_greedy_return_std", "normalized_score_mean",
            "normalized_score_std", "auc_train_return_mean", "auc_train_return_std"]
@@ -122,89 +110,6 @@ def _mean_std(values: list[float]) -> tuple[float, float]:
     return statistics.mean(values), statistics.pstdev(values)
 
 
-def collect(cfg: LeaderboardConfig) -> dict[tuple[str, str], list[dict]]:
-    """{(task, algo): [per-seed {"rows": metrics rows, "config": config.json}]}."""
-    try:
-        for what, wanted, choices in (("task", cfg.tasks, TaskId), ("algo", cfg.algos, AlgoName)):
-            for value in wanted or []:
-                check_choice(value, choices, what)
-    except ValueError as err:  # this CLI reports every bad input as an exit message
-        raise SystemExit(str(err)) from None
-    if not cfg.runs.is_dir():
-        raise SystemExit(f"no runs folder {cfg.runs}; train first (python -m ddpp_bench.run ...)")
-    found: dict[tuple[str, str], list[dict]] = defaultdict(list)
-    unfinished = []
-    for metrics_path in sorted(cfg.runs.glob("*/*/seed_*/metrics.csv")):
-        seed_dir = metrics_path.parent
-        config = read_run_record(seed_dir)
-        task, algo = config["task"], config["algo"]  # the run's own record, not where the folder lies
-        if (cfg.tasks and task not in cfg.tasks) or (cfg.algos and algo not in cfg.algos):
-            continue
-        rows = read_metrics(metrics_path)
-        if len(rows) < config["iterations"]:
-            unfinished.append(f"{seed_dir} ({len(rows)} of {config['iterations']} iterations)")
-            continue
-        found[(task, algo)].append(dict(seed=seed_dir.name, rows=rows, config=config, protocol=recorded_protocol(config)))
-    if unfinished:
-        print(f"leaderboard: {len(unfinished)} unfinished run(s) left out: {'; '.join(unfinished)}", file=sys.stderr)
-    # Rows and claims compare runs of one condition: each protocol has its own --runs folder.
-    protocols = defaultdict(set)
-    for (task, _), seeds in found.items():
-        protocols[task] |= {s["protocol"] for s in seeds}
-    for task, names in protocols.items():
-        if len(names) > 1:
-            raise SystemExit(f"{cfg.runs}/{task} mixes runs of protocols {', '.join(sorted(names))}; "
-                             "give each protocol its own runs folder")
-    if not found:
-        raise SystemExit(f"no runs with metrics under {cfg.runs}" + (" for the given --tasks/--algos"
-                                                                   if cfg.tasks or cfg.algos else ""))
-    return {pair: longest_runs(pair, seeds) for pair, seeds in found.items()}
-
-
-def longest_runs(pair: tuple[str, str], seeds: list[dict]) -> list[dict]:
-    """The seeds that ran furthest, so every figure of a (task, algo) is over the same samples;
-    the shorter runs are left out, saying so."""
-    longest = max(len(s["rows"]) for s in seeds)
-    shorter = [s["seed"] for s in seeds if len(s["rows"]) < longest]
-    if shorter:
-        print(f"leaderboard: {pair[0]} {pair[1]}: {len(shorter)} run(s) of fewer than {longest} iterations "
-              f"left out ({', '.join(shorter)})", file=sys.stderr)
-    return [s for s in seeds if len(s["rows"]) == longest]
-
-
-def seed_scores(seeds: list[dict]) -> dict[str, np.ndarray]:
-    """Per seed with greedy evaluations: the final greedy return, the mean greedy return of the
-    last 3 iterations (rliable's advice for a noisy final score), the greedy AUC (the mean
-    greedy return over all iterations) and the training episodes' AUC, as arrays over seeds."""
-    evaluated = [s["rows"] for s in seeds if s["rows"][-1]["greedy_return"] != ""]
-    def auc(column):
-        return np.array([statistics.mean(float(r[column]) for r in rows) for rows in evaluated])
-    return {"final_greedy_return": np.array([float(rows[-1]["greedy_return"]) for rows in evaluated]),
-            "last3_greedy_return": np.array([statistics.mean(float(r["greedy_return"]) for r in rows[-3:])
-                                             for rows in evaluated]),
-            "auc_greedy_return": auc("greedy_return"), "auc_train_return": auc("train_return_mean")}
-
-
-def normalizer(task: str, reference: dict):
-    """R -> (R - R_random) / (R_planner - R_random), or None without both references."""
-    r_rand, r_plan = reference.get((task, "random")), reference.get((task, "planner"))
-    if r_rand is None or r_plan is None:
-        return None
-    return lambda r: (r - r_rand) / (r_plan - r_rand)
-
-
-@contextmanager
-def seeded_bootstrap(seed: int) -> Iterator[None]:
-    """rliable 1.2 draws its resampling indices from numpy's global RNG (its ``random_state``
-    only reaches arch), so seed that, and restore its state afterwards."""
-    state = np.random.get_state()
-    np.random.seed(seed)
-    try:
-        yield
-    finally:
-        np.random.set_state(state)
-
-
 def verdict(low: float, high: float, n_better: int, n_worse: int) -> str:
     if low > 0.5:
         return "holds (CI above 0.5)"
@@ -224,7 +129,7 @@ def summarize(found, scores: dict[tuple[str, str], dict[str, np.ndarray]], refer
         row = dict(task=task, algo=algo, protocol=seeds[0]["protocol"], seeds=len(seeds),
                    samples=int(finals[0]["samples"]))
         row["final_train_return_mean"], row["final_train_return_std"] = _mean_std(train)
-        normalize = normalizer(task, reference)
+        normalize = stats.normalizer(task, reference)
         if greedy:
             row["final_greedy_return_mean"], row["final_greedy_return_std"] = _mean_std(greedy)
             if normalize:
@@ -280,122 +185,8 @@ def claim_rows(scores: dict[tuple[str, str], dict[str, np.ndarray]], protocols: 
     return rows
 
 
-def _interval(row: dict, name: str, digits: int = 2) -> str:
-    """"value [low, high]" of ``name`` (an IQM, or a probability of improvement) in a leaderboard
-    or claims row, or "" where it is blank."""
-    if row.get(name, "") == "":
-        return ""
-    low, high = (row[f"{name}_ci_low"], row[f"{name}_ci_high"]) if f"{name}_ci_low" in row else (
-        row["ci_low"], row["ci_high"])
-    return f"{row[name]:.{digits}f} [{low:.{digits}f}, {high:.{digits}f}]".replace("-", "−")
-
-
-def _rank(row: dict) -> float:
-    """Best first: by normalized IQM, by raw IQM where the task has no planner, unevaluated last."""
-    for name in ("normalized_score_iqm", "final_greedy_return_iqm"):
-        if row.get(name, "") != "":
-            return -row[name]
-    return float("inf")
-
-
-def markdown_tables(table: list[dict], claims: list[dict]) -> str:
-    """Per task, the leaderboard's interval estimates (best normalized IQM first); then every
-    claim with its probabilities of improvement, their verdicts, and the Holm-adjusted verdict
-    after the slash."""
-    lines = []
-    for task in sorted({r["task"] for r in table}):
-        rows = sorted((r for r in table if r["task"] == task), key=_rank)
-        lines += [f"**{task}** ({rows[0]['protocol']}, {rows[0]['samples']} samples)", "",
-                  "| algo | seeds | final greedy IQM [95% CI] | normalized IQM [CI] | normalized last-3 IQM [CI] "
-                  "| normalized greedy AUC IQM [CI] | normalized training AUC IQM [CI] | grad steps | wall s |",
-                  "|---|---|---|---|---|---|---|---|---|"]
-        lines += [f"| {r['algo']} | {r['seeds']} | {_interval(r, 'final_greedy_return_iqm')} "
-                  f"| {_interval(r, 'normalized_score_iqm')} | {_interval(r, 'normalized_last3_iqm')} "
-                  f"| {_interval(r, 'normalized_auc_iqm')} "
-                  f"| {_interval(r, 'normalized_auc_train_iqm')} | {r['gradient_steps_mean']:.0f} "
-                  f"| {r['wall_seconds_mean']:.0f} |" for r in rows]
-        lines.append("")
-    if claims:
-        lines += ["| task | claim | source | seeds | " + " | ".join(f"P, {name} [CI]" for name in SCORES) + " |",
-                  "|---|---|---|---|" + "---|" * len(SCORES)]
-        grouped = defaultdict(dict)
-        for c in claims:
-            grouped[(c["task"], c["claim"], c["source"], f"{c['seeds_better']}+{c['seeds_worse']}")][c["score"]] = c
-        for (task, claim, source, seeds), by_score in grouped.items():
-            cells = [f"{_interval(c, 'probability_of_improvement')} {c['verdict'].split(' ')[0]} / {c['verdict_holm']}"
-                     if (c := by_score.get(name)) else "" for name in SCORES]
-            lines.append(f"| {task} | {claim} | {source} | {seeds} | " + " | ".join(cells) + " |")
-    return "\n".join(lines) + "\n"
-
-
-def _save_figure(fig, path: Path) -> Path:
-    path.parent.mkdir(parents=True, exist_ok=True)
-    tmp = path.with_name(f".{path.name}.tmp.png")
-    fig.savefig(tmp, dpi=110)
-    plt.close(fig)
-    tmp.replace(path)
-    return path
-
-
-def plot_task(task: str, found, reference: dict, path: Path) -> Path:
-    fig, axes = plt.subplots(1, 2, figsize=(11, 4.2), sharey=True)
-    for ax, column, title in ((axes[0], "train_return_mean", "training episodes (exploring)"),
-                              (axes[1], "greedy_return", "greedy evaluation")):
-        for (t, algo), seeds in sorted(found.items()):
-            if t != task:
-                continue
-            samples = np.array([float(r["samples"]) for r in seeds[0]["rows"]])
-            values = np.array([[float(r[column]) if r[column] != "" else np.nan for r in s["rows"]]
-                               for s in seeds])
-            mean, std = values.mean(0), values.std(0)
-            line, = ax.plot(samples, mean, marker="o", ms=3, label=f"{algo} ({len(seeds)} seeds)")
-            ax.fill_between(samples, mean - std, mean + std, color=line.get_color(), alpha=0.2)
-        for policy, style in zip(REFERENCE_POLICIES, (":", "-.", "--")):
-            if (task, policy) in reference:
-                ax.axhline(reference[(task, policy)], color="k", ls=style, lw=1, label=policy)
-        ax.set_title(title)
-        ax.set_xlabel("samples")
-        ax.grid(alpha=0.3)
-    axes[0].set_ylabel("return per episode")
-    axes[1].legend(fontsize=8, loc="lower right")
-    fig.suptitle(f"{task}: mean ± std over seeds")
-    fig.tight_layout()
-    return _save_figure(fig, path)
-
-
-def plot_profile(task: str, scores: dict[tuple[str, str], dict[str, np.ndarray]], reference: dict,
-                 cfg: LeaderboardConfig, path: Path) -> Path | None:
-    """rliable's performance profile of the final greedy return over every algorithm's seeds:
-    the fraction of runs scoring above τ, with 95% bootstrap bands (None: no greedy scores)."""
-    normalize = normalizer(task, reference) or (lambda r: r)
-    finals = {algo: normalize(s["final_greedy_return"])[:, None]
-              for (t, algo), s in sorted(scores.items()) if t == task and len(s["final_greedy_return"])}
-    if not finals:
-        return None
-    lines = {policy: normalize(reference[(task, policy)]) for policy in REFERENCE_POLICIES if (task, policy) in reference}
-    values = np.concatenate([f.ravel() for f in finals.values()] + [np.array(list(lines.values()))])
-    pad = 0.05 * (values.max() - values.min() or 1.0)
-    taus = np.linspace(values.min() - pad, values.max() + pad, 201)
-    with seeded_bootstrap(cfg.bootstrap_seed):
-        profiles, bands = library.create_performance_profile(
-            finals, taus, reps=cfg.profile_reps,
-            custom_profile_func=lambda runs, tau: (runs.ravel()[:, None] > tau).mean(0))  # vectorized score distribution
-    fig, ax = plt.subplots(figsize=(7, 4.2))
-    plot_utils.plot_performance_profiles(
-        profiles, taus, performance_profile_cis=bands, ax=ax, labelsize="medium", ticklabelsize="medium",
-        xlabel="normalized final greedy return τ" if normalizer(task, reference) else "final greedy return τ",
-        ylabel="fraction of runs scoring > τ")
-    for (policy, x), style in zip(lines.items(), (":", "-.", "--")):
-        ax.axvline(x, color="k", ls=style, lw=1, label=policy)
-    ax.legend(fontsize=8)
-    ax.set_title(f"{task}: performance profile ({', '.join(f'{a} {len(f)}' for a, f in finals.items())} seeds)",
-                 fontsize=9)
-    fig.tight_layout()
-    return _save_figure(fig, path)
-
-
 def build(cfg: LeaderboardConfig) -> list[dict]:
-    found = collect(cfg)
+    found = collect(cfg.runs, cfg.tasks, cfg.algos)
     reference = load_reference(cfg.reference)
     scores = {pair: seed_scores(seeds) for pair, seeds in found.items()}
     table = summarize(found, scores, reference, cfg)
@@ -425,7 +216,7 @@ def build(cfg: LeaderboardConfig) -> list[dict]:
         matplotlib.use("Agg")  # files only, no display
         for task in sorted({t for t, _ in found}):
             written = (plot_task(task, found, reference, out_dir / "plots" / f"{task}.png"),
-                       plot_profile(task, scores, reference, cfg, out_dir / "plots" / f"{task}_profile.png"))
+                       plot_profile(task, scores, reference, cfg.profile_reps, cfg.bootstrap_seed, out_dir / "plots" / f"{task}_profile.png"))
             for path in filter(None, written):
                 print(f"wrote {path}")
     return table

@@ -39,7 +39,7 @@ import time
 from concurrent.futures import ProcessPoolExecutor
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Literal, Sequence
+from typing import Literal, Sequence, get_args
 
 import gymnasium as gym
 import torch
@@ -55,6 +55,7 @@ FIELDS = ["task", "policy", "episodes", "return_mean", "return_std", "settings"]
 REFERENCE_RETURNS = package_file("data", "reference_returns.csv")
 CLOTH_TASK = "FlipCloth-v0"
 Policy = Literal["random", "never_move", "planner"]
+REFERENCE_POLICIES: tuple[str, ...] = get_args(Policy)
 
 
 @dataclass

@@ -15,6 +15,9 @@ excludes 0.5. ``holm`` adjusts a family of them (Holm 1979).
 
 from __future__ import annotations
 
+from contextlib import contextmanager
+from typing import Iterator
+
 import numpy as np
 from scipy.stats import trim_mean
 
@@ -71,3 +74,23 @@ def holm(p_values: list[float], alpha: float = 1 - CONFIDENCE) -> list[bool]:
             break
         rejected[i] = True
     return rejected
+
+
+def normalizer(task: str, reference: dict):
+    """R -> (R - R_random) / (R_planner - R_random), or None without both references."""
+    r_rand, r_plan = reference.get((task, "random")), reference.get((task, "planner"))
+    if r_rand is None or r_plan is None:
+        return None
+    return lambda r: (r - r_rand) / (r_plan - r_rand)
+
+
+@contextmanager
+def seeded_bootstrap(seed: int) -> Iterator[None]:
+    """rliable 1.2 draws its resampling indices from numpy's global RNG (its ``random_state``
+    only reaches arch), so seed that, and restore its state afterwards."""
+    state = np.random.get_state()
+    np.random.seed(seed)
+    try:
+        yield
+    finally:
+        np.random.set_state(state)

@@ -269,7 +269,8 @@ def _diagnosis_run(root: Path, seed: int, greedy: list[float], iterations: int |
                  planner_start_value=-3.9, start_policy_entropy=0.6, gradient_steps=10 * (i + 1), wall_seconds=1.0,
                  train_min_l1_dist=0.3 - 0.01 * i) for i, g in enumerate(greedy)]
     atomic_write_csv(folder / "metrics.csv", rows, list(rows[0]))
-    atomic_write_json(folder / "config.json", dict(iterations=iterations or len(greedy), commit="abc1234"))
+    atomic_write_json(folder / "config.json", dict(task="PlanarReach6-v1", algo="dqn", iterations=iterations or len(greedy),
+                                                   commit="abc1234"))
 
 
 def test_summary_counts_seeds_beating_never_move_at_the_end_and_over_the_last_five(tmp_path):

@@ -1,0 +1,100 @@
+"""What a runs folder holds: its finished runs by (task, algo), and their per-seed scores. The
+one definition of a finished run that the leaderboard and the diagnosis share."""
+
+from __future__ import annotations
+
+import statistics
+import sys
+from collections import defaultdict
+from pathlib import Path
+
+import numpy as np
+
+from ddpp_bench.agents import AlgoName
+from ddpp_bench.choices import check_choice
+from ddpp_bench.run_folder import read_metrics, read_run_record, recorded_protocol
+from ddpp_bench.tasks import TaskId
+
+
+# Per-seed scores with an IQM and its interval in the leaderboard: (raw name, normalized name).
+# The training episodes' AUC is what the paper's learning curves plot (total reward per episode
+# while learning, docs/method.md §5-6); the greedy ones are this benchmark's evaluation.
+SCORES = {"final_greedy_return": "normalized_score", "last3_greedy_return": "normalized_last3",
+          "auc_greedy_return": "normalized_auc",
+          "auc_train_return": "normalized_auc_train"}
+
+
+def finished_run(seed_dir: Path) -> dict | None:
+    """A run folder's record as {"seed", "rows", "config", "protocol"} if its metrics.csv holds
+    every iteration its config.json asks for, else None (still running, or stopped)."""
+    config = read_run_record(seed_dir)
+    rows = read_metrics(Path(seed_dir) / "metrics.csv")
+    if len(rows) < config["iterations"]:
+        return None
+    return dict(seed=Path(seed_dir).name, rows=rows, config=config, protocol=recorded_protocol(config))
+
+
+def collect(runs: Path, tasks: list[str] | None = None, algos: list[str] | None = None
+            ) -> dict[tuple[str, str], list[dict]]:
+    """{(task, algo): [per-seed {"seed", "rows": metrics rows, "config": config.json, "protocol"}]}:
+    the finished runs under ``runs`` (of ``tasks`` and ``algos``, default all), each (task, algo)
+    over the seeds that ran furthest."""
+    try:
+        for what, wanted, choices in (("task", tasks, TaskId), ("algo", algos, AlgoName)):
+            for value in wanted or []:
+                check_choice(value, choices, what)
+    except ValueError as err:  # this CLI reports every bad input as an exit message
+        raise SystemExit(str(err)) from None
+    if not runs.is_dir():
+        raise SystemExit(f"no runs folder {runs}; train first (python -m ddpp_bench.run ...)")
+    found: dict[tuple[str, str], list[dict]] = defaultdict(list)
+    unfinished = []
+    for metrics_path in sorted(runs.glob("*/*/seed_*/metrics.csv")):
+        seed_dir = metrics_path.parent
+        config = read_run_record(seed_dir)
+        task, algo = config["task"], config["algo"]  # the run's own record, not where the folder lies
+        if (tasks and task not in tasks) or (algos and algo not in algos):
+            continue
+        run = finished_run(seed_dir)
+        if run is None:
+            unfinished.append(f"{seed_dir} ({len(read_metrics(metrics_path))} of {config['iterations']} iterations)")
+            continue
+        found[(task, algo)].append(run)
+    if unfinished:
+        print(f"leaderboard: {len(unfinished)} unfinished run(s) left out: {'; '.join(unfinished)}", file=sys.stderr)
+    # Rows and claims compare runs of one condition: each protocol has its own --runs folder.
+    protocols = defaultdict(set)
+    for (task, _), seeds in found.items():
+        protocols[task] |= {s["protocol"] for s in seeds}
+    for task, names in protocols.items():
+        if len(names) > 1:
+            raise SystemExit(f"{runs}/{task} mixes runs of protocols {', '.join(sorted(names))}; "
+                             "give each protocol its own runs folder")
+    if not found:
+        raise SystemExit(f"no runs with metrics under {runs}" + (" for the given --tasks/--algos"
+                                                                   if tasks or algos else ""))
+    return {pair: longest_runs(pair, seeds) for pair, seeds in found.items()}
+
+
+def longest_runs(pair: tuple[str, str], seeds: list[dict]) -> list[dict]:
+    """The seeds that ran furthest, so every figure of a (task, algo) is over the same samples;
+    the shorter runs are left out, saying so."""
+    longest = max(len(s["rows"]) for s in seeds)
+    shorter = [s["seed"] for s in seeds if len(s["rows"]) < longest]
+    if shorter:
+        print(f"leaderboard: {pair[0]} {pair[1]}: {len(shorter)} run(s) of fewer than {longest} iterations "
+              f"left out ({', '.join(shorter)})", file=sys.stderr)
+    return [s for s in seeds if len(s["rows"]) == longest]
+
+
+def seed_scores(seeds: list[dict]) -> dict[str, np.ndarray]:
+    """Per seed with greedy evaluations: the final greedy return, the mean greedy return of the
+    last 3 iterations (rliable's advice for a noisy final score), the greedy AUC (the mean
+    greedy return over all iterations) and the training episodes' AUC, as arrays over seeds."""
+    evaluated = [s["rows"] for s in seeds if s["rows"][-1]["greedy_return"] != ""]
+    def auc(column):
+        return np.array([statistics.mean(float(r[column]) for r in rows) for rows in evaluated])
+    return {"final_greedy_return": np.array([float(rows[-1]["greedy_return"]) for rows in evaluated]),
+            "last3_greedy_return": np.array([statistics.mean(float(r["greedy_return"]) for r in rows[-3:])
+                                             for rows in evaluated]),
+            "auc_greedy_return": auc("greedy_return"), "auc_train_return": auc("train_return_mean")}
