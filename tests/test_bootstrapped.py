@@ -139,3 +139,19 @@ def test_rnd_changes_the_stored_reward_only():
     assert agent.memory.rewards[0].item() > -0.5  # the bonus is positive
     # the same seed gives the same networks and actions: RND's own nets draw outside them
     assert all(torch.equal(a, b) for a, b in zip(agent.net.state_dict().values(), plain.net.state_dict().values()))
+
+
+def test_a_head_learns_only_from_the_transitions_its_mask_keeps():
+    agent = make_agent("bootstrapped_dqn", (4,), 2, BootstrappedDQNConfig(heads=3, batch_size=8, learning_starts=1),
+                       seed=0)
+    obs = torch.eye(4)
+    for t in range(8):
+        agent.observe(obs[t % 4:t % 4 + 1], torch.tensor([t % 2]), torch.tensor([1.0]), obs[(t + 1) % 4:(t + 1) % 4 + 1],
+                      torch.tensor([False]), torch.tensor([t == 7]))
+    agent.memory.mask[:8] = torch.tensor([1.0, 0.0, 1.0])  # head 1 keeps no transition
+    before = agent.net.heads.weight.detach().clone()
+    for _ in range(3):
+        agent.fit_minibatch()
+    after = agent.net.heads.weight.detach()
+    assert torch.equal(before[1], after[1])  # no gradient reaches a head through a masked pair
+    assert not torch.equal(before[0], after[0]) and not torch.equal(before[2], after[2])
