@@ -19,6 +19,7 @@ import torch
 from torch.utils.tensorboard import SummaryWriter
 
 from ddpp_bench.agents import config_type
+from ddpp_bench.agents.base import completed_config
 from ddpp_bench.config import CONFIG_FIELDS, DemoConfig, RunConfig
 from ddpp_bench.io import (atomic_torch_save, atomic_write_csv, atomic_write_json, code_state, device_name,
                            machine, package_versions, publishes, read_csv)
@@ -225,7 +226,7 @@ class RunFolder:
         then: the agent's new fields at their defaults (off), the evaluation count of its
         config.json."""
         identity = dict(identity)
-        identity["agent"] = dataclasses.asdict(config_type(identity["algo"])()) | identity["agent"]
+        identity["agent"] = completed_config(config_type(identity["algo"]), identity["agent"])
         if "eval_episodes" not in identity:
             identity["eval_episodes"] = read_run_record(self.dir).get("eval_episodes")
         return identity

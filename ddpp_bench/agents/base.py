@@ -124,6 +124,12 @@ class AgentConfig:
         return self.augment_pad > 0 or self.augment_intensity > 0
 
 
+def completed_config(config_cls: type[AgentConfig], recorded: dict) -> dict:
+    """A config as recorded (a checkpoint's, a run's identity), with the fields added since it was
+    written at their defaults: every new field's default is the behaviour from before it."""
+    return dataclasses.asdict(config_cls()) | recorded
+
+
 def make_optimizer(params, config: AgentConfig) -> torch.optim.Optimizer:
     if config.optimizer == "adam":
         return torch.optim.Adam(params, lr=config.lr, eps=config.adam_eps)
@@ -369,9 +375,7 @@ class Agent(abc.ABC):
         }
 
     def load_state_dict(self, state: dict) -> None:
-        # a setting added since the checkpoint was written had its default (off) then
-        recorded = dataclasses.asdict(self.config_cls()) | state["config"]
-        if recorded != dataclasses.asdict(self.config):
+        if completed_config(self.config_cls, state["config"]) != dataclasses.asdict(self.config):
             raise ValueError(f"checkpoint config {state['config']} != agent config {dataclasses.asdict(self.config)}")
         self.net.load_state_dict(state["net"])
         self.target_net.load_state_dict(state["target_net"])
