@@ -1,12 +1,21 @@
 """Checking a value against a ``Literal`` of choices: tyro does it for the CLIs; the Python API
 (``make_env``, ``make_agent``, the configs) does it here, with an error that names the valid
-choices. Also the choices that several layers share."""
+choices. Also the choices that several layers share, here so that a CLI's flags parse without
+importing torch or the simulator."""
 
 from __future__ import annotations
 
 from typing import Literal, get_args
 
 TorchDevice = Literal["auto", "cpu", "cuda"]
+AgentObs = Literal["pixels", "joint_angles"]
+# "torch": a task's batched torch path, without a ManiSkill scene (PlanarReach-v1's), on CUDA
+# where present, else the CPU.
+SimBackend = Literal["auto", "cpu", "gpu", "torch"]
+# Every registered task (ddpp_bench.tasks registers them). v0 reaching ids: the same tasks seen
+# through SAPIEN's top camera (the results under results/*-v0/).
+TaskId = Literal["PlanarReach6-v1", "PlanarReach15-v1", "PlanarReach-v1",
+                 "PlanarReach6-v0", "PlanarReach15-v0", "PlanarReach-v0", "FlipCloth-v0"]
 
 
 def check_choice(value, choices, what: str):

@@ -13,7 +13,7 @@ import numpy as np
 from ddpp_bench.agents import AlgoName
 from ddpp_bench.choices import check_choice
 from ddpp_bench.run_folder import read_metrics, read_run_record, recorded_protocol
-from ddpp_bench.tasks import TaskId
+from ddpp_bench.choices import TaskId
 
 
 # Per-seed scores with an IQM and its interval in the leaderboard: (raw name, normalized name).

@@ -12,9 +12,7 @@ from typing import Literal
 from ddpp_bench.agents import (AlgoName, AugDDPPConfig, BootstrappedDDPPConfig, BootstrappedDDPPRNDConfig,
                                BootstrappedDQNConfig, BootstrappedDQNRNDConfig, DDPPConfig, DQNConfig, DrQConfig,
                                MDQNConfig, config_type)
-from ddpp_bench.choices import TorchDevice, check_choice
-from ddpp_bench.task_env import AgentObs, SimBackend
-from ddpp_bench.tasks import TaskId, task_class
+from ddpp_bench.choices import AgentObs, SimBackend, TaskId, TorchDevice, check_choice
 
 # Which RunConfig field holds each algorithm's hyperparameters (the CLI groups --ddpp.*, ...).
 CONFIG_FIELDS = {DDPPConfig: "ddpp", DQNConfig: "dqn", MDQNConfig: "mdqn", DrQConfig: "drq",
@@ -142,6 +140,8 @@ class RunConfig(AgentConfigGroups):
     """Planner demonstrations in the agent's memory (none in the paper). Set by --protocol."""
 
     def __post_init__(self):
+        from ddpp_bench.tasks import task_class  # here: the simulator loads after parsing, not for --help
+
         task = task_class(self.task)
         check_choice(self.algo, AlgoName, "algo")
         check_choice(self.protocol, ProtocolName, "protocol")

@@ -23,7 +23,7 @@ from ddpp_bench.envs import make_env
 from ddpp_bench.io import atomic_write_csv
 from ddpp_bench.rollout import evaluate_greedy, resolve_device
 from ddpp_bench.run_folder import RunFolder, load_run_config
-from ddpp_bench.task_env import SimBackend
+from ddpp_bench.choices import SimBackend
 from ddpp_bench.tasks import task_class
 
 EVAL_SEED = 2_000_000  # disjoint from the training and per-iteration evaluation seeds

@@ -64,7 +64,7 @@ from ddpp_bench.collect import SCORES, collect, seed_scores
 from ddpp_bench.io import atomic_write_csv, atomic_write_text, check_replaceable
 from ddpp_bench.reference import REFERENCE_POLICIES, load_reference
 from ddpp_bench.report import markdown_tables, plot_profile, plot_task
-from ddpp_bench.tasks import TaskId
+from ddpp_bench.choices import TaskId
 
 FIELDS = (["task", "algo", "protocol", "seeds", "samples", "final_train_return_mean", "final_train_return_std",
            "final_greedy_return_mean", "final_greedy_return_std", "normalized_score_mean",

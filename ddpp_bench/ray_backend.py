@@ -13,7 +13,7 @@ Where results go:
 
 Fault tolerance: a job whose worker process (or node) dies is rerun by Ray (``max_retries``); the
 rerun starts from the run folder's last checkpoint (fetched from the store, or found on the
-shared storage), and resumed runs reproduce the uninterrupted run's metrics (ddpp_bench.run).
+shared storage), and resumed runs reproduce the uninterrupted run's metrics (ddpp_bench.training).
 Errors raised by the run itself (divergence, bad settings) are reported, not retried.
 
 The driver must run on a node of the cluster (the head, typically): the store lives on its node.
@@ -32,7 +32,7 @@ from ray.util.scheduling_strategies import NodeAffinitySchedulingStrategy
 
 from ddpp_bench.config import RayConfig, RunConfig
 from ddpp_bench.io import atomic_write_bytes
-from ddpp_bench.run import run_job
+from ddpp_bench.training import run_job
 
 # Written last, in this order (RunFolder.save's): a reader that sees a run's metrics.csv (which
 # the sweep counts finished iterations by) also sees its checkpoint and events.

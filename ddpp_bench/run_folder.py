@@ -19,7 +19,7 @@ import torch
 from torch.utils.tensorboard import SummaryWriter
 
 from ddpp_bench.agents import config_type
-from ddpp_bench.agents.base import completed_config
+from ddpp_bench.agents.configs import completed_config
 from ddpp_bench.config import CONFIG_FIELDS, DemoConfig, RunConfig
 from ddpp_bench.io import (atomic_torch_save, atomic_write_csv, atomic_write_json, code_state, device_name,
                            machine, package_versions, publishes, read_csv)

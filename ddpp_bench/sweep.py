@@ -30,11 +30,11 @@ import tyro
 
 from ddpp_bench.agents import AGENTS, AlgoName
 from ddpp_bench.config import CONFIG_FIELDS, AgentConfigGroups, DemoConfig, ProtocolName, RayConfig, RunConfig
-from ddpp_bench.run import run_job
+from ddpp_bench.training import run_job
 from ddpp_bench.run_folder import (available_cores, check_reportable, differing_settings, finished_iterations,
                                    load_run_config, with_threads)
-from ddpp_bench.task_env import AgentObs
-from ddpp_bench.tasks import TaskId
+from ddpp_bench.choices import AgentObs
+from ddpp_bench.choices import TaskId
 
 
 def parse_seeds(text: str) -> list[int]:

@@ -18,14 +18,9 @@ import torch
 from mani_skill.utils.registration import REGISTERED_ENVS
 
 import ddpp_bench.tasks  # noqa: F401  (registers the tasks)
-from ddpp_bench.choices import check_choice
+from ddpp_bench.choices import AgentObs, SimBackend, check_choice
 from ddpp_bench.tasks import task_class
 from ddpp_bench.tasks.common import rgb_to_gray
-
-AgentObs = Literal["pixels", "joint_angles"]
-# "torch": a task's batched torch path, without a ManiSkill scene (PlanarReach-v1's), on CUDA
-# where present, else the CPU.
-SimBackend = Literal["auto", "cpu", "gpu", "torch"]
 
 
 # "auto" batches the envs in one GPU scene from this many on. Below it the CPU backend (one core

@@ -45,7 +45,7 @@ from ddpp_bench.agents import (AgentConfig, AlgoName, AugDDPPConfig, Bootstrappe
                                MDQNConfig, config_type)
 from ddpp_bench.config import CONFIG_FIELDS, AgentConfigGroups, RunConfig
 from ddpp_bench.io import atomic_write_csv, exclusive_lock, read_csv
-from ddpp_bench.run import RunDiverged, train
+from ddpp_bench.training import RunDiverged, train
 from ddpp_bench.run_folder import check_reportable, finished_iterations, with_threads
 from ddpp_bench.sweep import parse_seeds, worker_pool
 from ddpp_bench.tasks import TaskId, task_class

@@ -27,7 +27,7 @@ from ddpp_bench.rerun import RerunConfig, rerun
 from ddpp_bench.run_folder import read_metrics
 from ddpp_bench.stats import improvement_interval
 from ddpp_bench.sweep import parse_seeds
-from ddpp_bench.tasks import TaskId
+from ddpp_bench.choices import TaskId
 
 FIELDS = ["task", "claim", "seeds", "score", "committed", "committed_verdict", "rerun", "rerun_verdict", "match",
           "cpu", "commit"]

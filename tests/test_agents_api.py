@@ -8,8 +8,9 @@ import math
 import pytest
 import torch
 
-from ddpp_bench.agents import (AGENTS, AugDDPPConfig, DDPPConfig, DivergenceError, DQNConfig, DrQConfig,
-                               MDQNConfig, config_type, make_agent)
+from ddpp_bench.agents import (AGENTS, AugDDPPConfig, DDPPConfig, DQNConfig, DrQConfig, MDQNConfig, agent_class,
+                               config_type, make_agent)
+from ddpp_bench.agents.base import DivergenceError
 
 torch.set_num_threads(1)
 
@@ -21,6 +22,7 @@ def test_registry_names_and_config_types():
     assert config_type("dqn") is DQNConfig and config_type("duel_dqn") is DQNConfig
     assert config_type("mdqn") is MDQNConfig
     assert config_type("drq") is DrQConfig and config_type("duel_ddpp_aug") is AugDDPPConfig
+    assert all(agent_class(algo).config_cls is config_type(algo) for algo in AGENTS)
     with pytest.raises(ValueError, match=r"unknown algo 'x'; valid: dqn, duel_dqn, ddpp, duel_ddpp, mdqn, drq, "
                                          r"duel_ddpp_aug"):
         make_agent("x", (1, 84, 84), 3)

@@ -4,10 +4,9 @@ head of an episode, RND's bonus (the deep-exploration property: test_deep_explor
 import pytest
 import torch
 
-from ddpp_bench.agents import make_agent
+from ddpp_bench.agents import BootstrappedDDPPConfig, BootstrappedDQNConfig, DDPPConfig, make_agent
 from ddpp_bench.agents.base import action_values, regression_loss
-from ddpp_bench.agents.bootstrapped import BootstrappedDDPPConfig, BootstrappedDQNConfig
-from ddpp_bench.agents.ddpp import DDPPConfig, dpp_targets, dpp_teaching_signal
+from ddpp_bench.agents.ddpp import dpp_targets, dpp_teaching_signal
 from ddpp_bench.agents.dqn import dqn_target
 from ddpp_bench.agents.memory import ReplayMemory, Transitions
 from ddpp_bench.agents.rnd import RND, RunningMeanStd

@@ -18,7 +18,7 @@ from ddpp_bench.config import DemoConfig, RunConfig
 from ddpp_bench.diagnosis import DiagnosisConfig, summarize
 from ddpp_bench.io import atomic_write_csv, atomic_write_json
 from ddpp_bench.reference import REFERENCE_RETURNS, load_reference, plan_return_to_go, planner_plan
-from ddpp_bench.run import train
+from ddpp_bench.training import train
 from ddpp_bench.tasks.planar_reach import TARGET_XY, planar_fk
 
 torch.set_num_threads(1)

@@ -45,7 +45,7 @@ def test_cuda_agent_trains_beside_the_cpu_simulation(tmp_path):
     from ddpp_bench.agents import DDPPConfig
     from ddpp_bench.config import RunConfig
     from ddpp_bench.evaluate import EvalConfig, evaluate
-    from ddpp_bench.run import train
+    from ddpp_bench.training import train
 
     cfg = RunConfig(task="FlipCloth-v0", algo="duel_ddpp", seed=0, iterations=1, episodes_per_iteration=1,
                     steps_per_episode=2, sim_backend="cpu", device="cuda", out_root=tmp_path,
@@ -139,7 +139,7 @@ def test_gpu_training_seeds_in_lockstep(tmp_path):
     """Two seeds x 5 parallel envs on one GPU batch of 10, agents on CUDA: a full iteration each."""
     from ddpp_bench.agents import DDPPConfig
     from ddpp_bench.config import RunConfig
-    from ddpp_bench.run import train_seeds
+    from ddpp_bench.training import train_seeds
 
     cfgs = [RunConfig(task="PlanarReach6-v1", algo="duel_ddpp", seed=s, iterations=1, num_envs=5,
                       sim_backend="gpu", device="cuda", out_root=tmp_path,

@@ -20,7 +20,7 @@ import ddpp_bench
 from ddpp_bench.agents import DDPPConfig, DQNConfig
 from ddpp_bench.config import RayConfig
 from ddpp_bench.io import read_csv
-from ddpp_bench.run import train
+from ddpp_bench.training import train
 from ddpp_bench.sweep import SweepConfig, sweep
 
 # Tiny runs: 1 episode of 3 steps per iteration, small memories (small checkpoints to send back).

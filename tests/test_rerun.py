@@ -10,7 +10,7 @@ import tyro
 from ddpp_bench.agents import DDPPConfig, DQNConfig
 from ddpp_bench.config import RunConfig
 from ddpp_bench.rerun import RerunConfig, first_difference, rerun
-from ddpp_bench.run import train
+from ddpp_bench.training import train
 
 
 def test_rerun_reproduces_and_names_a_difference(tmp_path):

@@ -20,7 +20,7 @@ from ddpp_bench.config import RunConfig
 from ddpp_bench.io import code_state, exclusive_lock, git_commit, machine
 from ddpp_bench.leaderboard import FIELDS as LEADERBOARD_FIELDS
 from ddpp_bench.leaderboard import LeaderboardConfig, build
-from ddpp_bench.run import train, train_seeds
+from ddpp_bench.training import train, train_seeds
 from ddpp_bench.run_folder import metric_fields
 from ddpp_bench.sweep import SweepConfig, parse_seeds, sweep
 
@@ -251,6 +251,16 @@ def test_bad_run_settings(tmp_path, kw, match):
         tiny(tmp_path, **kw)
 
 
+def test_run_help_loads_neither_torch_nor_the_simulator():
+    # python -X importtime lists every module a process imports, one per line of stderr
+    out = subprocess.run([sys.executable, "-X", "importtime", "-m", "ddpp_bench.run", "--help"], capture_output=True,
+                         text=True, cwd=REPO, check=True)
+    assert "--ddpp.eta" in out.stdout
+    imported = {line.rpartition("|")[2].strip() for line in out.stderr.splitlines()}
+    assert "ddpp_bench.config" in imported
+    assert not imported & {"torch", "numpy", "mani_skill", "sapien", "gymnasium"}
+
+
 @pytest.mark.slow
 def test_cli_help_documents_fields():
     out = subprocess.run([sys.executable, "-m", "ddpp_bench.run", "--help"], capture_output=True, text=True,
@@ -431,12 +441,12 @@ def test_a_malformed_run_record_stops_evaluate_in_one_line(tmp_path, record):
 
 
 def test_a_run_that_never_started_leaves_nothing(tmp_path, monkeypatch):
-    import ddpp_bench.run
+    import ddpp_bench.training
 
     def no_env(*args, **kwargs):
         raise RuntimeError("failed to find a rendering device")
 
-    monkeypatch.setattr(ddpp_bench.run, "make_env", no_env)
+    monkeypatch.setattr(ddpp_bench.training, "make_env", no_env)
     out = tmp_path / "runs"
     out.mkdir()
     with pytest.raises(RuntimeError, match="rendering device"):

@@ -11,7 +11,7 @@ import tyro
 import ddpp_bench.tune as tune_module
 from ddpp_bench.agents import AGENTS, DQNConfig, config_type
 from ddpp_bench.io import exclusive_lock, read_csv
-from ddpp_bench.run import RunDiverged
+from ddpp_bench.training import RunDiverged
 from ddpp_bench.sweep import SweepConfig
 from ddpp_bench.tune import (Choice, FloatRange, IntRange, TuneConfig, best_sweep_flags, run_score, search_space,
                              tune)

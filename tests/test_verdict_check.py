@@ -7,7 +7,7 @@ import pytest
 from ddpp_bench.agents import DDPPConfig, DQNConfig
 from ddpp_bench.config import RunConfig
 from ddpp_bench.leaderboard import SCORES
-from ddpp_bench.run import train
+from ddpp_bench.training import train
 from ddpp_bench.verdict_check import VerdictCheckConfig, check
 
 

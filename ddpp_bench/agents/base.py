@@ -16,118 +16,21 @@ import abc
 import copy
 import dataclasses
 import math
-from dataclasses import dataclass
-from typing import Callable, ClassVar, Literal
+from typing import Callable, ClassVar
 
 import torch
 import torch.nn.functional as F
 from torch import nn
 
 from .augment import augment
+from .configs import AgentConfig, completed_config
 from .memory import ReplayMemory, Transitions
 from .policies import ActionHolds, entropy, greedy
 from .rnd import RND
 
 
-LossKind = Literal["mse", "huber"]
-OptimizerKind = Literal["rmsprop", "adam"]
-
-
 class DivergenceError(RuntimeError):
     """The loss, the network outputs or the parameters are no longer finite."""
-
-
-def require(config, name: str, ok: bool, requirement: str) -> None:
-    """Raise ValueError naming the field when a config value is invalid."""
-    if not ok:
-        raise ValueError(f"{type(config).__name__}.{name}={getattr(config, name)!r}: must be {requirement}")
-
-
-@dataclass
-class AgentConfig:
-    """Fields every agent has: discount, minibatch, loss, memory size, the optimiser and the
-    (optional) augmentation of replayed minibatches.
-
-    The paper names RMSprop and Keras (docs/method.md §2, §5) but gives no setting; the optimiser
-    defaults are Keras's RMSprop (rho = 0.9, eps added outside the square root, not centred)
-    with Nature DQN's learning rate, and are the same for every algorithm so that the
-    comparison is fair, unless the method itself prescribes another (DrQ: Adam).
-    """
-
-    gamma: float = 0.95
-    """Discount γ ∈ [0, 1). Not in the paper: 30-step truncated episodes, so a horizon of
-    1/(1−γ) = 20 steps covers a whole reach while keeping |values| ≈ 20·|r| small."""
-    batch_size: int = 32
-    """Minibatch size per gradient step (Nature DQN's 32; not given by the paper)."""
-    loss: LossKind = "mse"
-    """Regression loss on (y − prediction): "mse" squared error, "huber" Huber with δ = 1."""
-    optimizer: OptimizerKind = "rmsprop"
-    """"rmsprop" (the paper's; settings rms_*) or "adam" (PyTorch's, betas 0.9/0.999; setting adam_eps)."""
-    lr: float = 2.5e-4
-    """Learning rate (Nature DQN's, for RMSprop)."""
-    rms_alpha: float = 0.9
-    """RMSprop smoothing constant of the squared-gradient average (Keras's rho)."""
-    rms_eps: float = 1e-7
-    """RMSprop ε, added to the root of the squared-gradient average (Keras ≥ 2.1's epsilon)."""
-    rms_centered: bool = False
-    """Centred RMSprop (normalise by the gradient's variance instead of its second moment)."""
-    adam_eps: float = 1.5e-4
-    """Adam ε (0.01/32, data-efficient Rainbow's, van Hasselt et al. 2019, which DrQ keeps)."""
-    augment_pad: int = 0
-    """Random shift of the replayed s and s' by up to this many pixels, edges repeated (DrQ's
-    4 for 84×84); 0: off. Acting never sees augmented images."""
-    augment_intensity: float = 0.0
-    """Intensity jitter of the replayed s and s': each image × (1 + this·clip(N(0,1), ±2)),
-    in [0, 0.5) (Dopamine's DrQ: 0.05); 0: off."""
-    memory_capacity: int = 10_000
-    """Preallocated memory slots. Above any run's total samples (paper: ≈2100 reaching, 2400
-    cloth), so the DQN family's global memory holds every sample and DDPP's local memory
-    (E iterations) never fills; the pages cost nothing until written."""
-    exploration_hold: Literal["none", "zeta"] = "none"
-    """"zeta": temporally-extended exploration (Dabney et al., ICLR 2021; policies.ActionHolds)
-    on top of the agent's own exploring policy; "none": one decision per step, as in the paper."""
-    hold_mu: float = 2.0
-    """Exponent μ > 1 of the zeta distribution of hold lengths (Dabney et al.'s μ = 2)."""
-    hold_max: int = 30
-    """Longest hold, in steps (one episode)."""
-    rnd_weight: float = 0.0
-    """Weight of random network distillation's intrinsic reward in the stored reward (Burda et
-    al. 2019; agents/rnd.py); 0: off, as in the paper. The bonus is normalised to RMS 1, and a
-    step's reward is ≈ −0.3 to −0.6 on the reaching tasks, so 0.1–1 is the useful range."""
-    rnd_lr: float = 1e-4
-    """Adam learning rate of RND's predictor (Burda et al.'s)."""
-
-    def __post_init__(self) -> None:
-        for field in dataclasses.fields(self):  # inf and nan pass every comparison below or fail late
-            value = getattr(self, field.name)
-            if isinstance(value, float):
-                require(self, field.name, math.isfinite(value), "a finite number")
-        require(self, "gamma", 0.0 <= self.gamma < 1.0, "in [0, 1)")
-        require(self, "batch_size", self.batch_size >= 1, ">= 1")
-        require(self, "loss", self.loss in ("mse", "huber"), "'mse' or 'huber'")
-        require(self, "optimizer", self.optimizer in ("rmsprop", "adam"), "'rmsprop' or 'adam'")
-        require(self, "lr", self.lr > 0.0, "> 0")
-        require(self, "rms_alpha", 0.0 <= self.rms_alpha < 1.0, "in [0, 1)")
-        require(self, "rms_eps", self.rms_eps > 0.0, "> 0")
-        require(self, "adam_eps", self.adam_eps > 0.0, "> 0")
-        require(self, "augment_pad", self.augment_pad >= 0, ">= 0")
-        require(self, "augment_intensity", 0.0 <= self.augment_intensity < 0.5, "in [0, 0.5)")
-        require(self, "memory_capacity", self.memory_capacity >= 1, ">= 1")
-        require(self, "exploration_hold", self.exploration_hold in ("none", "zeta"), "'none' or 'zeta'")
-        require(self, "hold_mu", self.hold_mu > 1.0, "> 1")
-        require(self, "hold_max", self.hold_max >= 1, ">= 1")
-        require(self, "rnd_weight", self.rnd_weight >= 0.0, ">= 0")
-        require(self, "rnd_lr", self.rnd_lr > 0.0, "> 0")
-
-    @property
-    def augments(self) -> bool:
-        return self.augment_pad > 0 or self.augment_intensity > 0
-
-
-def completed_config(config_cls: type[AgentConfig], recorded: dict) -> dict:
-    """A config as recorded (a checkpoint's, a run's identity), with the fields added since it was
-    written at their defaults: every new field's default is the behaviour from before it."""
-    return dataclasses.asdict(config_cls()) | recorded
 
 
 def make_optimizer(params, config: AgentConfig) -> torch.optim.Optimizer:

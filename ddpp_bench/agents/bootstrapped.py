@@ -16,73 +16,15 @@ Cassirer, NeurIPS 2018), on the base agents' own update rules.
 
 from __future__ import annotations
 
-from dataclasses import dataclass
-
 import torch
 from torch import nn
 
-from .base import AgentConfig, require
-from .ddpp import DDPPAgent, DDPPConfig
-from .dqn import DQNAgent, DQNConfig
+from .configs import (BootstrappedDDPPConfig, BootstrappedDDPPRNDConfig, BootstrappedDQNConfig,
+                      BootstrappedDQNRNDConfig, EnsembleConfig)
+from .ddpp import DDPPAgent
+from .dqn import DQNAgent
 from .memory import LocalMemory, ReplayMemory
 from .networks import EnsembleNetwork
-
-
-@dataclass
-class EnsembleConfig(AgentConfig):
-    """The ensemble's settings (none are the paper's: it has no ensemble)."""
-
-    heads: int = 10
-    """K, heads on the shared body (Osband et al. 2016: 10)."""
-    prior_scale: float = 10.0
-    """β, the weight of each head's frozen random prior (Osband et al. 2018); 0: no priors. A
-    freshly initialised head's outputs spread by a few hundredths, so β ≈ 10 makes the priors
-    differ by tenths: comparable with a step's reward, and with 1/η for DDPP's softmax."""
-    mask_prob: float = 0.5
-    """p of each head's Bernoulli bootstrap mask on a transition (Osband et al. 2016 use 0.5
-    and report 1.0, every head on all data, about as good on Atari)."""
-
-    def __post_init__(self) -> None:
-        super().__post_init__()
-        require(self, "heads", self.heads >= 1, ">= 1")
-        require(self, "prior_scale", self.prior_scale >= 0.0, ">= 0")
-        require(self, "mask_prob", 0.0 < self.mask_prob <= 1.0, "in (0, 1]")
-
-
-@dataclass
-class BootstrappedDDPPConfig(DDPPConfig, EnsembleConfig):
-    """DDPP's settings and the ensemble's."""
-
-    mask_prob: float = 1.0
-    """p of the bootstrap masks: 1, every head on all data. DDPP's local memory holds only E
-    iterations, and halving it per head starved the heads on the deep-exploration chain of
-    tests/test_deep_exploration.py."""
-
-
-@dataclass
-class BootstrappedDQNConfig(DQNConfig, EnsembleConfig):
-    """DQN's settings and the ensemble's; the sampled head acts greedily (Osband et al.)."""
-
-    epsilon_start: float = 0.0
-    """ε at the first transition: 0, the sampled head alone explores (> 0 adds ε-greedy)."""
-    epsilon_end: float = 0.0
-    """ε after ``exploration_steps`` transitions."""
-
-
-@dataclass
-class BootstrappedDDPPRNDConfig(BootstrappedDDPPConfig):
-    """Bootstrapped DDPP with RND's bonus on."""
-
-    rnd_weight: float = 0.1
-    """Weight of RND's bonus (RMS 1) beside rewards of ≈ −0.3 to −0.6 per reaching step."""
-
-
-@dataclass
-class BootstrappedDQNRNDConfig(BootstrappedDQNConfig):
-    """Bootstrapped DQN with RND's bonus on."""
-
-    rnd_weight: float = 0.1
-    """Weight of RND's bonus (RMS 1) beside rewards of ≈ −0.3 to −0.6 per reaching step."""
 
 
 class Bootstrapped:

@@ -10,63 +10,16 @@ single sync after all N they would all fit the same target; docs/method.md §2 l
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass
-from typing import Callable, Literal, NamedTuple
+from typing import Callable, NamedTuple
 
 import torch
 from torch import nn
 
-from .base import Agent, AgentConfig, each_head, fit_minibatch, require, sync_target
+from .base import Agent, each_head, fit_minibatch, sync_target
+from .configs import DDPPConfig, Operator
 from .memory import LocalMemory, ReplayMemory, Transitions
 from .networks import build_network
 from .policies import sample_softmax, softmax_log_policy
-
-Operator = Literal["lse", "boltzmann"]
-
-
-@dataclass
-class DDPPConfig(AgentConfig):
-    """DDPP and Duel DDPP (the registry picks the head). The paper gives E = 3 only; every
-    other number here is a choice (docs/method.md §2), sized so that a 2100-sample run needs at most
-    70 episodes · N · max_steps = 3 500 gradient steps, a few minutes on one CPU core
-    (docs/tuning.md: N and the cap are set by that compute budget)."""
-
-    eta: float = 1.0
-    """Inverse temperature η > 0 of the KL penalty and of the policy softmax (Eq. 9). Each DPP
-    step moves P(s,a) by about the advantage (≈ 0.01–0.05 between reaching actions), so after
-    ~140 steps η = 1 gives policy ratios of e^(η·140·0.03) ≈ 70 between good and bad actions,
-    while the first iterations still explore almost uniformly."""
-    operator: Operator = "lse"
-    """Soft-max operator in Eq. 12: "lse" L_η (log-sum-exp, as DDPP's equations write it) or
-    "boltzmann" M_η = Σ_a π(a|s)·P(s,a) (as sampling-based DPP uses)."""
-    num_subproblems: int = 1
-    """N: sub-problems (= DPP steps) per finished episode (1: the budget allows 70 DPP steps
-    per 2100-sample run; docs/tuning.md)."""
-    threshold: float = 1e-3
-    """A sub-problem ends when the bias-corrected loss average is below this (loss units:
-    squared preference error; values are ≈ 20·|r| ≈ 1–6 here, so an rms error of ≈ 0.03)."""
-    ratio: float = 0.9
-    """Decay of the loss average (avg = ratio·avg + (1−ratio)·loss), in [0, 1); ≈ the last 10
-    steps. The stopping test uses avg/(1 − ratio^k) after k steps, so the zero start cannot end
-    a sub-problem early."""
-    min_steps: int = 10
-    """Gradient steps every sub-problem takes before the threshold is tested."""
-    max_steps: int = 50
-    """Cap on a sub-problem's gradient steps; hitting it is counted (``subproblem_cap_hits``)."""
-    memory_iterations: int = 3
-    """E: the local memory holds the current and the previous E−1 iterations (paper: E = 3)."""
-
-    def __post_init__(self) -> None:
-        super().__post_init__()
-        require(self, "eta", self.eta > 0.0, "> 0")
-        require(self, "operator", self.operator in ("lse", "boltzmann"), "'lse' or 'boltzmann'")
-        require(self, "num_subproblems", self.num_subproblems >= 1, ">= 1")
-        require(self, "threshold", self.threshold > 0.0, "> 0")
-        require(self, "ratio", 0.0 <= self.ratio < 1.0, "in [0, 1)")
-        require(self, "min_steps", self.min_steps >= 1, ">= 1")
-        require(self, "max_steps", self.max_steps >= self.min_steps, f">= min_steps ({self.min_steps})")
-        require(self, "memory_iterations", self.memory_iterations >= 1, ">= 1")
-
 
 def soft_max_operator(prefs: torch.Tensor, eta: float, operator: Operator) -> torch.Tensor:
     """L_η P(s) = (1/η)·log Σ_a exp(η·P(s,a))  or  M_η P(s) = Σ_a π(a|s)·P(s,a)  (docs/method.md §1)."""

@@ -10,59 +10,15 @@ gradient steps.
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass
 
 import torch
 from torch import nn
 
-from .base import Agent, AgentConfig, LossKind, each_head, require
+from .base import Agent, each_head
+from .configs import DQNConfig
 from .memory import ReplayMemory, Transitions
 from .networks import build_network
 from .policies import epsilon_greedy, epsilon_greedy_probs, linear_schedule
-
-
-@dataclass
-class ReplayConfig(AgentConfig):
-    """The DQN family's schedule. Nature DQN's numbers are for 50 M frames; these are scaled to
-    a budget of ≈ 2100 samples (14 iterations · 150) and so ≈ 2000 gradient steps."""
-
-    loss: LossKind = "huber"
-    """Nature DQN clips the TD error, i.e. the Huber loss ("mse" or "huber")."""
-    learning_starts: int = 150
-    """Transitions observed before the first gradient step (one iteration, 5 episodes)."""
-    target_update_interval: int = 100
-    """C: gradient steps between θ⁻ = θ syncs (≈ 20 syncs in a 2100-sample run)."""
-    epsilon_start: float = 1.0
-    """ε at the first transition (Nature DQN)."""
-    epsilon_end: float = 0.1
-    """ε after ``exploration_steps`` transitions and from then on (Nature DQN)."""
-    exploration_steps: int = 1000
-    """Transitions over which ε decays linearly (about half the budget; Nature: 1 M of 50 M)."""
-    n_step: int = 1
-    """n of the n-step return R = Σ_{i<n} γ^i·r_{t+i} bootstrapped with γ^n (Nature DQN, M-DQN: 1;
-    with M-DQN the Munchausen bonus stays the first step's)."""
-    replay_ratio: float = 1.0
-    """Gradient steps per observed transition (1: docs/method.md §4's DQN, one step per env step, so
-    that the DQN family uses the small budget fully; Nature DQN: 1/4)."""
-
-    def __post_init__(self) -> None:
-        super().__post_init__()
-        require(self, "learning_starts", self.learning_starts >= 1, ">= 1")
-        require(self, "n_step", self.n_step >= 1, ">= 1")
-        require(self, "replay_ratio", self.replay_ratio > 0.0, "> 0")
-        require(self, "target_update_interval", self.target_update_interval >= 1, ">= 1")
-        require(self, "epsilon_start", 0.0 <= self.epsilon_start <= 1.0, "in [0, 1]")
-        require(self, "epsilon_end", 0.0 <= self.epsilon_end <= 1.0, "in [0, 1]")
-        require(self, "exploration_steps", self.exploration_steps >= 1, ">= 1")
-        require(self, "replay_ratio", self.replay_ratio > 0.0, "> 0")
-
-
-@dataclass
-class DQNConfig(ReplayConfig):
-    """DQN and Duel DQN (the registry picks the head)."""
-
-    double_dqn: bool = False
-    """Double DQN target (van Hasselt et al. 2016): a' chosen by θ, valued by θ⁻. Off: Nature DQN."""
 
 
 def dqn_target(next_q_target: torch.Tensor, batch: Transitions,

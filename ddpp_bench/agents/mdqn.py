@@ -8,37 +8,12 @@ and in Dopamine's implementation, the clip [l0, 0] applies to the scaled term τ
 
 from __future__ import annotations
 
-from dataclasses import dataclass
-from typing import Literal
-
 import torch
 
-from .base import require
-from .dqn import DQNAgent, ReplayConfig
+from .configs import MDQNConfig
+from .dqn import DQNAgent
 from .memory import Transitions
 from .policies import sample_softmax, softmax_log_policy
-
-
-@dataclass
-class MDQNConfig(ReplayConfig):
-    """M-DQN: DQN's schedule and loss (Huber, as in the paper) plus the Munchausen terms."""
-
-    tau: float = 0.03
-    """Entropy temperature τ > 0 of π̄ = softmax(q̄/τ) (paper: 0.03)."""
-    alpha: float = 0.9
-    """Munchausen scaling α ∈ [0, 1] (paper: 0.9; 0 gives soft DQN)."""
-    l0: float = -1.0
-    """Lower clip of τ·log π̄(a|s), < 0 (paper: −1)."""
-    exploration: Literal["epsilon_greedy", "softmax"] = "epsilon_greedy"
-    """How to act when exploring: ε-greedy on Q with the DQN schedule (the paper's choice,
-    inherited from DQN), or sampling softmax(Q/τ)."""
-
-    def __post_init__(self) -> None:
-        super().__post_init__()
-        require(self, "tau", self.tau > 0.0, "> 0")
-        require(self, "alpha", 0.0 <= self.alpha <= 1.0, "in [0, 1]")
-        require(self, "l0", self.l0 < 0.0, "< 0")
-        require(self, "exploration", self.exploration in ("epsilon_greedy", "softmax"), "'epsilon_greedy' or 'softmax'")
 
 
 def munchausen_target(q_target: torch.Tensor, next_q_target: torch.Tensor, batch: Transitions,

@@ -6,18 +6,12 @@ see :class:`DiscreteTaskEnv`)."""
 
 from __future__ import annotations
 
-from typing import Literal
-
 from mani_skill.utils.registration import REGISTERED_ENVS
 
-from ddpp_bench.choices import check_choice
+from ddpp_bench.choices import TaskId, check_choice
 from ddpp_bench.tasks.common import DiscreteTaskEnv
 from ddpp_bench.tasks.flip_cloth import FlipClothEnv
 from ddpp_bench.tasks.planar_reach import PlanarReach6Env, PlanarReach15Env, PlanarReachBatch, PlanarReachEnv
-
-# v0 reaching ids: the same tasks seen through SAPIEN's top camera (the results under results/*-v0/).
-TaskId = Literal["PlanarReach6-v1", "PlanarReach15-v1", "PlanarReach-v1",
-                 "PlanarReach6-v0", "PlanarReach15-v0", "PlanarReach-v0", "FlipCloth-v0"]
 
 
 def task_class(task_id: str) -> type[DiscreteTaskEnv]:

@@ -1,0 +1,217 @@
+"""Train one agent on one task with the paper's schedule (the CLI: ``python -m ddpp_bench.run``).
+
+Schedule (docs/method.md §2, §5): ``iterations`` x M = 5 episodes x T = 30 steps; after every
+iteration, greedy evaluation episodes. Writes ``<out-root>/<task>/<algo>/seed_<k>/``:
+``config.json``, ``metrics.csv`` (one row per iteration), ``checkpoint.pt`` (after every
+iteration, atomically), TensorBoard event files (every numeric column of each metrics row, at
+global step = samples; the greedy video of ``--video``) and ``run.lock`` (held while a process
+trains the run, so a second one, e.g. a sweep started twice, stops with a message).
+``--resume`` continues from the checkpoint and reproduces the uninterrupted run's metrics
+exactly on CPU: every episode's env seed is a function of (seed, iteration, episode), and the
+agent's state includes all its RNG state.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import time
+import traceback
+from contextlib import ExitStack
+from pathlib import Path
+from typing import Callable
+
+import torch
+from tqdm import tqdm
+
+from ddpp_bench.agents import make_agent
+from ddpp_bench.agents.base import DivergenceError
+from ddpp_bench.config import RunConfig
+from ddpp_bench.envs import make_env
+from ddpp_bench.io import exclusive_lock
+from ddpp_bench.reference import REFERENCE_RETURNS, planner_plan, planner_start_value
+from ddpp_bench.rollout import evaluate_greedy, planner_episode, resolve_device, run_episodes
+from ddpp_bench.run_folder import RunFolder, check_reportable, exploration_field, with_threads
+from ddpp_bench.tasks import task_class
+
+EVAL_SEED_OFFSET = 1_000_000  # evaluation episodes never reuse a training episode's env seed
+DEMO_SEED = 3_000_000  # the planner's demonstration episode (the reaching tasks ignore it: no randomness)
+
+
+class RunDiverged(SystemExit):
+    """A run stopped because its agent's numbers are no longer finite (its last good checkpoint
+    is kept). A SystemExit, so the CLI prints the message and exits; the tuner scores it."""
+
+
+def train(cfg: RunConfig, progress: bool = True) -> list[dict]:
+    """Run (or resume) training; returns the metric rows."""
+    return train_seeds([cfg], progress)[0]
+
+
+def _check_lockstep(cfgs: list[RunConfig]) -> None:
+    if not cfgs:
+        raise ValueError("train_seeds needs at least one RunConfig")
+    seeds = [c.seed for c in cfgs]
+    if len(set(seeds)) != len(seeds):
+        raise ValueError(f"seeds trained together must differ, got {seeds}")
+    first = dataclasses.replace(cfgs[0], seed=0)
+    for c in cfgs[1:]:
+        if dataclasses.replace(c, seed=0) != first:
+            diff = [f.name for f in dataclasses.fields(RunConfig)
+                    if f.name != "seed" and getattr(c, f.name) != getattr(cfgs[0], f.name)]
+            raise ValueError(f"runs trained together may differ only in seed; seed {c.seed} differs in {', '.join(diff)}")
+
+
+def train_seeds(cfgs: list[RunConfig], progress: bool = True, root: Path | None = None,
+                on_saved: Callable[[], None] | None = None) -> list[list[dict]]:
+    """Train (or resume) runs that differ only in seed, in lockstep in this process: one env of
+    len(cfgs) x num_envs envs, each seed's agent driving its own num_envs of them. Every run
+    gets its own folder and the metrics it would get trained alone (same episode seeds, same
+    agent RNG; on CPU bit for bit, wall_seconds aside: each run is charged the lockstep time).
+    ``root``: the run folders' root instead of out_root (see RunFolder); ``on_saved`` is called
+    after every iteration's files are written. Returns the metric rows of each run."""
+    # one thread count for the lockstep: the first run's (given, recorded, or this machine's cores)
+    threads = with_threads(cfgs[0], run_dir=None if root is None else Path(root) / cfgs[0].run_subdir).torch_threads
+    cfgs = [dataclasses.replace(c, torch_threads=threads) for c in cfgs]
+    _check_lockstep(cfgs)
+    cfg = cfgs[0]
+    check_reportable(cfg.out_root, cfg.allow_dirty)
+    torch.set_num_threads(cfg.torch_threads)
+    device = resolve_device(cfg.device)
+    folders = [RunFolder(c, None if root is None else Path(root) / c.run_subdir) for c in cfgs]
+    with ExitStack() as cleanup:
+        for folder in folders:  # one training process per run folder: a second would interleave their files
+            cleanup.enter_context(exclusive_lock(folder.dir / "run.lock", f"another process is training {folder.dir}"))
+            cleanup.callback(folder.remove_if_unused, cfg.out_root if root is None else Path(root))
+        env = make_env(cfg.task, num_envs=len(cfgs) * cfg.num_envs, seed=cfg.seed, sim_backend=cfg.sim_backend,
+                       agent_obs=cfg.agent_obs)
+        cleanup.callback(env.close)
+        for folder in folders:
+            cleanup.callback(folder.close)
+        agents = [make_agent(c.algo, env.obs_shape, env.num_actions, c.agent_config(), device, c.seed) for c in cfgs]
+        loaded = [folder.resume(agent) for folder, agent in zip(folders, agents)]
+        starts = {folder.dir: start for folder, (start, _, _) in zip(folders, loaded)}
+        if len(set(starts.values())) > 1:
+            raise SystemExit("runs trained together must be at the same iteration to resume together; "
+                             + ", ".join(f"{d}: {n}" for d, n in starts.items()) + ". Resume them one at a time.")
+        start = loaded[0][0]
+        rows = [r for _, r, _ in loaded]
+        walls = [w for _, _, w in loaded]
+        if start >= cfg.iterations:
+            print(f"{', '.join(str(f.dir) for f in folders)}: already finished ({start} iterations)")
+            return rows
+        for folder in folders:
+            folder.write_config(device, start)
+        M, T, k = cfg.episodes_per_iteration, cfg.steps_per_episode, cfg.num_envs
+        seed_bases = [c.seed * 100_003 for c in cfgs]
+        task = task_class(cfg.task)
+        track = (task.exploration_metric,)
+        planner_values = [planner_start_value(c.task, c.agent_config().gamma, c.reference) for c in cfgs]
+        demo = demonstration(env, cfg) if cfg.demos.episodes_per_iteration else None
+        name = f"s{cfg.seed}" if len(cfgs) == 1 else f"seeds {','.join(str(c.seed) for c in cfgs)}"
+        bar = tqdm(range(start, cfg.iterations), initial=start, total=cfg.iterations,
+                   desc=f"{cfg.task} {cfg.algo} {name}", disable=not progress)
+        for it in bar:
+            t0 = time.perf_counter()
+            train_returns = [[] for _ in cfgs]
+            start_obs, explored = [[] for _ in cfgs], [[] for _ in cfgs]
+            for agent in agents:
+                for _ in range(cfg.demos.episodes_at(it)):
+                    agent.add_demonstrations(*demo)
+            for rnd in range(M // k):
+                seeds = [base + it * M + rnd * k + i for base in seed_bases for i in range(k)]
+                episodes = run_episodes(env, agents, seeds, T, explore=True, track=track)
+                for j, (agent, folder) in enumerate(zip(agents, folders)):
+                    mine = slice(j * k, (j + 1) * k)
+                    train_returns[j] += episodes.returns[mine].tolist()
+                    start_obs[j].append(episodes.start_obs[mine])
+                    explored[j] += episodes.best[track[0][0]][mine].tolist()
+                    agent.on_episode_end(k)
+                    _check(agent, folder, it)
+            for agent in agents:
+                agent.on_iteration_end()
+            beliefs = [agent.diagnose(torch.cat(obs)) for agent, obs in zip(agents, start_obs)]
+            evals = evaluate_greedy(env, agents, [base + EVAL_SEED_OFFSET + it * cfg.eval_episodes for base in seed_bases],
+                                    cfg.eval_episodes, T, task.episode_metrics)
+            elapsed = time.perf_counter() - t0
+            for j, (agent, folder, (greedy, finals)) in enumerate(zip(agents, folders, evals)):
+                _check(agent, folder, it)
+                walls[j] += elapsed
+                best = (min if track[0][1] == "min" else max)(explored[j])
+                rows[j].append(_metric_row(cfg, it, agent, train_returns[j], greedy, finals, walls[j])
+                               | _belief_fields(beliefs[j], planner_values[j]) | {exploration_field(cfg.task): round(best, 6)})
+                folder.save(agent, it + 1, rows[j], walls[j])
+            if on_saved is not None:
+                on_saved()
+            last = rows[0][-1]
+            bar.set_postfix(samples=last["samples"], ret=f"{last['train_return_mean']:.2f}",
+                            greedy=f"{last['greedy_return']:.2f}" if evals[0][0] else "-",
+                            grad=last["gradient_steps"])
+        bar.close()
+    if cfg.video:
+        from ddpp_bench.evaluate import EvalConfig, evaluate
+
+        for folder in folders:
+            evaluate(EvalConfig(run=folder.dir, episodes=1, video=True))
+    return rows
+
+
+def _planner_plan(cfg: RunConfig) -> list[int] | None:
+    """The planner's plan for the run's task in cfg.reference (deterministic tasks only)."""
+    return planner_plan(cfg.task, cfg.reference) if task_class(cfg.task).deterministic else None
+
+
+def demonstration(env, cfg: RunConfig) -> tuple[torch.Tensor, ...]:
+    """The planner's episode as transitions (see planner_episode)."""
+    plan = _planner_plan(cfg)
+    if plan is None:
+        raise SystemExit(f"--demos needs a planner plan for {cfg.task} in {cfg.reference or REFERENCE_RETURNS}; "
+                         f"run python -m ddpp_bench.reference --tasks {cfg.task} --out <table> and pass "
+                         "--reference <table> (deterministic reaching tasks only)")
+    return planner_episode(env, plan, cfg.steps_per_episode, DEMO_SEED)
+
+
+def _belief_fields(belief: dict, planner_value: float | None) -> dict:
+    return dict(start_value=round(belief["value"], 6), start_policy_entropy=round(belief["policy_entropy"], 6),
+                planner_start_value="" if planner_value is None else round(planner_value, 6))
+
+
+def _metric_row(cfg: RunConfig, it: int, agent, train_returns: list[float], greedy: list[float],
+                finals: dict, wall: float) -> dict:
+    stats = agent.stats()
+    subproblems = "iteration_subproblems" in stats  # the DDPP family
+    tr = torch.tensor(train_returns)
+    row = dict(iteration=it + 1, samples=(it + 1) * cfg.episodes_per_iteration * cfg.steps_per_episode,
+               train_return_mean=round(tr.mean().item(), 6),
+               train_return_std=round(tr.std(unbiased=False).item(), 6),
+               greedy_return=round(sum(greedy) / len(greedy), 6) if greedy else "",
+               gradient_steps=int(stats["gradient_steps"]),
+               subproblem_cap_hits=int(stats.get("subproblem_cap_hits", 0)),
+               subproblems_converged=int(stats["iteration_subproblems_converged"]) if subproblems else "",
+               subproblem_end_loss=round(stats["iteration_subproblem_end_loss"], 6) if subproblems else "",
+               wall_seconds=round(wall, 2))
+    return row | {f"greedy_final_{m}": round(v, 6) for m, v in finals.items()}
+
+
+def _check(agent, folder: RunFolder, iteration: int):
+    try:
+        agent.check_finite()
+    except DivergenceError as err:
+        kept = (f"The last good checkpoint and metrics (iteration {iteration}) are kept in {folder.dir}"
+                if iteration else f"No iteration finished, so {folder.dir} holds no checkpoint")
+        raise RunDiverged(f"diverged in iteration {iteration + 1}: {err}. {kept}") from None
+
+
+def run_job(cfgs: list[RunConfig], root: Path | None = None,
+            on_saved: Callable[[], None] | None = None) -> list[tuple[str, str]]:
+    """Train one job's runs (see train_seeds for root and on_saved); returns (run folder under
+    out_root, status line) for each run. Failures are reported, not raised."""
+    try:
+        results = []
+        for cfg, rows in zip(cfgs, train_seeds(cfgs, progress=False, root=root, on_saved=on_saved)):
+            last = rows[-1]
+            results.append((str(cfg.run_dir), f"done: greedy {last['greedy_return']}, train "
+                            f"{last['train_return_mean']}, {last['gradient_steps']} grad steps, {last['wall_seconds']} s"))
+        return results
+    except BaseException as err:  # report and go on with the other runs
+        detail = str(err) if isinstance(err, SystemExit) else traceback.format_exc(limit=3)
+        return [(str(cfg.run_dir), f"FAILED: {detail}") for cfg in cfgs]
