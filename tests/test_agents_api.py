@@ -134,3 +134,18 @@ def test_load_state_dict_refuses_another_config():
     state = make_agent("ddpp", (1, 84, 84), 3, DDPPConfig(eta=1.0)).state_dict()
     with pytest.raises(ValueError, match="config"):
         make_agent("ddpp", (1, 84, 84), 3, DDPPConfig(eta=2.0)).load_state_dict(state)
+
+
+def test_a_checkpoint_stores_the_target_network_only_where_it_differs():
+    agent = make_agent("dqn", (1, 84, 84), 3)
+    assert agent.state_dict()["target_net"] is None  # θ⁻ = θ at the start (and after DDPP's every sub-problem)
+    with torch.no_grad():
+        next(agent.net.parameters()).add_(1.0)
+    state = agent.state_dict()
+    assert state["target_net"] is not None
+    for stored_target in (None, state["target_net"]):
+        restored = make_agent("dqn", (1, 84, 84), 3, seed=5)
+        restored.load_state_dict({**state, "target_net": stored_target})
+        expected = agent.net if stored_target is None else agent.target_net
+        assert all(torch.equal(a, b) for a, b in zip(restored.target_net.state_dict().values(),
+                                                     expected.state_dict().values()))

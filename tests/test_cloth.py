@@ -276,3 +276,39 @@ def test_pick_and_place_refuses_points_off_the_table_and_keeps_the_cloth(bad):
     with pytest.raises(ValueError, match=r"place_xy must hold one \(x, y\) per env"):
         cloth.pick_and_place(torch.zeros(2, 2), torch.zeros(3))
     assert torch.equal(cloth.pos, before) and torch.isfinite(cloth.pos).all()
+
+
+# ------------------------------------------------------------------------- table edges --
+def _two_moves(table_xy):
+    c = Cloth(ClothConfig(table_xy=table_xy), num_envs=1)
+    c.pick_and_place(_corner_xy(c, 0), torch.tensor([[0.1, 0.12]]))
+    c.pick_and_place(torch.tensor([[0.05, 0.0]]), torch.tensor([[-0.2, 0.1]]))
+    return c
+
+
+def test_edges_far_from_the_cloth_change_nothing_bit_for_bit():
+    """The cloth never gets near these edges: the same physics as on an unbounded table."""
+    assert torch.equal(_two_moves((-1.0, -1.0, 1.0, 1.0)).pos, _two_moves((-100.0, -100.0, 100.0, 100.0)).pos)
+
+
+def test_a_cloth_over_the_edge_hangs_down_the_table_s_side_and_one_past_it_falls_to_the_floor():
+    cfg = ClothConfig(table_xy=(-0.5, -0.5, 0.2, 0.5))
+    c = Cloth(cfg, num_envs=2)
+    # env 0 half over the edge at x = 0.2, env 1 wholly past it
+    c.reset(center_xy=torch.tensor([[0.2, 0.0], [0.5, 0.0]]), yaw=torch.zeros(2))
+    for _ in range(4):
+        c.step(n_substeps=60)  # 2 s
+    x = c.pos
+    hanging = x[0, :, 2] < cfg.rest_z - 0.01
+    assert hanging.sum() > 50 and x[0, hanging, 2].min() < -0.15  # the overhang hangs, not in mid-air...
+    assert (x[0, hanging, 0] >= 0.2 - 1e-6).all()  # ...down the side, not through the table
+    assert (x[0, ~hanging, 2] >= cfg.rest_z - 1e-6).all()  # the rest still lies on the top
+    assert x[1, :, 2].max() == pytest.approx(cfg.floor_rest_z, abs=0.005)  # lies on the floor
+    assert (x[1, :, 2] >= cfg.floor_rest_z - 1e-6).all() and torch.isfinite(x).all()
+
+
+def test_a_table_that_is_no_table_is_refused():
+    with pytest.raises(ValueError, match="xmin < xmax"):
+        Cloth(ClothConfig(table_xy=(0.5, -0.5, 0.2, 0.5)), num_envs=1)
+    with pytest.raises(ValueError, match="must lie below its top"):
+        Cloth(ClothConfig(floor_height=0.1), num_envs=1)

@@ -264,11 +264,14 @@ class Agent(abc.ABC):
 
     def state_dict(self) -> dict:
         """Everything a resumed run needs to continue bit-identically (tensors may alias the
-        agent's own: ``torch.save`` it or deep-copy it before training on)."""
+        agent's own: ``torch.save`` it or deep-copy it before training on). θ⁻ is stored only
+        where it differs from θ (DDPP syncs it after every sub-problem): None means θ⁻ = θ."""
+        net, target = self.net.state_dict(), self.target_net.state_dict()
+        same = all(torch.equal(target[name], value) for name, value in net.items())
         return {
             "config": dataclasses.asdict(self.config),
-            "net": self.net.state_dict(),
-            "target_net": self.target_net.state_dict(),
+            "net": net,
+            "target_net": None if same else target,
             "optimizer": self.optimizer.state_dict(),
             "memory": self.memory.state_dict(),
             "counters": {name: getattr(self, name) for name in self.counters},
@@ -281,7 +284,7 @@ class Agent(abc.ABC):
         if completed_config(self.config_cls, state["config"]) != dataclasses.asdict(self.config):
             raise ValueError(f"checkpoint config {state['config']} != agent config {dataclasses.asdict(self.config)}")
         self.net.load_state_dict(state["net"])
-        self.target_net.load_state_dict(state["target_net"])
+        self.target_net.load_state_dict(state["net"] if state["target_net"] is None else state["target_net"])
         self.optimizer.load_state_dict(state["optimizer"])
         self.memory.load_state_dict(state["memory"])
         for name, value in state["counters"].items():

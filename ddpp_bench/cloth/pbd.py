@@ -33,8 +33,9 @@ Physics per substep (``dt`` = 1/120 s; 1/60 s did not hold a fold in earlier wor
    ``exclude_grid_distance`` neighbourhood, keeping the nearest rows; found with one batched
    matmul of quantised distances and an ``amin`` of float keys ``level * N + j`` (index and
    distance in one value), rebuilt every ``collision_rebuild_every`` substeps;
-4. table plane ``z >= table_height + thickness/2``; ``v = (x - x_prev) / dt``; Coulomb
-   friction on the table at velocity level (normal force = the particle's weight: sliding is
+4. support ``z >= table_height + thickness/2`` over the table top (``table_xy``), the floor's
+   (``floor_height``) beyond its edges, so a cloth pulled over an edge drapes and slides off;
+   ``v = (x - x_prev) / dt``; Coulomb friction on what supports a particle, at velocity level (normal force = the particle's weight: sliding is
    braked by ``kinetic_friction g dt`` per substep, stopped below ``static_friction g dt``;
    it never undoes constraint corrections, which would freeze a stretched cloth); cloth-cloth
    contacts lose ``contact_damping`` of their velocity.
@@ -99,7 +100,10 @@ class ClothConfig:
     """World z of the table top."""
     table_xy: tuple[float, float, float, float] = (-1.0, -1.0, 1.0, 1.0)
     """The table top's extent (xmin, ymin, xmax, ymax) [m]: pick and place points outside it
-    are refused (the plane itself is unbounded, so a cloth dragged past it would float)."""
+    are refused, and the top supports only the particles over it that were not below it (its
+    sides are not modelled: a particle that fell off stays under the top until lifted above)."""
+    floor_height: float = -0.75
+    """World z of the floor beyond the table's edges [m], where a cloth that fell off rests."""
     long_range_attachment: bool = True
     """Unilateral "long range attachment" constraints (Kim et al. 2012) to the grasped
     particle: no particle may get farther from it than their rest distance, so the cloth
@@ -156,6 +160,11 @@ class ClothConfig:
     def rest_z(self) -> float:
         """World z of a particle resting on the table."""
         return self.table_height + 0.5 * self.thickness
+
+    @property
+    def floor_rest_z(self) -> float:
+        """World z of a particle resting on the floor."""
+        return self.floor_height + 0.5 * self.thickness
 
 
 @dataclass
@@ -349,7 +358,14 @@ class Cloth:
         self._h = torch.tensor(float(cfg.thickness), device=dev)
         self._r2 = float((cfg.collision_radius * h) ** 2)
         self._h2x2 = float(2.0 * cfg.thickness ** 2)
-        self._floor = torch.tensor([-1e30, -1e30, cfg.rest_z], device=dev).view(3, 1, 1)
+        if not (cfg.table_xy[0] < cfg.table_xy[2] and cfg.table_xy[1] < cfg.table_xy[3]
+                and cfg.floor_height < cfg.table_height):
+            raise ValueError(f"the table {cfg.table_xy} must have xmin < xmax and ymin < ymax, and the floor "
+                             f"({cfg.floor_height}) must lie below its top ({cfg.table_height})")
+        self._table_lo = torch.tensor(cfg.table_xy[:2], device=dev).view(2, 1, 1)
+        self._table_hi = torch.tensor(cfg.table_xy[2:], device=dev).view(2, 1, 1)
+        self._top_z = torch.tensor(cfg.rest_z, device=dev)
+        self._floor_z = torch.tensor(cfg.floor_rest_z, device=dev)
         self._refresh_pin()
         self._substep_fn = self._substep_impl
         self._rebuild_fn = self._rebuild_impl
@@ -604,6 +620,19 @@ class Cloth:
         x = x + (dl.unsqueeze(0) * nj).sum(2) / n_act.clamp_min(1.0)
         return x, n_act
 
+    def _outside_table(self, x, prev) -> tuple[torch.Tensor, torch.Tensor]:
+        """``x`` kept out of the table, a box from the floor to the top over ``table_xy``: a
+        particle below the top does not cross the box's sides, one over the top that was not
+        below it rests on the top, the floor holds the others. Returns the new ``x`` and the
+        ``(B, N)`` bool of the particles the top holds."""
+        lo, hi = self._table_lo, self._table_hi
+        below = x[2:] < self._top_z
+        xy = torch.where(below & (prev[:2] >= hi), torch.maximum(x[:2], hi), x[:2])
+        xy = torch.where(below & (prev[:2] <= lo), torch.minimum(xy, lo), xy)
+        on_top = ((xy >= lo) & (xy <= hi)).all(0) & (prev[2] >= self._top_z)
+        z = torch.maximum(x[2:], torch.where(on_top, self._top_z, self._floor_z))
+        return torch.cat([xy, z]), on_top
+
     def _substep_impl(self, x, v, gripb, pin, held, wf, end_w, lra, nbr, nbr_valid, frozen,
                       dt: float, has_frozen: bool):
         """One substep on the ``(3, B, N)`` state; returns the new ``(x, v)``.
@@ -637,11 +666,12 @@ class Cloth:
                 x = torch.where(held, torch.addcmul(gripb, dp, scale), x)
         if cfg.self_collision and n_act is None:
             x, n_act = self._collide(x, prev, wf, nbr, nbr_valid)
-        # 4. table plane; velocity; Coulomb friction on the table (the normal force of a
+        # 4. support (the table top or the floor); velocity; Coulomb friction on it (the normal force of a
         # resting particle is its weight: sliding is braked by mu_k g dt per substep and
         # stopped below mu_s g dt), lossy cloth-cloth contact
-        contact = x[2] <= cfg.rest_z + 1e-5
-        x = torch.maximum(x, self._floor)
+        x_free = x[2]
+        x, on_top = self._outside_table(x, prev)
+        contact = torch.where(on_top, x_free <= cfg.rest_z + 1e-5, x_free <= cfg.floor_rest_z + 1e-5)
         x = torch.where(pin, gripb, x)
         v = (x - prev) * (1.0 / dt)
         gdt = cfg.gravity * dt
@@ -691,9 +721,10 @@ class Cloth:
     def relax(self, sweeps: int):
         """``sweeps`` extra structural Jacobi sweeps at rest (positions only, then the table
         projection): removes the residual stretch a short settle leaves."""
+        prev = self._x
         for _ in range(sweeps):
             self._x = self._jacobi(self._x, self._groups[1], self._end_w[1])
-        self._x = torch.maximum(self._x, self._floor)
+        self._x = self._outside_table(self._x, prev)[0]
 
     # ---------------------------------------------------------- pick and place ----
     @torch.no_grad()

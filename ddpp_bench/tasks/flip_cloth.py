@@ -139,10 +139,10 @@ class FlipClothEnv(DiscreteTaskEnv):
                  cloth_config: Optional[ClothConfig] = None,
                  compile_cloth: Optional[bool] = None, cloth_drawing: ClothDrawing = "auto", **kwargs):
         """``cloth_config``: the cloth (default :meth:`default_cloth_config`; its
-        ``table_height`` and ``table_xy`` are set to the table's). ``compile_cloth``: ``torch.compile`` the cloth
-        substep (faster actions on CPU, where a substep is bound by per-op overhead, after a
-        compile on the first action of a process; figures in the README's benchmarks). ``None``
-        (default): compile on the CPU backend where a C++ compiler is found (inductor needs
+        ``table_height``, ``table_xy`` and ``floor_height`` are set to the scene's).
+        ``compile_cloth``: ``torch.compile`` the cloth substep (faster actions on CPU, where a
+        substep is bound by per-op overhead, after a compile on the first action of a process;
+        figures in the README's benchmarks). ``None`` (default): compile on the CPU backend where a C++ compiler is found (inductor needs
         one), not on the GPU backend (untested there); ``cloth_config.compile`` also forces it.
         ``cloth_drawing``: how the renderer draws the cloth: triangle meshes (the CPU backend's
         default) or one box pair per grid cell ("tiles", the GPU backend's, which works on both),
@@ -153,7 +153,7 @@ class FlipClothEnv(DiscreteTaskEnv):
         if robot_uids != "nextage":
             raise ValueError(f"FlipCloth-v0 supports robot_uids='nextage' only, got {robot_uids!r}")
         base = cloth_config if cloth_config is not None else self.default_cloth_config()
-        self.cloth_config = replace(base, table_height=TABLE_TOP_Z,
+        self.cloth_config = replace(base, table_height=TABLE_TOP_Z, floor_height=0.0,
                                     table_xy=(TABLE_X[0], -TABLE_HALF_WIDTH, TABLE_X[1], TABLE_HALF_WIDTH))
         self._compile_request = True if base.compile else compile_cloth
         self._sensor_cache = None
