@@ -324,8 +324,9 @@ def test_unsupported_modes_are_refused_by_name_and_normalized_dense_is_in_0_1():
 
     with pytest.raises(NotImplementedError, match=r"Unsupported obs mode: depth. Must be one of .*'rgb'"):
         gym.make("PlanarReach6-v1", obs_mode="depth", render_backend="none")
-    with pytest.raises(ValueError, match=r"control_mode must be one of \('discrete_joint_increment',\)"):
-        gym.make("PlanarReach6-v1", control_mode="pd_joint_delta_pos", render_backend="none")
+    with pytest.raises(ValueError, match=r"control_mode must be one of \('discrete_joint_increment', "
+                                         r"'pd_joint_delta_pos'\)"):
+        gym.make("PlanarReach6-v1", control_mode="pd_ee_delta_pos", render_backend="none")
     env = gym.make("PlanarReach6-v1", obs_mode="state", reward_mode="normalized_dense", render_backend="none")
     env.reset(seed=0)
     _, reward, *_ = env.step(2)  # a zero increment: the straight arm, 0.317 m (L1) from the target
@@ -335,6 +336,52 @@ def test_unsupported_modes_are_refused_by_name_and_normalized_dense_is_in_0_1():
     batch.reset()
     rewards = batch.step(torch.tensor([2, 7]))[1]
     assert torch.all((rewards > 0) & (rewards <= 1))
+
+
+def test_the_continuous_mode_moves_every_joint_by_its_clipped_action_times_the_largest_increment():
+    env = gym.make("PlanarReach6-v1", obs_mode="state", control_mode="pd_joint_delta_pos", render_backend="none")
+    base = env.unwrapped
+    assert base.control_mode == "pd_joint_delta_pos"
+    assert base.single_action_space == gym.spaces.Box(-1.0, 1.0, (6,), np.float32)
+    assert env.action_space == gym.spaces.Box(-1.0, 1.0, (1, 6), np.float32)  # batched, as ManiSkill's
+    env.reset(seed=0)
+    action = np.array([1.0, -0.5, 0.0, 0.25, 3.0, -7.0], np.float32)  # the last two clip to +-1
+    _, _, _, _, info = env.step(action)
+    expected = torch.tensor([[1.0, -0.5, 0.0, 0.25, 1.0, -1.0]]) * max(map(abs, INCREMENTS))
+    assert torch.allclose(base.arm.get_qpos(), expected, atol=1e-7)
+    assert torch.allclose(info["ee_pos"], planar_fk(expected), atol=1e-6)
+    env.step(env.action_space.sample())  # a sampled (1, 6) action
+    for bad, match in ((np.zeros(5, np.float32), "bad action shape"), (np.array([np.nan] * 6), "non-finite"),
+                       (np.zeros(6, np.int64), "bad action dtype"), (3, "bad action of type int")):
+        with pytest.raises(ValueError, match=match):
+            env.step(bad)
+    env.close()
+
+
+@pytest.mark.slow
+def test_stable_baselines3_ppo_learns_the_continuous_mode_through_maniskill_s_sb3_wrapper():
+    """ManiSkill's PPO setting (state observations, pd_joint_delta_pos, normalized_dense
+    rewards) with Stable-Baselines3's PPO behind ManiSkill's own SB3 vector wrapper: from the
+    straight arm (0.317 m L1 from the target) the greedy policy gets close within 15,000 steps."""
+    from mani_skill.vector.wrappers.sb3 import ManiSkillSB3VectorEnv
+    from stable_baselines3 import PPO
+
+    kw = dict(num_envs=1, obs_mode="state", control_mode="pd_joint_delta_pos", reward_mode="normalized_dense",
+              render_backend="none")
+    train, evaluation = ManiSkillSB3VectorEnv(gym.make("PlanarReach6-v1", **kw)), gym.make("PlanarReach6-v1", **kw)
+
+    def greedy_final_distance(model) -> float:
+        obs, _ = evaluation.reset(seed=0)
+        for _ in range(30):
+            obs, _, _, _, info = evaluation.step(model.predict(obs.numpy(), deterministic=True)[0])
+        return float(info["l1_dist"][0])
+
+    model = PPO("MlpPolicy", train, n_steps=300, batch_size=60, gamma=0.95, learning_rate=1e-3, seed=0, device="cpu")
+    before = greedy_final_distance(model)
+    model.learn(total_timesteps=15_000)
+    assert before > 0.3 and greedy_final_distance(model) < 0.15
+    train.close()
+    evaluation.close()
 
 
 def test_the_render_shows_target_and_floor_beside_the_agents_view():

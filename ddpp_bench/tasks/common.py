@@ -43,6 +43,26 @@ def validate_discrete_actions(actions, num_actions: int, num_envs: int, device) 
     return actions.to(device=device, dtype=torch.int64)
 
 
+def validate_box_actions(actions, dim: int, num_envs: int, device) -> torch.Tensor:
+    """Return ``actions`` as a float32 tensor (num_envs, dim) clipped to [-1, 1] (ManiSkill's
+    normalised controllers clip too), or raise a ValueError that says what was expected. Takes
+    numpy arrays and torch tensors, batched or, with one env, unbatched (dim,)."""
+    expected = f"a float array of shape ({num_envs}, {dim}) or ({dim},) with one env, finite"
+    if isinstance(actions, np.ndarray):
+        actions = torch.from_numpy(actions)
+    elif not isinstance(actions, torch.Tensor):
+        raise ValueError(f"bad action of type {type(actions).__name__}: expected {expected}")
+    if not actions.dtype.is_floating_point:
+        raise ValueError(f"bad action dtype {actions.dtype}: expected {expected}")
+    if tuple(actions.shape) == (dim,) and num_envs == 1:
+        actions = actions.reshape(1, dim)
+    if tuple(actions.shape) != (num_envs, dim):
+        raise ValueError(f"bad action shape {tuple(actions.shape)}: expected {expected}")
+    if actions.device.type == "cpu" and not bool(torch.isfinite(actions).all()):
+        raise ValueError(f"non-finite action {actions.tolist()}: expected {expected}")
+    return actions.to(device=device, dtype=torch.float32).clamp(-1.0, 1.0)
+
+
 def rgb_to_gray(rgb: torch.Tensor) -> torch.Tensor:
     """ITU-R 601 luma of uint8 images (..., 3, H, W) -> uint8 (..., 1, H, W), in integer
     arithmetic: (77 R + 150 G + 29 B + 128) >> 8."""
@@ -73,7 +93,7 @@ class IntDiscrete(spaces.Discrete):
 
 class DiscreteTaskEnv(BaseEnv):
     """Base of the ddpp-bench tasks: a ``Discrete(num_actions)`` action space (``MultiDiscrete``
-    over envs), episodes that never terminate (the paper's are truncated after T steps; success
+    over envs; a task may offer a continuous control mode too, see ``_action_spaces``), episodes that never terminate (the paper's are truncated after T steps; success
     goes to ``info`` only), and gymnasium-style seeding of ``np_random`` on ``reset(seed=...)``.
     Subclasses set ``self.num_actions`` before calling ``super().__init__``."""
 
@@ -92,13 +112,14 @@ class DiscreteTaskEnv(BaseEnv):
 
     def __init__(self, *args, **kwargs):
         super().__init__(*args, **kwargs)
-        self.single_action_space = IntDiscrete(self.num_actions)
+        self.single_action_space, self.action_space = self._action_spaces()
         self._orig_single_action_space = self.single_action_space
-        self.action_space = (
-            self.single_action_space
-            if self.num_envs == 1
-            else spaces.MultiDiscrete([self.num_actions] * self.num_envs)
-        )
+
+    def _action_spaces(self) -> tuple[spaces.Space, spaces.Space]:
+        """(single, batched) action spaces: ``Discrete(num_actions)``, and the same space when
+        there is one env, ``MultiDiscrete`` over the envs otherwise (the agents' discrete actions)."""
+        single = IntDiscrete(self.num_actions)
+        return single, single if self.num_envs == 1 else spaces.MultiDiscrete([self.num_actions] * self.num_envs)
 
     def reset(self, seed=None, options=None):
         # ManiSkill seeds its own batched RNGs; gymnasium's checker also expects np_random seeded.

@@ -8,16 +8,20 @@ from typing import Any, Literal, get_args
 import numpy as np
 import sapien
 import torch
+from gymnasium import spaces
+from gymnasium.vector.utils import batch_space
 from mani_skill.sensors.camera import CameraConfig
 from mani_skill.utils import sapien_utils
 from mani_skill.utils.building import actors
 from mani_skill.utils.registration import register_env
 from mani_skill.utils.structs.types import SimConfig
 
-from ddpp_bench.tasks.common import DiscreteTaskEnv, push_qpos_to_gpu, validate_discrete_actions
+from ddpp_bench.tasks.common import (DiscreteTaskEnv, push_qpos_to_gpu, validate_box_actions,
+                                    validate_discrete_actions)
 
 # Joint increments of the paper, in rad; action a moves joint a // 5 by INCREMENTS[a % 5].
 INCREMENTS = (-0.0875, -0.0175, 0.0, 0.0175, 0.0875)
+MAX_INCREMENT = max(abs(i) for i in INCREMENTS)  # the continuous mode's bound on a joint's step
 TARGET_XY = (0.6830, 0.0)
 EPISODE_STEPS = 30
 LINK_WIDTH = 0.05  # m; 2 px at 40 px/m, as thin as the paper's figures, visible even at n = 15
@@ -92,6 +96,12 @@ def apply_increments(qpos: torch.Tensor, actions: torch.Tensor) -> torch.Tensor:
     return moved
 
 
+def apply_joint_deltas(qpos: torch.Tensor, deltas: torch.Tensor) -> torch.Tensor:
+    """Joint angles (B, n) after normalised continuous actions (B, n) in [-1, 1]: every joint
+    moves by its action times the paper's largest increment."""
+    return qpos + deltas * MAX_INCREMENT
+
+
 def draw_arm(qpos: torch.Tensor, image_size: int) -> torch.Tensor:
     """The drawn top view (B, H, W) uint8 of the arm at joint angles (B, n): its links as
     ``LINK_WIDTH``-wide capsules (:func:`draw_segments`) in the ``FIELD_OF_VIEW`` square."""
@@ -136,8 +146,12 @@ class PlanarReachEnv(DiscreteTaskEnv):
     A planar serial arm of ``n_links`` revolute joints (axes along world +z, first joint at the
     origin, every link 1/n m, total reach 1 m) must bring its tip to the target (0.6830, 0).
     Each step moves one joint by one of the increments [-0.0875, -0.0175, 0, 0.0175, 0.0875] rad:
-    ``Discrete(5 n)``, action ``a`` moves joint ``a // 5`` by increment ``a % 5``. Increments are
-    exact kinematic writes (no PD lag, no physics step).
+    ``Discrete(5 n)``, action ``a`` moves joint ``a // 5`` by increment ``a % 5``
+    (``control_mode="discrete_joint_increment"``, the paper's and the default). With
+    ``control_mode="pd_joint_delta_pos"`` (for continuous-control agents, ManiSkill's PPO and SAC
+    baselines among them) the action is a ``Box(-1, 1, (n,))``, clipped, and every joint moves by
+    its action times the largest increment, 0.0875 rad. Both are exact kinematic writes (no PD
+    lag, no physics step), the continuous one named for ManiSkill's mode of the same bounds.
 
     **Observation** (84x84, seen from straight above, world +x up, the whole reachable disc in a
     2.1 m square: 40 px/m; agents use the grayscale): ``observation="drawn"`` (v1, the default)
@@ -163,7 +177,7 @@ class PlanarReachEnv(DiscreteTaskEnv):
 
     SUPPORTED_ROBOTS = ["none"]
     SUPPORTED_REWARD_MODES = ("dense", "sparse", "normalized_dense", "none")  # the first is the default
-    CONTROL_MODES = ("discrete_joint_increment",)
+    CONTROL_MODES = ("discrete_joint_increment", "pd_joint_delta_pos")  # the first is the default
 
     link_width = LINK_WIDTH
     link_height = 0.01
@@ -183,9 +197,10 @@ class PlanarReachEnv(DiscreteTaskEnv):
             raise ValueError(f"n_links must be a positive integer, got {n_links!r}")
         if observation not in get_args(Observation):
             raise ValueError(f"observation must be one of {get_args(Observation)}, got {observation!r}")
-        control_mode = kwargs.get("control_mode")
-        if control_mode is not None and control_mode not in self.CONTROL_MODES:
+        control_mode = kwargs.get("control_mode") or self.CONTROL_MODES[0]
+        if control_mode not in self.CONTROL_MODES:
             raise ValueError(f"control_mode must be one of {self.CONTROL_MODES} (or None), got {control_mode!r}")
+        kwargs["control_mode"] = control_mode  # BaseEnv keeps it as _control_mode
         if observation == "drawn":  # one drawn image and the joint state; no depth or segmentation
             self.SUPPORTED_OBS_MODES = ("state", "state_dict", "none", "rgb")
         self.observation = observation
@@ -216,8 +231,14 @@ class PlanarReachEnv(DiscreteTaskEnv):
 
     @property
     def control_mode(self) -> str:
-        # No ManiSkill controller: actions are exact joint increments (RecordEpisode reads this).
-        return self.CONTROL_MODES[0]
+        # No ManiSkill controller: actions are exact joint writes (RecordEpisode reads this).
+        return self._control_mode
+
+    def _action_spaces(self):
+        if self.control_mode == "discrete_joint_increment":
+            return super()._action_spaces()
+        single = spaces.Box(-1.0, 1.0, (self.n_links,), np.float32)
+        return single, batch_space(single, n=self.num_envs)  # batched for any num_envs, as ManiSkill's
 
     def _load_lighting(self, options: dict):
         self.scene.set_ambient_light([0.6, 0.6, 0.6])
@@ -289,8 +310,12 @@ class PlanarReachEnv(DiscreteTaskEnv):
 
     # ------------------------------------------------------------------ stepping
     def _step_action(self, action):
-        actions = validate_discrete_actions(action, self.num_actions, self.num_envs, self.device)
-        self.arm.set_qpos(apply_increments(self.arm.get_qpos(), actions))
+        if self.control_mode == "pd_joint_delta_pos":
+            actions = validate_box_actions(action, self.n_links, self.num_envs, self.device)
+            self.arm.set_qpos(apply_joint_deltas(self.arm.get_qpos(), actions))
+        else:
+            actions = validate_discrete_actions(action, self.num_actions, self.num_envs, self.device)
+            self.arm.set_qpos(apply_increments(self.arm.get_qpos(), actions))
         push_qpos_to_gpu(self)
         return actions
 
