@@ -1,55 +1,82 @@
-"""The README's picture of each task: its render (the scene camera beside the agent's 84x84
-observation, as its videos show it), after a few random actions. Writes docs/img/<task>.png.
+"""The docs' clip of each task, docs/img/<task>.gif: its video (the scene camera beside the
+agent's 84x84 observation, each step's reward and info written on it, as ``evaluate --video``
+records it) of a few of the planner's actions: the reaching planner's plan from the reference
+table, the cloth's one-action lookahead.
 
-    .venv/bin/python scripts/task_pictures.py [--tasks PlanarReach6-v1 ...] [--steps 3]
+    .venv/bin/python scripts/task_pictures.py [--tasks PlanarReach6-v1 ...] [--clip-actions 4]
 """
 
 from __future__ import annotations
 
 import argparse
+import tempfile
 from pathlib import Path
 
-import gymnasium as gym
+import imageio.v2 as imageio
 import numpy as np
 import torch
 from PIL import Image
 
-import ddpp_bench.tasks  # noqa: F401  (registers the tasks)
+from ddpp_bench.envs import make_env
+from ddpp_bench.reference import cloth_planner_episode, planner_plan
 
 OUT = Path(__file__).resolve().parents[1] / "docs" / "img"
-HEIGHT = 256
+CLIP_HEIGHT = 200
+CLIP_FRAME_MS = 100  # the videos' 10 fps
+CLIP_MAX_FRAMES = 90
 
 
-def _image(array: torch.Tensor) -> Image.Image:
-    image = Image.fromarray(array.cpu().numpy().astype(np.uint8))
-    return image.resize((round(HEIGHT * image.width / image.height), HEIGHT), Image.LANCZOS)
+def _image(array: np.ndarray, height: int) -> Image.Image:
+    image = Image.fromarray(np.asarray(array, dtype=np.uint8))
+    return image.resize((round(height * image.width / image.height), height), Image.LANCZOS).quantize(colors=128)
 
 
-def picture(task: str, steps: int, seed: int) -> Path:
-    env = gym.make(task, obs_mode="rgb", render_mode="rgb_array", num_envs=1)
+def planner_actions(task: str, actions: int, seed: int) -> list[int]:
+    plan = planner_plan(task)
+    if plan is not None:
+        return plan[:actions]
+    env = make_env(task, seed=seed, sim_backend="cpu")  # the cloth: plans per episode
     try:
-        env.reset(seed=seed)
-        generator = torch.Generator().manual_seed(seed)
-        for _ in range(steps):
-            env.step(torch.randint(env.action_space.n, (1,), generator=generator))
-        frame = _image(env.render()[0])
+        candidates = list(range(env.unwrapped.num_actions))
+        return cloth_planner_episode(env, seed, candidates, steps=actions)[1]
     finally:
         env.close()
-    path = OUT / f"{task}.png"
-    path.parent.mkdir(parents=True, exist_ok=True)
-    frame.save(path)
+
+
+def clip(task: str, actions: int, seed: int) -> Path:
+    """The recorded video (ManiSkill's RecordEpisode, as ``evaluate --video`` makes it) of the
+    planner's first ``actions`` actions, as a GIF."""
+    plan = planner_actions(task, actions, seed)
+    with tempfile.TemporaryDirectory() as scratch:
+        env = make_env(task, seed=seed, sim_backend="cpu", video_dir=scratch)
+        try:
+            env.reset(seed=seed)
+            for action in plan:
+                env.step(torch.tensor([action]))
+        finally:
+            env.close()  # writes the video
+        (video,) = Path(scratch).glob("*.mp4")
+        with imageio.get_reader(video) as reader:  # its length is unknown (inf) before the end
+            frames = list(reader.iter_data())
+    frames = frames[::max(1, -(-len(frames) // CLIP_MAX_FRAMES))]
+    images = [_image(frame, CLIP_HEIGHT) for frame in frames]
+    path = OUT / f"{task}.gif"
+    images[0].save(path, save_all=True, append_images=images[1:], duration=CLIP_FRAME_MS, loop=0, optimize=True)
     return path
 
 
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--tasks", nargs="+", default=["PlanarReach6-v1", "PlanarReach15-v1", "FlipCloth-v0"])
-    parser.add_argument("--steps", type=int, default=3)
+    parser.add_argument("--clip-actions", type=int, default=None,
+                        help="the planner's actions in the clip (default: a whole reaching episode, 4 on the cloth)")
     parser.add_argument("--seed", type=int, default=0)
     args = parser.parse_args()
     torch.set_num_threads(1)
+    OUT.mkdir(parents=True, exist_ok=True)
     for task in args.tasks:
-        print(f"wrote {picture(task, args.steps, args.seed)}")
+        actions = args.clip_actions or (4 if task.startswith("FlipCloth") else 30)
+        print(f"wrote {clip(task, actions, args.seed)}", flush=True)
 
 
 if __name__ == "__main__":
