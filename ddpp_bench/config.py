@@ -88,13 +88,10 @@ class AgentConfigGroups:
 
 
 @dataclass
-class RunConfig(AgentConfigGroups):
-    task: TaskId = "PlanarReach6-v1"
-    """Task id."""
-    algo: AlgoName = "duel_ddpp"
-    """Agent."""
-    seed: int = 0
-    """Seed of the agent (init, exploration, minibatches) and of the env's episodes."""
+class Schedule:
+    """How long a run trains and how it is evaluated (docs/method.md §5: the paper's schedule by
+    default), declared once for every CLI that trains (run, sweep, tune)."""
+
     iterations: int | None = None
     """Iterations to run; default: the paper's (14 for reaching, 16 for the cloth task)."""
     episodes_per_iteration: int = 5
@@ -106,6 +103,41 @@ class RunConfig(AgentConfigGroups):
     (one episode says everything), 10 for the others (the cloth's greedy return varies widely
     from one episode to the next; runs made before 2026-12-19 used 3). Episode k of
     iteration i has env seed seed·100003 + 1000000 + i·eval_episodes + k."""
+
+    def __post_init__(self):
+        for name in ("iterations", "episodes_per_iteration", "steps_per_episode"):
+            if getattr(self, name) is not None and getattr(self, name) < 1:
+                raise ValueError(f"{name} must be >= 1, got {getattr(self, name)}")
+        if self.eval_episodes is not None and self.eval_episodes < 0:
+            raise ValueError(f"eval_episodes must be >= 0, got {self.eval_episodes}")
+
+    def schedule(self) -> dict:
+        """The schedule's fields, to pass on to the runs a sweep or a study makes."""
+        return {f.name: getattr(self, f.name) for f in dataclasses.fields(Schedule)}
+
+    @staticmethod
+    def task_defaults(task: str) -> dict:
+        """The defaults that depend on the task: its paper iterations and evaluation episodes."""
+        from ddpp_bench.tasks import task_class  # here: the simulator loads after parsing, not for --help
+
+        facts = task_class(task)
+        return dict(iterations=facts.paper_iterations, eval_episodes=1 if facts.deterministic else 10)
+
+    def fill_task_defaults(self, task: str) -> None:
+        """Set the fields left at None to ``task``'s defaults."""
+        for name, value in self.task_defaults(task).items():
+            if getattr(self, name) is None:
+                setattr(self, name, value)
+
+
+@dataclass
+class RunConfig(Schedule, AgentConfigGroups):
+    task: TaskId = "PlanarReach6-v1"
+    """Task id."""
+    algo: AlgoName = "duel_ddpp"
+    """Agent."""
+    seed: int = 0
+    """Seed of the agent (init, exploration, minibatches) and of the env's episodes."""
     num_envs: int = 1
     """Envs collecting in parallel (1 = sequential, as in the paper). Must divide M; with k envs,
     an iteration is M/k rounds of k simultaneous episodes and agents update per round."""
@@ -140,20 +172,13 @@ class RunConfig(AgentConfigGroups):
     """Planner demonstrations in the agent's memory (none in the paper). Set by --protocol."""
 
     def __post_init__(self):
-        from ddpp_bench.tasks import task_class  # here: the simulator loads after parsing, not for --help
-
-        task = task_class(self.task)
+        super().__post_init__()
+        self.fill_task_defaults(self.task)
         check_choice(self.algo, AlgoName, "algo")
         check_choice(self.protocol, ProtocolName, "protocol")
-        if self.iterations is None:
-            self.iterations = task.paper_iterations
-        if self.eval_episodes is None:
-            self.eval_episodes = 1 if task.deterministic else 10
-        for name in ("iterations", "episodes_per_iteration", "steps_per_episode", "num_envs", "torch_threads"):
+        for name in ("num_envs", "torch_threads"):
             if getattr(self, name) is not None and getattr(self, name) < 1:
                 raise ValueError(f"{name} must be >= 1, got {getattr(self, name)}")
-        if self.eval_episodes < 0:
-            raise ValueError(f"eval_episodes must be >= 0, got {self.eval_episodes}")
         if self.episodes_per_iteration % self.num_envs:
             raise ValueError(f"num_envs={self.num_envs} must divide episodes_per_iteration="
                              f"{self.episodes_per_iteration}")

@@ -29,7 +29,8 @@ from typing import Annotated, Iterator, Literal
 import tyro
 
 from ddpp_bench.agents import AGENTS, AlgoName
-from ddpp_bench.config import CONFIG_FIELDS, AgentConfigGroups, DemoConfig, ProtocolName, RayConfig, RunConfig
+from ddpp_bench.config import (CONFIG_FIELDS, AgentConfigGroups, DemoConfig, ProtocolName, RayConfig, RunConfig,
+                               Schedule)
 from ddpp_bench.training import run_job
 from ddpp_bench.run_folder import (available_cores, check_reportable, differing_settings, finished_iterations,
                                    load_run_config, with_threads)
@@ -56,7 +57,7 @@ def parse_seeds(text: str) -> list[int]:
 
 
 @dataclass
-class SweepConfig(AgentConfigGroups):
+class SweepConfig(Schedule, AgentConfigGroups):
     tasks: list[TaskId] = field(default_factory=lambda: ["PlanarReach6-v1", "PlanarReach15-v1"])
     algos: list[AlgoName] = field(default_factory=lambda: list(AGENTS))
     seeds: str = "0-4"
@@ -65,14 +66,6 @@ class SweepConfig(AgentConfigGroups):
     """Parallel worker processes (the cores shared among them); with --backend ray and no
     --ray-address, the CPUs of the local Ray cluster the sweep starts."""
     out_root: Path = Path("runs")
-    iterations: int | None = None
-    """Iterations per run; default: each task's paper value."""
-    episodes_per_iteration: int = 5
-    """M, episodes per iteration (see ddpp_bench.run)."""
-    steps_per_episode: int = 30
-    """T, steps per episode (see ddpp_bench.run)."""
-    eval_episodes: int | None = None
-    """Greedy evaluation episodes per iteration; default: each task's (see ddpp_bench.run)."""
     num_envs: int = 1
     """Envs per run collecting in parallel (see ddpp_bench.run)."""
     seeds_per_process: int = 1
@@ -93,12 +86,11 @@ class SweepConfig(AgentConfigGroups):
 
     def __post_init__(self) -> None:
         """Every setting checked before anything runs (tyro reports a ValueError in one line)."""
+        super().__post_init__()
         parse_seeds(self.seeds)
-        for name in ("workers", "seeds_per_process", "episodes_per_iteration", "steps_per_episode", "num_envs"):
+        for name in ("workers", "seeds_per_process", "num_envs"):
             if getattr(self, name) < 1:
                 raise ValueError(f"{name} must be >= 1, got {getattr(self, name)}")
-        if self.iterations is not None and self.iterations < 1:
-            raise ValueError(f"iterations must be >= 1, got {self.iterations}")
         if self.backend == "local" and self.ray != RayConfig():
             raise ValueError("the --ray-* options apply to --backend ray only")
         if self.ray.ray_max_retries < 0:
@@ -110,9 +102,7 @@ class SweepConfig(AgentConfigGroups):
         # The cores are shared among the workers (a Ray task has one CPU); a run started before
         # keeps its recorded thread count.
         processes = self.workers if self.backend == "local" else available_cores()
-        return [with_threads(RunConfig(task=t, algo=a, seed=s, iterations=self.iterations, num_envs=self.num_envs,
-                          episodes_per_iteration=self.episodes_per_iteration, steps_per_episode=self.steps_per_episode,
-                          eval_episodes=self.eval_episodes,
+        return [with_threads(RunConfig(task=t, algo=a, seed=s, num_envs=self.num_envs, **self.schedule(),
                           sim_backend="cpu" if self.workers > 1 and self.backend == "local" else "auto",
                           out_root=self.out_root,
                           resume=True, protocol=self.protocol, agent_obs=self.agent_obs, demos=self.demos,

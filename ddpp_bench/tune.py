@@ -43,12 +43,12 @@ from optuna.trial import FrozenTrial, TrialState
 from ddpp_bench.agents import (AgentConfig, AlgoName, AugDDPPConfig, BootstrappedDDPPConfig, BootstrappedDDPPRNDConfig,
                                BootstrappedDQNConfig, BootstrappedDQNRNDConfig, DDPPConfig, DQNConfig, DrQConfig,
                                MDQNConfig, config_type)
-from ddpp_bench.config import CONFIG_FIELDS, AgentConfigGroups, RunConfig
+from ddpp_bench.config import CONFIG_FIELDS, AgentConfigGroups, RunConfig, Schedule
 from ddpp_bench.io import atomic_write_csv, exclusive_lock, read_csv
 from ddpp_bench.training import RunDiverged, train
 from ddpp_bench.run_folder import check_reportable, finished_iterations, with_threads
 from ddpp_bench.sweep import parse_seeds, worker_pool
-from ddpp_bench.tasks import TaskId, task_class
+from ddpp_bench.choices import TaskId
 
 FIRST_TUNING_SEED = 100  # seeds below are reported ones (0-9) or kept for them
 
@@ -146,7 +146,7 @@ def search_space(algo: str) -> dict[str, Param]:
 
 
 @dataclass
-class TuneConfig(AgentConfigGroups):
+class TuneConfig(Schedule, AgentConfigGroups):
     """The algorithm's group (--ddpp.*, ...) holds its fixed, untuned settings."""
 
     task: TaskId = "PlanarReach6-v1"
@@ -164,12 +164,6 @@ class TuneConfig(AgentConfigGroups):
     out_root: Path = Path("runs/tuning")
     allow_dirty: bool = False
     """Train into results/, the published archive, from a tree with uncommitted code (see ddpp_bench.run)."""
-    iterations: int | None = None
-    """Iterations per run; default: the paper's (14 reaching, 16 cloth), i.e. its sample budget."""
-    episodes_per_iteration: int = 5
-    """M (paper: 5); smaller only for smoke tests."""
-    steps_per_episode: int = 30
-    """T (paper: 30); smaller only for smoke tests."""
     objective_iterations: int = 5
     """A run's score: its mean greedy return over this many last iterations."""
     workers: int = 1
@@ -187,11 +181,10 @@ class TuneConfig(AgentConfigGroups):
     which one the reported settings come from)."""
 
     def __post_init__(self):
-        task = task_class(self.task)  # raises on an unknown task
+        super().__post_init__()
+        self.fill_task_defaults(self.task)  # raises on an unknown task
         config_type(self.algo)  # raises on an unknown algo
-        if self.iterations is None:
-            self.iterations = task.paper_iterations
-        for name in ("trials", "iterations", "episodes_per_iteration", "steps_per_episode", "workers"):
+        for name in ("trials", "workers"):
             if getattr(self, name) < 1:
                 raise ValueError(f"{name} must be >= 1, got {getattr(self, name)}")
         if not 1 <= self.objective_iterations <= self.iterations:
@@ -240,8 +233,7 @@ class TuneConfig(AgentConfigGroups):
 
     def settings(self) -> dict:
         """What must not change while a study goes on (a resumed study is checked against it)."""
-        return dict(task=self.task, algo=self.algo, seeds=self.seed_list, iterations=self.iterations,
-                    episodes_per_iteration=self.episodes_per_iteration, steps_per_episode=self.steps_per_episode,
+        return dict(task=self.task, algo=self.algo, seeds=self.seed_list, **self.schedule(),
                     objective_iterations=self.objective_iterations, protocol=self.protocol,
                     fixed_agent_config=dataclasses.asdict(self.fixed_agent_config),
                     search_space={name: repr(p) for name, p in search_space(self.algo).items()})
@@ -251,9 +243,7 @@ class TuneConfig(AgentConfigGroups):
 
     def run_configs(self, params: dict, folder: str) -> list[RunConfig]:
         """The runs of a trial with ``params``, one per tuning seed, in its run folder."""
-        return [with_threads(RunConfig(task=self.task, algo=self.algo, seed=seed, iterations=self.iterations,
-                                       episodes_per_iteration=self.episodes_per_iteration,
-                                       steps_per_episode=self.steps_per_episode,
+        return [with_threads(RunConfig(task=self.task, algo=self.algo, seed=seed, **self.schedule(),
                                        sim_backend="cpu" if self.workers > 1 else "auto", protocol=self.protocol,
                                        out_root=self.out_root / self.study_name / folder, resume=True,
                                        allow_dirty=self.allow_dirty, **{self.config_group: self.agent_config(params)}),
@@ -335,7 +325,10 @@ def open_study(cfg: TuneConfig, storage: optuna.storages.BaseStorage) -> optuna.
             defaults = type(cfg.fixed_agent_config)()
             study.enqueue_trial({name: getattr(defaults, name) for name in search_space(cfg.algo)})
         study.set_user_attr("settings", cfg.settings())
-    elif recorded != cfg.settings():
+        return study
+    # a study recorded before eval_episodes was one of its settings ran with the task's default
+    recorded = {"eval_episodes": Schedule.task_defaults(cfg.task)["eval_episodes"], **recorded}
+    if recorded != cfg.settings():
         differ = sorted(k for k in cfg.settings() if recorded.get(k) != cfg.settings()[k])
         raise SystemExit(f"study {cfg.study_name} ({cfg.db_path}) was made with other settings "
                          f"({', '.join(differ)} differ); resume it with its own, or name a new --study")

@@ -126,3 +126,22 @@ def test_one_command_runs_every_cli():
     helped = subprocess.run([sys.executable, "-m", "ddpp_bench", "leaderboard", "--help"], capture_output=True,
                             text=True, check=True).stdout
     assert "usage: ddpp-bench leaderboard" in helped
+
+
+def test_the_schedule_is_declared_once_and_reaches_every_run():
+    import dataclasses
+
+    from ddpp_bench.config import RunConfig, Schedule
+    from ddpp_bench.sweep import SweepConfig
+    from ddpp_bench.tune import TuneConfig
+
+    names = {f.name for f in dataclasses.fields(Schedule)}
+    assert names == {"iterations", "episodes_per_iteration", "steps_per_episode", "eval_episodes"}
+    for cli in (RunConfig, SweepConfig, TuneConfig):
+        assert issubclass(cli, Schedule) and not names & set(vars(cli).get("__annotations__", {})), cli
+    schedule = dict(iterations=3, episodes_per_iteration=2, steps_per_episode=7, eval_episodes=4)
+    (job,) = SweepConfig(tasks=["PlanarReach6-v1"], algos=["dqn"], seeds="0", **schedule).jobs()
+    (run,) = TuneConfig(algo="dqn", seeds="100", objective_iterations=1, **schedule).run_configs({}, "trial_0")
+    assert job.schedule() == run.schedule() == schedule
+    assert SweepConfig(tasks=["FlipCloth-v0"], algos=["dqn"], seeds="0").jobs()[0].schedule() == dict(
+        iterations=16, episodes_per_iteration=5, steps_per_episode=30, eval_episodes=10)
