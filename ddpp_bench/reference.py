@@ -53,7 +53,6 @@ from ddpp_bench.tasks.planar_reach import EPISODE_STEPS, INCREMENTS, TARGET_XY, 
 
 FIELDS = ["task", "policy", "episodes", "return_mean", "return_std", "settings"]
 REFERENCE_RETURNS = package_file("data", "reference_returns.csv")
-CLOTH_TASK = "FlipCloth-v0"
 Policy = Literal["random", "never_move", "planner"]
 REFERENCE_POLICIES: tuple[str, ...] = get_args(Policy)
 
@@ -228,7 +227,7 @@ def cloth_planner_episode(env, seed: int, candidates: Sequence[int], depth: int 
         action, _, tried = cloth_lookahead(env, candidates, min(depth, steps - t), width)
         reward, expected = float(env.step(torch.tensor([action]))[1]), tried[list(candidates).index(action)]
         if reward != expected:
-            raise RuntimeError(f"{CLOTH_TASK} episode {seed}, step {t}: action {action} earned {reward}, but "
+            raise RuntimeError(f"{env.unwrapped.spec.id} episode {seed}, step {t}: action {action} earned {reward}, but "
                                f"{expected} in the lookahead from the same state: set_state_dict does not "
                                "restore the state exactly")
         rewards.append(reward)
@@ -236,10 +235,10 @@ def cloth_planner_episode(env, seed: int, candidates: Sequence[int], depth: int 
     return rewards, actions
 
 
-def cloth_planner_episodes(cfg: ReferenceConfig, seeds: list[int]) -> list[float]:
+def cloth_planner_episodes(task: str, cfg: ReferenceConfig, seeds: list[int]) -> list[float]:
     """The cloth planner's returns of the episodes with these seeds, in one env."""
     torch.set_num_threads(cfg.torch_threads)
-    env = make_env(CLOTH_TASK, num_envs=1, seed=cfg.seed, sim_backend="cpu")
+    env = make_env(task, num_envs=1, seed=cfg.seed, sim_backend="cpu")
     returns = []
     try:
         for seed in seeds:
@@ -247,14 +246,14 @@ def cloth_planner_episodes(cfg: ReferenceConfig, seeds: list[int]) -> list[float
             rewards, actions = cloth_planner_episode(env, seed, cfg.cloth_candidates, cfg.cloth_lookahead_depth,
                                                      cfg.cloth_lookahead_width)
             returns.append(sum(rewards))
-            print(f"{CLOTH_TASK}: planner episode {seed}: return {returns[-1]:.4f} "
+            print(f"{task}: planner episode {seed}: return {returns[-1]:.4f} "
                   f"({time.perf_counter() - t0:.0f} s), actions {' '.join(map(str, actions))}", flush=True)
     finally:
         env.close()
     return returns
 
 
-def cloth_planner_row(cfg: ReferenceConfig) -> dict:
+def lookahead_planner_row(task: str, cfg: ReferenceConfig) -> dict:
     """The FlipCloth planner's reference row: mean and std of its return over
     ``cloth_planner_episodes`` jittered episodes (the per-episode returns in ``settings``),
     in ``cloth_planner_workers`` processes."""
@@ -262,24 +261,24 @@ def cloth_planner_row(cfg: ReferenceConfig) -> dict:
     workers = min(cfg.cloth_planner_workers, len(seeds))
     shares = [seeds[w::workers] for w in range(workers)]
     if workers == 1:
-        results = [cloth_planner_episodes(cfg, seeds)]
+        results = [cloth_planner_episodes(task, cfg, seeds)]
     else:  # spawn, as make_env's CPU workers: a fork would inherit torch's and the renderer's threads
         with ProcessPoolExecutor(workers, mp_context=mp.get_context("spawn")) as pool:
-            results = list(pool.map(cloth_planner_episodes, [cfg] * workers, shares))
+            results = list(pool.map(cloth_planner_episodes, [task] * workers, [cfg] * workers, shares))
     by_seed = {seed: ret for share, rets in zip(shares, results) for seed, ret in zip(share, rets)}
     returns = [by_seed[seed] for seed in seeds]
     search = f"lookahead_depth={cfg.cloth_lookahead_depth}"
     if cfg.cloth_lookahead_depth > 1:
         search += f"; lookahead_width={cfg.cloth_lookahead_width}"
-    all_actions = cfg.cloth_candidates == list(range(flip_cloth.FlipClothEnv.num_actions))
+    all_actions = cfg.cloth_candidates == list(range(task_class(task).num_actions))
     candidates = "all" if all_actions else " ".join(map(str, cfg.cloth_candidates))
     settings = (f"{search}; candidates={candidates}; reward=head camera; "
                 f"seeds={cfg.seed}-{cfg.seed + len(returns) - 1}; returns={' '.join(f'{r:.4f}' for r in returns)}")
-    return dict(task=CLOTH_TASK, policy="planner", episodes=len(returns), return_mean=round(statistics.mean(returns), 4),
+    return dict(task=task, policy="planner", episodes=len(returns), return_mean=round(statistics.mean(returns), 4),
                 return_std=round(statistics.pstdev(returns), 4), settings=settings)
 
 
-def reach_planner_row(task: str, cfg: ReferenceConfig) -> dict:
+def beam_search_planner_row(task: str, cfg: ReferenceConfig) -> dict:
     """The reaching planner's reference row: the best beam-search variant's return and plan."""
     n_links = gym.make(task, obs_mode="none", sim_backend="cpu", render_backend="none").unwrapped.n_links
     variants = [(beam_search_reach(n_links, cfg.beam_width, stop_weight=w, joint_stride=s), s, w)
@@ -303,29 +302,36 @@ def check_config(cfg: ReferenceConfig) -> None:
         raise SystemExit(f"cloth_candidates must be distinct actions in 0..{num_actions - 1}, got {cfg.cloth_candidates}")
 
 
+def random_row(task: str, cfg: ReferenceConfig) -> dict:
+    rets = random_returns(task, cfg.random_episodes, cfg.seed)
+    return dict(task=task, policy="random", episodes=len(rets), return_mean=round(statistics.mean(rets), 4),
+                return_std=round(statistics.pstdev(rets), 4), settings=f"seed={cfg.seed}")
+
+
+def never_move_row(task: str, cfg: ReferenceConfig) -> dict:
+    n_links = gym.make(task, obs_mode="none", sim_backend="cpu", render_backend="none").unwrapped.n_links
+    return dict(task=task, policy="never_move", episodes=1, return_mean=round(never_move_return(n_links), 4),
+                return_std=0.0, settings=f"steps={EPISODE_STEPS}")
+
+
+# what computes each reference row: the policy, and for "planner" the task's reference_planner
+REFERENCE_ROWS = {"random": random_row, "never_move": never_move_row, "beam_search": beam_search_planner_row,
+                  "lookahead": lookahead_planner_row}
+
+
 def compute(cfg: ReferenceConfig) -> list[dict]:
     check_config(cfg)
     torch.set_num_threads(cfg.torch_threads)
     new_rows = []
     for task in cfg.tasks:
-        if "random" in cfg.policies:
-            rets = random_returns(task, cfg.random_episodes, cfg.seed)
-            new_rows.append(dict(task=task, policy="random", episodes=len(rets),
-                                 return_mean=round(statistics.mean(rets), 4),
-                                 return_std=round(statistics.pstdev(rets), 4), settings=f"seed={cfg.seed}"))
-            print(f"{task}: random {new_rows[-1]['return_mean']} ± {new_rows[-1]['return_std']} ({len(rets)} episodes)")
-        if "never_move" in cfg.policies and task.startswith("PlanarReach"):
-            n_links = gym.make(task, obs_mode="none", sim_backend="cpu", render_backend="none").unwrapped.n_links
-            new_rows.append(dict(task=task, policy="never_move", episodes=1, return_mean=round(never_move_return(n_links), 4),
-                                 return_std=0.0, settings=f"steps={EPISODE_STEPS}"))
-            print(f"{task}: never moving {new_rows[-1]['return_mean']:.4f}")
-        if "planner" in cfg.policies and task.startswith("PlanarReach"):
-            new_rows.append(reach_planner_row(task, cfg))
-            print(f"{task}: planner (beam {cfg.beam_width}) {new_rows[-1]['return_mean']:.4f}")
-        elif "planner" in cfg.policies and task == CLOTH_TASK:
-            new_rows.append(cloth_planner_row(cfg))
-            print(f"{task}: planner {new_rows[-1]['return_mean']} ± {new_rows[-1]['return_std']} "
-                  f"({new_rows[-1]['episodes']} episodes)")
+        facts = task_class(task)
+        for policy in cfg.policies:
+            if policy not in facts.reference_policies:
+                continue  # e.g. never_move on the cloth: no action holds its start state
+            row = REFERENCE_ROWS[facts.reference_planner if policy == "planner" else policy](task, cfg)
+            new_rows.append(row)
+            print(f"{task}: {policy} {row['return_mean']} ± {row['return_std']} ({row['episodes']} episodes; "
+                  f"{row['settings'][:60]})", flush=True)
     atomic_write_csv(cfg.out, merged_rows(read_csv(cfg.out) if cfg.out.exists() else [], new_rows), FIELDS)
     print(f"wrote {cfg.out}")
     return new_rows

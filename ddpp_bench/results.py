@@ -25,6 +25,7 @@ from pathlib import Path
 import tyro
 
 from ddpp_bench.claims import CLAIMS
+from ddpp_bench.experiments import STAGES
 from ddpp_bench.io import atomic_write_text, read_csv
 
 # (folder under the root, what its runs are) for the verdicts: the tuned agents' reported runs.
@@ -32,8 +33,8 @@ VERDICT_FOLDERS = (("final/planner_demos", "`planner_demos`"), ("final/paper", "
                    ("final/cloth_transfer", "reaching settings"))
 # Every runs folder with a leaderboard: the reported ones, then the v0 history at the root.
 FOLDERS = tuple(folder for folder, _ in VERDICT_FOLDERS) + (".",)
-# The cloth under final/paper runs at the config defaults: the paper's protocol, untuned.
-CLOTH_AT_DEFAULTS = "defaults"
+# The condition of a folder's runs that ran at the config defaults (experiments.STAGES: untuned).
+AT_DEFAULTS = "defaults"
 ALGO_LABELS = {"ddpp": "DDPP", "duel_ddpp": "Duel DDPP", "dqn": "DQN", "duel_dqn": "Duel DQN", "mdqn": "M-DQN",
                "drq": "DrQ(ε)", "duel_ddpp_aug": "Duel DDPP + aug.", "bootstrapped_ddpp": "Bootstrapped DDPP",
                "bootstrapped_dqn": "Bootstrapped DQN", "bootstrapped_ddpp_rnd": "Bootstrapped DDPP + RND",
@@ -77,6 +78,12 @@ def _verdict(by_score: dict[str, dict], column: str) -> str:
     return "; ".join(f"{SCORE_LABELS[name]}: {word}" for name, word in words.items())
 
 
+def untuned(folder: str, task: str) -> bool:
+    """The stage behind ``folder``'s runs of ``task`` runs the config defaults, no study's settings."""
+    return any(f"final/{stage.folder}" == folder and stage.task == task and stage.tuned_under is None
+               for stage in STAGES.values())
+
+
 def verdicts_markdown(root: Path) -> str:
     """The claims of VERDICT_FOLDERS as one Markdown table, from their claims.csv: P(A > B)
     [95% CI] for each score and the verdicts read from the intervals. Claims in CLAIMS' order,
@@ -87,7 +94,7 @@ def verdicts_markdown(root: Path) -> str:
         if not path.exists():
             raise SystemExit(f"{path} is missing: run python -m ddpp_bench.leaderboard --runs {root / folder}")
         for row in read_csv(path):
-            where = CLOTH_AT_DEFAULTS if folder == "final/paper" and row["task"] == "FlipCloth-v0" else condition
+            where = AT_DEFAULTS if untuned(folder, row["task"]) else condition
             grouped[(row["claim"], row["task"], folder_index, where,
                      f"{row['seeds_better']}+{row['seeds_worse']}")][row["score"]] = row
     lines = ["| claim | task, condition | seeds | " + " | ".join(f"P, {label} [CI]" for label in SCORE_LABELS.values())

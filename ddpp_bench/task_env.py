@@ -197,24 +197,20 @@ class TorchTaskEnv(TaskEnv):
 
     def __init__(self, task_id: str, num_envs: int, seed: int, agent_obs: AgentObs = "pixels",
                  device: torch.device | str | None = None, **task_kwargs):
-        from ddpp_bench.tasks import PlanarReachBatch, PlanarReachEnv
-
         super().__init__(task_id, num_envs, seed, "torch")
-        spec = REGISTERED_ENVS[task_id]
         cls = task_class(task_id)
-        kwargs = spec.default_kwargs | task_kwargs
-        if not issubclass(cls, PlanarReachEnv) or kwargs.get("observation", "drawn") != "drawn":
-            raise ValueError(f"sim_backend='torch' runs the drawn reaching tasks (PlanarReach*-v1) only, not {task_id}")
+        if cls.torch_batch is None:
+            raise ValueError(f"{task_id} has no batched torch path (sim_backend='torch'); use 'cpu' or 'gpu'")
         check_choice(agent_obs, AgentObs, "agent_obs")
-        unknown = set(kwargs) - {"observation", "n_links", "reward_mode"}
-        if unknown:
-            raise ValueError(f"sim_backend='torch' takes no {', '.join(sorted(unknown))} for {task_id}")
         self.agent_obs = agent_obs
         device = torch.device(device or ("cuda" if torch.cuda.is_available() else "cpu"))
-        self.task = PlanarReachBatch(kwargs.get("n_links", cls.default_n_links), num_envs, device,
-                                     kwargs.get("reward_mode", "dense"))
+        try:
+            self.task = cls.torch_batch.for_task(cls, num_envs, device, **(REGISTERED_ENVS[task_id].default_kwargs
+                                                                            | task_kwargs))
+        except ValueError as err:
+            raise ValueError(f"{task_id}: {err}") from None
         self.device = device
-        self._set_shapes(self.task.num_actions, (self.task.n_links,) if agent_obs == "joint_angles"
+        self._set_shapes(self.task.num_actions, (self.task.qpos.shape[1],) if agent_obs == "joint_angles"
                          else (cls.obs_channels, cls.image_size, cls.image_size))
 
     def _obs(self, gray: torch.Tensor) -> torch.Tensor:

@@ -519,3 +519,9 @@ def test_gpu_batch_matches_cpu_shapes_and_reward():
         assert torch.isfinite(env.unwrapped.cloth.pos).all()
     finally:
         env.close()
+
+
+def test_the_reference_skips_the_policies_a_task_does_not_have(tmp_path, monkeypatch):
+    monkeypatch.setattr(reference, "make_env", lambda *args, **kwargs: pytest.fail("built an env"))
+    rows = reference.compute(reference.ReferenceConfig(tasks=[TASK], policies=["never_move"], out=tmp_path / "r.csv"))
+    assert rows == [] and read_csv(tmp_path / "r.csv") == []

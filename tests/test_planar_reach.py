@@ -311,10 +311,12 @@ def test_torch_path_resets_only_the_given_envs_and_refuses_other_tasks():
     env.step(torch.full((4,), 4))
     obs, _ = env.reset(env_idx=torch.tensor([2, 0]))
     assert torch.all(obs[[0, 2]] == 0) and torch.allclose(obs[[1, 3], 0], torch.tensor(INCREMENTS[4]))
-    with pytest.raises(ValueError, match="PlanarReach\\*-v1"):
+    with pytest.raises(ValueError, match="PlanarReach6-v0: sim_backend='torch' draws the arm .*needs a scene"):
         make_env("PlanarReach6-v0", sim_backend="torch")
-    with pytest.raises(ValueError, match="PlanarReach\\*-v1"):
+    with pytest.raises(ValueError, match="FlipCloth-v0 has no batched torch path"):
         make_env("FlipCloth-v0", sim_backend="torch")
+    with pytest.raises(ValueError, match="PlanarReach6-v1: sim_backend='torch' takes no control_mode"):
+        make_env("PlanarReach6-v1", sim_backend="torch", control_mode="pd_joint_delta_pos")
     with pytest.raises(ValueError, match="no scene to render"):
         make_env("PlanarReach6-v1", sim_backend="torch", render_mode="rgb_array")
 

@@ -145,3 +145,46 @@ def test_the_schedule_is_declared_once_and_reaches_every_run():
     assert job.schedule() == run.schedule() == schedule
     assert SweepConfig(tasks=["FlipCloth-v0"], algos=["dqn"], seeds="0").jobs()[0].schedule() == dict(
         iterations=16, episodes_per_iteration=5, steps_per_episode=30, eval_episodes=10)
+
+
+# Where a task id may be written outside tasks/: the CLI's Literal choices and the experiments'
+# data (the stage table and the claims). Elsewhere a module asks the task class what it needs.
+TASK_ID_HOMES = {"ddpp_bench.choices", "ddpp_bench.claims", "ddpp_bench.experiments"}
+
+
+def _names_of_tasks(path: Path) -> list[str]:
+    """String constants of ``path`` that name a task, leaving out docstrings (of modules,
+    classes, functions and fields) and the defaults of dataclass fields (a CLI's default task)."""
+    tree = ast.parse(path.read_text())
+    skipped = set()
+    for node in ast.walk(tree):
+        if isinstance(node, ast.Expr) and isinstance(node.value, ast.Constant):
+            skipped.add(id(node.value))  # a string standing alone: documentation
+        if isinstance(node, ast.ClassDef):
+            for statement in node.body:
+                if isinstance(statement, ast.AnnAssign) and statement.value is not None:
+                    skipped |= {id(sub) for sub in ast.walk(statement.value)}
+    return [f"line {node.lineno}: {node.value!r}" for node in ast.walk(tree)
+            if isinstance(node, ast.Constant) and isinstance(node.value, str) and id(node) not in skipped
+            and any(family in node.value for family in ("PlanarReach", "FlipCloth"))]
+
+
+def test_no_module_outside_tasks_names_a_task():
+    found = {}
+    for path in sorted(PACKAGE.rglob("*.py")):
+        name = _module_name(path)
+        if name.startswith("ddpp_bench.tasks") or name in TASK_ID_HOMES:
+            continue
+        if names := _names_of_tasks(path):
+            found[name] = names
+    assert not found, f"task ids outside tasks/ (ask the task class instead): {found}"
+
+
+def test_every_task_names_reference_policies_the_reference_computes():
+    from ddpp_bench.reference import REFERENCE_POLICIES, REFERENCE_ROWS
+    from ddpp_bench.tasks import task_class
+
+    for task in get_args(TaskId):
+        facts = task_class(task)
+        assert "random" in facts.reference_policies and set(facts.reference_policies) <= set(REFERENCE_POLICIES)
+        assert ("planner" in facts.reference_policies) == (facts.reference_planner in REFERENCE_ROWS), task

@@ -188,6 +188,8 @@ class PlanarReachEnv(DiscreteTaskEnv):
     episode_metrics = ("l1_dist", "success")
     exploration_metric = ("l1_dist", "min")
     joint_angles_are_state = True
+    reference_policies = ("random", "never_move", "planner")
+    reference_planner = "beam_search"
 
     default_n_links = 6  # PlanarReach-v0/v1; the 6- and 15-DOF tasks fix theirs
 
@@ -395,6 +397,19 @@ class PlanarReachBatch:
         self.qpos = torch.zeros(num_envs, n_links, device=self.device)
         self.elapsed_steps = torch.zeros(num_envs, dtype=torch.int32, device=self.device)
 
+    @classmethod
+    def for_task(cls, task: type[PlanarReachEnv], num_envs: int, device: torch.device | str,
+                 **task_kwargs) -> PlanarReachBatch:
+        """The batch of registered task class ``task`` with its ``gym.make`` kwargs; a
+        ValueError names what the torch path does not take."""
+        if task_kwargs.get("observation", "drawn") != "drawn":
+            raise ValueError("sim_backend='torch' draws the arm (the v1 tasks); SAPIEN's camera (v0) needs a scene")
+        unknown = set(task_kwargs) - {"observation", "n_links", "reward_mode"}
+        if unknown:
+            raise ValueError(f"sim_backend='torch' takes no {', '.join(sorted(unknown))} for the reaching tasks")
+        return cls(task_kwargs.get("n_links", task.default_n_links), num_envs, device,
+                   task_kwargs.get("reward_mode", "dense"))
+
     def _observe(self) -> tuple[torch.Tensor, dict[str, torch.Tensor]]:
         gray = draw_arm(self.qpos, PlanarReachEnv.image_size)[:, None]  # (B, 1, H, W)
         return gray, reach_metrics(self.qpos, PlanarReachEnv.success_threshold)
@@ -415,3 +430,6 @@ class PlanarReachBatch:
         obs, info = self._observe()
         truncated = self.elapsed_steps >= EPISODE_STEPS
         return obs, reach_reward(info, self.reward_mode), torch.zeros_like(truncated), truncated, info
+
+
+PlanarReachEnv.torch_batch = PlanarReachBatch  # defined after it: the batch reads the task's constants
