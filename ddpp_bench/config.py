@@ -51,6 +51,8 @@ class Protocol:
     description: str
     agent_obs: AgentObs = "pixels"
     demos: DemoConfig = field(default_factory=DemoConfig)
+    episodes_per_iteration: int | None = None
+    """M, the agent's own episodes per iteration, where the protocol sets it (None: the schedule's)."""
 
 
 PROTOCOLS = {
@@ -58,8 +60,12 @@ PROTOCOLS = {
     "planner_demos": Protocol("The paper's, plus the planner's episode in the memory at the start of every "
                               "iteration (30 transitions each, 420 in a 2,100-sample run, not the agent's samples).",
                               demos=DemoConfig(episodes_per_iteration=1)),
+    "planner_demos_in_budget": Protocol("planner_demos with the demonstrations counted in the budget: 4 own episodes "
+                                        "and the planner's per iteration, 150 transitions as the paper's 5 own "
+                                        "(1,680 own samples and 420 demonstrated in 14 iterations).",
+                                        demos=DemoConfig(episodes_per_iteration=1), episodes_per_iteration=4),
 }
-ProtocolName = Literal["paper", "planner_demos", "custom"]
+ProtocolName = Literal["paper", "planner_demos", "planner_demos_in_budget", "custom"]
 
 
 @dataclass
@@ -163,8 +169,8 @@ class RunConfig(Schedule, AgentConfigGroups):
     package): the planner's plan behind the demonstrations and the planner_start_value column
     (left blank when the table has no plan for the task)."""
     protocol: ProtocolName = "paper"
-    """The named condition (PROTOCOLS) that sets agent_obs and demos; "custom": the
-    --agent-obs and --demos.* given (the diagnosis experiments)."""
+    """The named condition (PROTOCOLS) that sets agent_obs and demos (and M, where it does);
+    "custom": the --agent-obs, --demos.* and M given (the diagnosis experiments)."""
     agent_obs: AgentObs = "pixels"
     """What agents observe: the task's image (the paper), or "joint_angles" (reaching only; an
     MLP body replaces the CNN), which takes perception out of the problem. Set by --protocol."""
@@ -179,15 +185,24 @@ class RunConfig(Schedule, AgentConfigGroups):
         for name in ("num_envs", "torch_threads"):
             if getattr(self, name) is not None and getattr(self, name) < 1:
                 raise ValueError(f"{name} must be >= 1, got {getattr(self, name)}")
+        if self.protocol != "custom":
+            self._apply_protocol(PROTOCOLS[self.protocol])
         if self.episodes_per_iteration % self.num_envs:
             raise ValueError(f"num_envs={self.num_envs} must divide episodes_per_iteration="
                              f"{self.episodes_per_iteration}")
-        if self.protocol != "custom":
-            preset = PROTOCOLS[self.protocol]
-            if (self.agent_obs, self.demos) not in ((preset.agent_obs, preset.demos), ("pixels", DemoConfig())):
-                raise ValueError(f"protocol {self.protocol!r} sets agent_obs={preset.agent_obs!r} and demos="
-                                 f"{preset.demos}; pass --protocol custom to choose them yourself")
-            self.agent_obs, self.demos = preset.agent_obs, dataclasses.replace(preset.demos)
+
+    def _apply_protocol(self, preset: Protocol) -> None:
+        """Set what the named protocol sets, refusing other values than its own given alongside."""
+        if (self.agent_obs, self.demos) not in ((preset.agent_obs, preset.demos), ("pixels", DemoConfig())):
+            raise ValueError(f"protocol {self.protocol!r} sets agent_obs={preset.agent_obs!r} and demos="
+                             f"{preset.demos}; pass --protocol custom to choose them yourself")
+        self.agent_obs, self.demos = preset.agent_obs, dataclasses.replace(preset.demos)
+        if preset.episodes_per_iteration is not None:
+            schedule_default = Schedule.__dataclass_fields__["episodes_per_iteration"].default
+            if self.episodes_per_iteration not in (schedule_default, preset.episodes_per_iteration):
+                raise ValueError(f"protocol {self.protocol!r} sets episodes_per_iteration="
+                                 f"{preset.episodes_per_iteration}; pass --protocol custom to choose it yourself")
+            self.episodes_per_iteration = preset.episodes_per_iteration
 
     @property
     def run_subdir(self) -> Path:

@@ -51,6 +51,7 @@ class Stage:
 
 
 StageName = Literal["reach6_demos", "reach6_paper", "cloth", "reach15_demos", "reach15_paper", "cloth_transfer",
+                    "reach6_demos_in_budget",
                     "explore_reach6", "explore_reach15", "explore_cloth", "explore_reach6_demos"]
 STAGES: dict[str, Stage] = {
     # the paper's agents with the settings tuned under planner_demos (docs/tuning.md), under each protocol;
@@ -64,6 +65,9 @@ STAGES: dict[str, Stage] = {
     "reach15_paper": Stage("PlanarReach15-v1", "paper", "0-9", "paper", PAPER_AGENTS, "planner_demos"),
     # made with 3 evaluation episodes before 10 became the cloth's default: kept comparable
     "cloth_transfer": Stage("FlipCloth-v0", "paper", "0-4", "cloth_transfer", PAPER_AGENTS, "planner_demos", 3),
+    # planner_demos at an equal number of transitions: the demonstrations take the place of own samples
+    "reach6_demos_in_budget": Stage("PlanarReach6-v1", "planner_demos_in_budget", "0-9", "planner_demos_in_budget",
+                                    PAPER_AGENTS, "planner_demos"),
     # deep exploration (beyond the paper), tuned under the paper's protocol, the one it is for
     "explore_reach6": Stage("PlanarReach6-v1", "paper", "0-9", "paper", EXPLORERS, "paper"),
     "explore_reach15": Stage("PlanarReach15-v1", "paper", "0-9", "paper", EXPLORERS, "paper"),

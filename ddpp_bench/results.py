@@ -25,14 +25,16 @@ from pathlib import Path
 import tyro
 
 from ddpp_bench.claims import CLAIMS
-from ddpp_bench.experiments import STAGES
+from ddpp_bench.config import PROTOCOLS, Schedule
+from ddpp_bench.experiments import STAGES, TUNED_ON
 from ddpp_bench.io import atomic_write_text, read_csv
 
 # (folder under the root, what its runs are) for the verdicts: the tuned agents' reported runs.
 VERDICT_FOLDERS = (("final/planner_demos", "`planner_demos`"), ("final/paper", "`paper`"),
                    ("final/cloth_transfer", "reaching settings"))
 # Every runs folder with a leaderboard: the reported ones, then the v0 history at the root.
-FOLDERS = tuple(folder for folder, _ in VERDICT_FOLDERS) + (".",)
+FOLDER_OF = tuple(folder for folder, _ in VERDICT_FOLDERS)
+FOLDERS = FOLDER_OF + (".",)
 # The condition of a folder's runs that ran at the config defaults (experiments.STAGES: untuned).
 AT_DEFAULTS = "defaults"
 ALGO_LABELS = {"ddpp": "DDPP", "duel_ddpp": "Duel DDPP", "dqn": "DQN", "duel_dqn": "Duel DQN", "mdqn": "M-DQN",
@@ -84,6 +86,24 @@ def untuned(folder: str, task: str) -> bool:
                for stage in STAGES.values())
 
 
+def rests_on(folder: str, task: str) -> str:
+    """What a verdict row rests on besides the agents' own samples of an instance they were not
+    tuned on: the studies' instance (PlanarReach6-v1 is deterministic, with one start state),
+    and demonstrations outside the sample count."""
+    stages = [s for s in STAGES.values() if f"final/{s.folder}" == folder and s.task == task]
+    notes = []
+    if task == TUNED_ON and any(s.tuned_under is not None for s in stages):
+        notes.append("tuned on this instance")
+    for stage in stages:
+        protocol = PROTOCOLS[stage.protocol]
+        if protocol.demos.episodes_per_iteration and protocol.episodes_per_iteration is None:
+            schedule = Schedule.task_defaults(task) | {"steps_per_episode": Schedule().steps_per_episode}
+            demos = protocol.demos.episodes_per_iteration * schedule["steps_per_episode"] * schedule["iterations"]
+            notes.append(f"{demos} transitions of the planner (whose return is 1.0) beside the samples")
+            break
+    return "; ".join(notes) or "–"
+
+
 def verdicts_markdown(root: Path) -> str:
     """The claims of VERDICT_FOLDERS as one Markdown table, from their claims.csv: P(A > B)
     [95% CI] for each score and the verdicts read from the intervals. Claims in CLAIMS' order,
@@ -98,16 +118,17 @@ def verdicts_markdown(root: Path) -> str:
             grouped[(row["claim"], row["task"], folder_index, where,
                      f"{row['seeds_better']}+{row['seeds_worse']}")][row["score"]] = row
     lines = ["| claim | task, condition | seeds | " + " | ".join(f"P, {label} [CI]" for label in SCORE_LABELS.values())
-             + " | verdict | over the family (Holm) |", "|---|---|---|" + "---|" * len(SCORE_LABELS) + "---|---|"]
+             + " | verdict | over the family (Holm) | rests on |", "|---|---|---|" + "---|" * len(SCORE_LABELS) + "---|---|---|"]
     for claim in CLAIMS:
         name = f"{claim.better} > {claim.worse}"
         keys = sorted((k for k in grouped if k[0] == name and k[1] in claim.tasks),
                       key=lambda k: (claim.tasks.index(k[1]), k[2]))
-        for i, (_, task, _, where, seeds) in enumerate(keys):
+        for i, (_, task, folder_index, where, seeds) in enumerate(keys):
             by_score = grouped[keys[i]]
             cells = [_interval(by_score[score]) if score in by_score else "" for score in SCORE_LABELS]
             lines.append(f"| {f'{_label(name)} ({claim.source})' if i == 0 else ''} | {task}, {where} | {seeds} | "
-                         + " | ".join(cells) + f" | {_verdict(by_score, 'verdict')} | {_verdict(by_score, 'verdict_holm')} |")
+                         + " | ".join(cells) + f" | {_verdict(by_score, 'verdict')} | {_verdict(by_score, 'verdict_holm')} "
+                         f"| {rests_on(FOLDER_OF[folder_index], task)} |")
     return "\n".join(lines) + "\n"
 
 

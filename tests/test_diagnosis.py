@@ -244,6 +244,22 @@ def test_protocols_set_the_conditions_and_refuse_contradictions(tmp_path):
     assert load_run_config(run_dir).protocol == "custom"
 
 
+def test_demonstrations_counted_in_the_budget_take_the_place_of_own_episodes(tmp_path):
+    from ddpp_bench.results import rests_on
+
+    cfg = RunConfig(protocol="planner_demos_in_budget", out_root=tmp_path)
+    # 4 own episodes and 1 demonstrated per iteration: the paper's 150 transitions per iteration
+    assert (cfg.episodes_per_iteration, cfg.demos.episodes_per_iteration) == (4, 1)
+    assert RunConfig(protocol="planner_demos_in_budget", episodes_per_iteration=4).episodes_per_iteration == 4
+    with pytest.raises(ValueError, match="sets episodes_per_iteration=4; pass --protocol custom"):
+        RunConfig(protocol="planner_demos_in_budget", episodes_per_iteration=3)
+    assert rests_on("final/planner_demos", "PlanarReach15-v1") == (
+        "420 transitions of the planner (whose return is 1.0) beside the samples")
+    assert rests_on("final/planner_demos", "PlanarReach6-v1").startswith("tuned on this instance; 420 transitions")
+    assert rests_on("final/planner_demos_in_budget", "PlanarReach6-v1") == "tuned on this instance"
+    assert rests_on("final/paper", "PlanarReach15-v1") == "–"
+
+
 def test_a_demonstration_episode_leaves_the_envs_n_step_windows_alone():
     from ddpp_bench.agents.memory import ReplayMemory
 
