@@ -12,7 +12,7 @@ import numpy as np
 
 from ddpp_bench.agents import AlgoName
 from ddpp_bench.choices import check_choice
-from ddpp_bench.run_folder import read_metrics, read_run_record, recorded_protocol
+from ddpp_bench.run_record import read_metrics, read_run_record, recorded_protocol
 from ddpp_bench.choices import TaskId
 
 

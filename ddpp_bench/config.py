@@ -130,10 +130,11 @@ class Schedule:
         return dict(iterations=facts.paper_iterations, eval_episodes=1 if facts.deterministic else 10)
 
     def fill_task_defaults(self, task: str) -> None:
-        """Set the fields left at None to ``task``'s defaults."""
-        for name, value in self.task_defaults(task).items():
-            if getattr(self, name) is None:
-                setattr(self, name, value)
+        """Set the fields left at None to ``task``'s defaults (a schedule given whole needs no task)."""
+        if self.iterations is None or self.eval_episodes is None:
+            for name, value in self.task_defaults(task).items():
+                if getattr(self, name) is None:
+                    setattr(self, name, value)
 
 
 @dataclass

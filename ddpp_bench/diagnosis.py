@@ -23,7 +23,7 @@ import tyro
 
 from ddpp_bench.collect import finished_run
 from ddpp_bench.io import atomic_write_csv, check_replaceable
-from ddpp_bench.reference import load_reference
+from ddpp_bench.reference_table import load_reference
 from ddpp_bench.run_folder import exploration_field
 
 FIELDS = ["experiment", "task", "algo", "seeds", "seeds_running", "samples", "greedy_final_mean", "greedy_final_std",

@@ -22,7 +22,8 @@ from ddpp_bench.agents import make_agent
 from ddpp_bench.envs import make_env
 from ddpp_bench.io import atomic_write_csv
 from ddpp_bench.rollout import evaluate_greedy, resolve_device
-from ddpp_bench.run_folder import RunFolder, load_run_config
+from ddpp_bench.run_folder import RunFolder
+from ddpp_bench.run_record import load_run_config
 from ddpp_bench.choices import SimBackend
 from ddpp_bench.tasks import task_class
 

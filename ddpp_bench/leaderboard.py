@@ -62,7 +62,7 @@ from ddpp_bench.agents import AlgoName
 from ddpp_bench.claims import CLAIMS
 from ddpp_bench.collect import SCORES, collect, seed_scores
 from ddpp_bench.io import atomic_write_csv, atomic_write_text, check_replaceable
-from ddpp_bench.reference import REFERENCE_POLICIES, load_reference
+from ddpp_bench.reference_table import REFERENCE_POLICIES, load_reference
 from ddpp_bench.report import markdown_tables, plot_profile, plot_task
 from ddpp_bench.choices import TaskId
 

@@ -47,14 +47,9 @@ import tyro
 
 from ddpp_bench.envs import make_env
 from ddpp_bench.io import atomic_write_csv, read_csv
-from ddpp_bench.package_data import package_file
+from ddpp_bench.reference_table import FIELDS, REFERENCE_POLICIES, REFERENCE_RETURNS, Policy, planner_plan
 from ddpp_bench.tasks import TaskId, flip_cloth, task_class
 from ddpp_bench.tasks.planar_reach import EPISODE_STEPS, INCREMENTS, TARGET_XY, planar_fk
-
-FIELDS = ["task", "policy", "episodes", "return_mean", "return_std", "settings"]
-REFERENCE_RETURNS = package_file("data", "reference_returns.csv")
-Policy = Literal["random", "never_move", "planner"]
-REFERENCE_POLICIES: tuple[str, ...] = get_args(Policy)
 
 
 @dataclass
@@ -344,20 +339,6 @@ def merged_rows(old: list[dict], new: list[dict]) -> list[dict]:
     return [pending.pop((r["task"], r["policy"]), r) for r in old] + list(pending.values())
 
 
-def planner_plan(task: str, path: Path | None = None) -> list[int] | None:
-    """The planner's action sequence for ``task`` from the reference table (default: the one
-    shipped with the package; None if absent, or where the planner has no one plan: the cloth's
-    plans per episode)."""
-    path = REFERENCE_RETURNS if path is None else Path(path)
-    if not path.exists():
-        return None
-    for row in read_csv(path):
-        if row["task"] == task and row["policy"] == "planner":
-            settings = dict(part.strip().split("=", 1) for part in row["settings"].split(";"))
-            return [int(a) for a in settings["plan"].split()] if "plan" in settings else None
-    return None
-
-
 def plan_return_to_go(plan: list[int], n_links: int, gamma: float) -> float:
     """The discounted return Σ_t γ^t r_t of following ``plan`` from the start pose and then
     holding still forever (γ^T · r_last / (1 − γ)): what an agent's value of the start state
@@ -372,15 +353,6 @@ def planner_start_value(task: str, gamma: float, path: Path | None = None) -> fl
     (plan_return_to_go), for a task with one plan in the reference table; else None."""
     plan = planner_plan(task, path)
     return None if plan is None else plan_return_to_go(plan, task_class(task).default_n_links, gamma)
-
-
-def load_reference(path: Path | None = None) -> dict[tuple[str, str], float]:
-    """{(task, policy): return_mean} from the reference table (default: the one shipped with the
-    package; {} if it does not exist)."""
-    path = REFERENCE_RETURNS if path is None else Path(path)
-    if not path.exists():
-        return {}
-    return {(r["task"], r["policy"]): float(r["return_mean"]) for r in read_csv(path)}
 
 
 def main() -> None:

@@ -12,7 +12,7 @@ from rliable import library, plot_utils
 
 from ddpp_bench import stats
 from ddpp_bench.collect import SCORES
-from ddpp_bench.reference import REFERENCE_POLICIES
+from ddpp_bench.reference_table import REFERENCE_POLICIES
 
 
 def _interval(row: dict, name: str, digits: int = 2) -> str:

@@ -21,7 +21,7 @@ from pathlib import Path
 import tyro
 
 from ddpp_bench.training import train
-from ddpp_bench.run_folder import load_run_config
+from ddpp_bench.run_record import load_run_config
 
 UNCOMPARED = {"wall_seconds"}  # the only column a machine's speed changes
 

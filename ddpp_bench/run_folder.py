@@ -7,10 +7,10 @@ leaderboard."""
 from __future__ import annotations
 
 import dataclasses
+import io
 import json
 import math
 import numbers
-import os
 from datetime import datetime, timezone
 from pathlib import Path
 
@@ -21,37 +21,13 @@ from torch.utils.tensorboard import SummaryWriter
 from ddpp_bench.agents import config_type
 from ddpp_bench.agents.configs import completed_config
 from ddpp_bench.config import CONFIG_FIELDS, DemoConfig, RunConfig
-from ddpp_bench.io import (atomic_torch_save, atomic_write_csv, atomic_write_json, code_state, device_name,
-                           machine, package_versions, publishes, read_csv)
+from ddpp_bench.io import (atomic_write_bytes, atomic_write_csv, atomic_write_json, code_state, package_versions,
+                           publishes, read_csv)
+from ddpp_bench.machine import device_name, machine
+from ddpp_bench.run_record import differing_settings, read_metrics, read_run_record
 from ddpp_bench.tasks import task_class
 
 CHECKPOINT_FORMAT = 1
-# Where runs made before the reference table moved into the package recorded it.
-LEGACY_REFERENCE = "runs/reference_returns.csv"
-
-
-def available_cores() -> int:
-    return len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else os.cpu_count() or 1
-
-
-def with_threads(cfg: RunConfig, processes: int = 1, run_dir: Path | None = None) -> RunConfig:
-    """``cfg`` with its torch thread count resolved: as given; else as the run's config.json
-    recorded it (a resumed run keeps its numbers); else this machine's cores shared among
-    ``processes`` processes training side by side. ``run_dir``: where the run's folder lies
-    (default cfg.run_dir)."""
-    if cfg.torch_threads is not None:
-        return cfg
-    run_dir = Path(run_dir or cfg.run_dir)
-    recorded = read_run_record(run_dir).get("torch_threads") if (run_dir / "config.json").exists() else None
-    return dataclasses.replace(cfg, torch_threads=recorded or max(1, available_cores() // processes))
-
-
-def check_reportable(out_root: Path, allow_dirty: bool) -> None:
-    """Refuse to train into the published archive (results/) from uncommitted code: a reported
-    run must name the code that made it. ``allow_dirty`` overrides (its record says dirty)."""
-    if not allow_dirty and publishes(out_root) and code_state()["dirty"]:
-        raise SystemExit(f"{out_root} is in the published archive (results/) and the code has uncommitted changes "
-                         "(git status); commit them first, or pass --allow-dirty to train anyway")
 
 
 def exploration_field(task: str) -> str:
@@ -66,29 +42,6 @@ def metric_fields(task: str) -> list[str]:
             + ["gradient_steps", "subproblem_cap_hits", "subproblems_converged", "subproblem_end_loss",
                "start_value", "planner_start_value", "start_policy_entropy", exploration_field(task),
                "wall_seconds"])
-
-
-def read_metrics(path: Path) -> list[dict[str, str]]:
-    """A metrics.csv's rows, refused (SystemExit naming the file and line) unless row k is
-    iteration k and every value is a finite number, or empty (no greedy episode that iteration;
-    a run that diverges stops before it writes a non-finite row)."""
-    rows = read_csv(path)
-    for line, row in enumerate(rows, start=2):  # line 1 is the header
-        def bad(why: str):
-            raise SystemExit(f"{path}, line {line}: {why}; the file is not a ddpp-bench run's metrics")
-
-        if None in row or None in row.values():
-            bad("wrong number of columns")
-        if row.get("iteration") != str(line - 1):
-            bad(f"iteration {row.get('iteration')!r} where {line - 1} belongs")
-        for key, value in row.items():
-            try:
-                finite = value == "" or math.isfinite(float(value))
-            except ValueError:
-                finite = False
-            if not finite:
-                bad(f"{key} is {value!r}, not a finite number")
-    return rows
 
 
 def finished_iterations(run_dir: Path) -> int:
@@ -122,67 +75,11 @@ def read_checkpoint(path: Path) -> dict:
     return state
 
 
-def recorded_protocol(record: dict) -> str:
-    """The protocol a config.json records; runs made before protocols were named are "paper"
-    unless they had demonstrations or another observation ("custom")."""
-    if "protocol" in record:
-        return record["protocol"]
-    plain = record.get("demos", {}) in ({}, dataclasses.asdict(DemoConfig())) and record.get("agent_obs", "pixels") == "pixels"
-    return "paper" if plain else "custom"
 
-
-def differing_settings(recorded: dict, wanted: dict) -> list[str]:
-    """The keys of two ``RunConfig.identity()`` dicts whose values differ; inside a nested group
-    (the agent's settings, the demonstrations) as ``group.field``."""
-    diff = []
-    for key in sorted(set(recorded) | set(wanted)):
-        old, new = recorded.get(key), wanted.get(key)
-        if isinstance(old, dict) and isinstance(new, dict):
-            diff += [f"{key}.{k}" for k in sorted(set(old) | set(new)) if old.get(k) != new.get(k)]
-        elif old != new:
-            diff.append(key)
-    return diff
-
-
-def read_run_record(run_dir: Path) -> dict:
-    """A run folder's config.json as recorded, refused (SystemExit naming the file) if it is
-    missing, not JSON, or lacks the task, the algorithm or the iterations."""
-    path = Path(run_dir) / "config.json"
-    try:
-        record = json.loads(path.read_text())
-        if not isinstance(record, dict):
-            raise TypeError(f"a JSON {type(record).__name__}, not an object")
-        missing = [key for key in ("task", "algo", "iterations") if key not in record]
-    except FileNotFoundError:
-        raise SystemExit(f"{run_dir} is not a run folder (no config.json)") from None
-    except (OSError, ValueError, TypeError) as err:
-        raise SystemExit(f"{path} is not a run's record ({type(err).__name__}: {err})") from None
-    if missing:
-        raise SystemExit(f"{path} is not a run's record (no {', '.join(missing)})")
-    return record
-
-
-def load_run_config(run_dir: Path) -> RunConfig:
-    """The RunConfig a run folder's config.json records."""
-    record = read_run_record(run_dir)
-    fields = {f.name for f in dataclasses.fields(RunConfig)}
-    kwargs = {k: v for k, v in record.items() if k in fields}
-    try:
-        for cls, name in CONFIG_FIELDS.items():
-            if name in kwargs:  # a group added after the run was made keeps its defaults
-                kwargs[name] = cls(**kwargs[name])
-        kwargs["demos"] = DemoConfig(**kwargs.get("demos", {}))  # runs made before demonstrations existed have none
-        kwargs["protocol"] = recorded_protocol(record)
-        kwargs["out_root"] = Path(kwargs["out_root"])
-        if kwargs.get("reference") in (None, LEGACY_REFERENCE):  # the table now ships with the package
-            kwargs["reference"] = None
-        else:
-            kwargs["reference"] = Path(kwargs["reference"])
-        return RunConfig(**kwargs)
-    except (KeyError, TypeError, ValueError) as err:
-        raise SystemExit(f"{Path(run_dir) / 'config.json'} does not hold a run's settings "
-                         f"({type(err).__name__}: {err})") from None
-
+def atomic_torch_save(path: Path, obj) -> None:
+    buf = io.BytesIO()
+    torch.save(obj, buf)
+    atomic_write_bytes(path, buf.getvalue())
 
 class RunFolder:
     """The files of one run, all written atomically, and its TensorBoard event files. ``dir``

@@ -31,9 +31,7 @@ import tyro
 from ddpp_bench.agents import AGENTS, AlgoName
 from ddpp_bench.config import (CONFIG_FIELDS, AgentConfigGroups, DemoConfig, ProtocolName, RayConfig, RunConfig,
                                Schedule)
-from ddpp_bench.training import run_job
-from ddpp_bench.run_folder import (available_cores, check_reportable, differing_settings, finished_iterations,
-                                   load_run_config, with_threads)
+from ddpp_bench.run_record import available_cores, check_reportable, differing_settings, load_run_config, with_threads
 from ddpp_bench.choices import AgentObs
 from ddpp_bench.choices import TaskId
 
@@ -147,6 +145,8 @@ def worker_pool(workers: int) -> ProcessPoolExecutor:
 
 def run_local(cfg: SweepConfig, groups: list[list[RunConfig]]) -> Iterator[list[tuple[str, str]]]:
     """Each job in one of --workers spawn-context processes; yields each job's statuses as it ends."""
+    from ddpp_bench.training import run_job  # here: a module that only parses (tune --best) loads no torch
+
     print(f"local backend: {cfg.workers} worker processes")
     with worker_pool(cfg.workers) as pool:
         for future in as_completed([pool.submit(run_job, group) for group in groups]):
@@ -172,6 +172,8 @@ def made_otherwise(jobs: list[RunConfig]) -> list[str]:
 
 
 def sweep(cfg: SweepConfig) -> dict[str, str]:
+    from ddpp_bench.run_folder import finished_iterations  # reads checkpoints: torch
+
     check_reportable(cfg.out_root, cfg.allow_dirty)  # once, before any worker starts
     jobs = cfg.jobs()
     if others := made_otherwise(jobs):

@@ -28,9 +28,11 @@ from ddpp_bench.agents.base import DivergenceError
 from ddpp_bench.config import RunConfig
 from ddpp_bench.envs import make_env
 from ddpp_bench.io import exclusive_lock
-from ddpp_bench.reference import REFERENCE_RETURNS, planner_plan, planner_start_value
+from ddpp_bench.reference import planner_start_value
+from ddpp_bench.reference_table import REFERENCE_RETURNS, planner_plan
 from ddpp_bench.rollout import evaluate_greedy, planner_episode, resolve_device, run_episodes
-from ddpp_bench.run_folder import RunFolder, check_reportable, exploration_field, with_threads
+from ddpp_bench.run_folder import RunFolder, exploration_field
+from ddpp_bench.run_record import check_reportable, with_threads
 from ddpp_bench.tasks import task_class
 
 EVAL_SEED_OFFSET = 1_000_000  # evaluation episodes never reuse a training episode's env seed

@@ -45,10 +45,9 @@ from ddpp_bench.agents import (AgentConfig, AlgoName, AugDDPPConfig, Bootstrappe
                                MDQNConfig, config_type)
 from ddpp_bench.config import CONFIG_FIELDS, AgentConfigGroups, RunConfig, Schedule
 from ddpp_bench.io import atomic_write_csv, exclusive_lock, read_csv
-from ddpp_bench.training import RunDiverged, train
-from ddpp_bench.run_folder import check_reportable, finished_iterations, with_threads
+from ddpp_bench.run_record import check_reportable, with_threads
 from ddpp_bench.sweep import parse_seeds, worker_pool
-from ddpp_bench.choices import TaskId
+from ddpp_bench.choices import TaskId, check_choice
 
 FIRST_TUNING_SEED = 100  # seeds below are reported ones (0-9) or kept for them
 
@@ -182,14 +181,13 @@ class TuneConfig(Schedule, AgentConfigGroups):
 
     def __post_init__(self):
         super().__post_init__()
-        self.fill_task_defaults(self.task)  # raises on an unknown task
+        check_choice(self.task, TaskId, "task")
         config_type(self.algo)  # raises on an unknown algo
         for name in ("trials", "workers"):
             if getattr(self, name) < 1:
                 raise ValueError(f"{name} must be >= 1, got {getattr(self, name)}")
-        if not 1 <= self.objective_iterations <= self.iterations:
-            raise ValueError(f"objective_iterations must be in [1, iterations={self.iterations}], "
-                             f"got {self.objective_iterations}")
+        if self.iterations is not None:
+            self._check_objective()
         if self.startup_trials < 0:
             raise ValueError(f"startup_trials must be >= 0, got {self.startup_trials}")
         low = [s for s in self.seed_list if s < FIRST_TUNING_SEED]
@@ -203,6 +201,17 @@ class TuneConfig(Schedule, AgentConfigGroups):
             if getattr(self.fixed_agent_config, name) != getattr(defaults, name):
                 raise ValueError(f"--{self.config_group}.{name.replace('_', '-')} is tuned ({param}); "
                                  "leave it out, or change the search space in ddpp_bench/tune.py")
+
+    def _check_objective(self) -> None:
+        if not 1 <= self.objective_iterations <= self.iterations:
+            raise ValueError(f"objective_iterations must be in [1, iterations={self.iterations}], "
+                             f"got {self.objective_iterations}")
+
+    def resolve_schedule(self) -> None:
+        """The task's defaults for what the schedule leaves open (this loads the simulator, which
+        only a study that trains needs: --best reads the study's own settings)."""
+        self.fill_task_defaults(self.task)
+        self._check_objective()
 
     @property
     def seed_list(self) -> list[int]:
@@ -233,6 +242,7 @@ class TuneConfig(Schedule, AgentConfigGroups):
 
     def settings(self) -> dict:
         """What must not change while a study goes on (a resumed study is checked against it)."""
+        self.resolve_schedule()
         return dict(task=self.task, algo=self.algo, seeds=self.seed_list, **self.schedule(),
                     objective_iterations=self.objective_iterations, protocol=self.protocol,
                     fixed_agent_config=dataclasses.asdict(self.fixed_agent_config),
@@ -243,6 +253,7 @@ class TuneConfig(Schedule, AgentConfigGroups):
 
     def run_configs(self, params: dict, folder: str) -> list[RunConfig]:
         """The runs of a trial with ``params``, one per tuning seed, in its run folder."""
+        self.resolve_schedule()
         return [with_threads(RunConfig(task=self.task, algo=self.algo, seed=seed, **self.schedule(),
                                        sim_backend="cpu" if self.workers > 1 else "auto", protocol=self.protocol,
                                        out_root=self.out_root / self.study_name / folder, resume=True,
@@ -278,6 +289,9 @@ def run_score(run: RunConfig, last: int) -> float:
 def train_runs(runs: list[RunConfig], workers: int) -> None:
     """Train (or resume) the runs not finished yet; ``workers`` > 1 trains them in parallel
     processes. Finished ones are skipped: a committed run folder has no checkpoint to reload."""
+    from ddpp_bench.run_folder import finished_iterations  # here: --best loads no torch or simulator
+    from ddpp_bench.training import train
+
     todo = [run for run in runs if finished_iterations(run.run_dir) < run.iterations]
     if workers == 1 or len(todo) <= 1:
         for run in todo:
@@ -293,6 +307,8 @@ def run_folder(trial: FrozenTrial | optuna.Trial) -> str:
 
 
 def make_objective(cfg: TuneConfig):
+    from ddpp_bench.training import RunDiverged
+
     space = search_space(cfg.algo)
 
     def objective(trial: optuna.Trial) -> float:
@@ -387,6 +403,7 @@ def storage_url(cfg: TuneConfig) -> str:
 
 def tune(cfg: TuneConfig) -> optuna.Study:
     """Run (or resume) the study until it holds ``cfg.trials`` finished trials."""
+    cfg.resolve_schedule()  # every setting checked before anything runs
     check_reportable(cfg.out_root, cfg.allow_dirty)
     with exclusive_lock(cfg.out_root / f"{cfg.study_name}.lock", "another process is tuning this study"):
         storage = optuna.storages.RDBStorage(storage_url(cfg))

@@ -21,10 +21,11 @@ from pathlib import Path
 import tyro
 
 from ddpp_bench.agents import AlgoName
-from ddpp_bench.io import atomic_write_csv, code_state, machine, read_csv
+from ddpp_bench.io import atomic_write_csv, code_state, read_csv
+from ddpp_bench.machine import machine
 from ddpp_bench.leaderboard import SCORES, seed_scores, verdict
 from ddpp_bench.rerun import RerunConfig, rerun
-from ddpp_bench.run_folder import read_metrics
+from ddpp_bench.run_record import read_metrics
 from ddpp_bench.stats import improvement_interval
 from ddpp_bench.sweep import parse_seeds
 from ddpp_bench.choices import TaskId

@@ -121,7 +121,7 @@ def test_drawing_window_from_the_link_length_draws_what_a_full_window_draws():
 @pytest.mark.parametrize("algo", ["duel_ddpp", "bootstrapped_dqn_rnd"])
 def test_checkpoint_resumes_onto_another_device(tmp_path, algo):
     from ddpp_bench.config import RunConfig
-    from ddpp_bench.io import atomic_torch_save
+    from ddpp_bench.run_folder import atomic_torch_save
     from ddpp_bench.run_folder import CHECKPOINT_FORMAT, RunFolder
 
     cfg = RunConfig(task="PlanarReach6-v1", algo=algo, out_root=tmp_path, resume=True,

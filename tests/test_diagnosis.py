@@ -17,7 +17,8 @@ from ddpp_bench.envs import make_env
 from ddpp_bench.config import DemoConfig, RunConfig
 from ddpp_bench.diagnosis import DiagnosisConfig, summarize
 from ddpp_bench.io import atomic_write_csv, atomic_write_json
-from ddpp_bench.reference import REFERENCE_RETURNS, load_reference, plan_return_to_go, planner_plan
+from ddpp_bench.reference import plan_return_to_go
+from ddpp_bench.reference_table import REFERENCE_RETURNS, load_reference, planner_plan
 from ddpp_bench.training import train
 from ddpp_bench.tasks.planar_reach import TARGET_XY, planar_fk
 
@@ -223,7 +224,7 @@ def test_protocols_set_the_conditions_and_refuse_contradictions(tmp_path):
     import tyro
 
     from ddpp_bench.config import PROTOCOLS
-    from ddpp_bench.run_folder import load_run_config
+    from ddpp_bench.run_record import load_run_config
 
     cfg = tyro.cli(RunConfig, args=["--protocol", "planner_demos", "--out-root", str(tmp_path)])
     assert cfg.demos == PROTOCOLS["planner_demos"].demos and cfg.demos.episodes_per_iteration > 0

@@ -18,7 +18,8 @@ from ddpp_bench.agents.augment import augment, random_intensity, random_shift
 from ddpp_bench.agents.dqn import dqn_target
 from ddpp_bench.agents.memory import ReplayMemory
 from ddpp_bench.config import RunConfig
-from ddpp_bench.run_folder import RunFolder, load_run_config
+from ddpp_bench.run_folder import RunFolder
+from ddpp_bench.run_record import load_run_config
 from ddpp_bench.sweep import SweepConfig
 from test_agents_training import ChainEnv
 

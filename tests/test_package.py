@@ -34,7 +34,7 @@ def test_the_wheel_carries_the_robot_and_the_reference_table(installed):
 def test_flipcloth_builds_from_the_installed_wheel(installed, tmp_path):
     # Run from an empty folder, the installed copy first on the path: nothing of the checkout is seen.
     code = ("import ddpp_bench, gymnasium as gym, ddpp_bench.tasks\n"
-            "from ddpp_bench.reference import load_reference\n"
+            "from ddpp_bench.reference_table import load_reference\n"
             "print(ddpp_bench.__file__)\n"
             "assert load_reference()[('FlipCloth-v0', 'random')]\n"
             "env = gym.make('FlipCloth-v0', obs_mode='rgb', num_envs=1, compile_cloth=False)\n"

@@ -17,7 +17,8 @@ from tensorboard.backend.event_processing.event_accumulator import EventAccumula
 
 from ddpp_bench.agents import DDPPConfig, DQNConfig, DrQConfig
 from ddpp_bench.config import RunConfig
-from ddpp_bench.io import code_state, exclusive_lock, git_commit, machine
+from ddpp_bench.io import code_state, exclusive_lock, git_commit
+from ddpp_bench.machine import machine
 from ddpp_bench.leaderboard import FIELDS as LEADERBOARD_FIELDS
 from ddpp_bench.leaderboard import LeaderboardConfig, build
 from ddpp_bench.training import train, train_seeds
@@ -105,17 +106,17 @@ def test_each_start_records_its_code_and_machine_and_commit_names_the_first(tmp_
 
 
 def test_runs_into_the_published_archive_refuse_uncommitted_code(tmp_path, monkeypatch):
-    import ddpp_bench.run_folder as run_folder
+    import ddpp_bench.run_record as run_record
     from ddpp_bench.io import REPO_ROOT
-    monkeypatch.setattr(run_folder, "code_state", lambda: {"commit": "abc1234", "dirty": True, "diff_sha256": "f" * 64})
+    monkeypatch.setattr(run_record, "code_state", lambda: {"commit": "abc1234", "dirty": True, "diff_sha256": "f" * 64})
     archive = REPO_ROOT / "results" / "no_such_folder"
     with pytest.raises(SystemExit, match="published archive .* uncommitted changes .* --allow-dirty"):
         train(tiny(archive, algo="dqn", iterations=1), progress=False)
     with pytest.raises(SystemExit, match="uncommitted changes"):
         sweep(SweepConfig(tasks=["PlanarReach6-v1"], algos=["dqn"], seeds="0", out_root=archive, workers=1))
     assert not archive.exists()  # refused before anything was written
-    run_folder.check_reportable(archive, allow_dirty=True)  # told otherwise
-    run_folder.check_reportable(tmp_path, allow_dirty=False)  # scratch output: any code
+    run_record.check_reportable(archive, allow_dirty=True)  # told otherwise
+    run_record.check_reportable(tmp_path, allow_dirty=False)  # scratch output: any code
 
 
 @pytest.mark.slow
@@ -251,14 +252,23 @@ def test_bad_run_settings(tmp_path, kw, match):
         tiny(tmp_path, **kw)
 
 
-def test_run_help_loads_neither_torch_nor_the_simulator():
+@pytest.mark.parametrize("command, args, heavy", [
+    ("run", ["--help"], {"torch", "numpy", "mani_skill", "sapien", "gymnasium"}),
+    ("tune", ["--help"], {"torch", "mani_skill", "sapien"}),
+    ("leaderboard", ["--help"], {"torch", "mani_skill", "sapien"}),
+    # the commands that make no env, at work on the committed results
+    ("tune", ["--algo", "ddpp", "--protocol", "planner_demos", "--out-root", "results/tuning", "--best"],
+     {"torch", "mani_skill", "sapien"}),
+    ("leaderboard", ["--runs", "results/final/cloth_transfer", "--out", "{tmp}", "--no-plots", "--bootstrap-reps", "2000"],
+     {"torch", "mani_skill", "sapien"}),
+])
+def test_commands_that_make_no_env_load_no_simulator(command, args, heavy, tmp_path):
     # python -X importtime lists every module a process imports, one per line of stderr
-    out = subprocess.run([sys.executable, "-X", "importtime", "-m", "ddpp_bench.run", "--help"], capture_output=True,
-                         text=True, cwd=REPO, check=True)
-    assert "--ddpp.eta" in out.stdout
+    out = subprocess.run([sys.executable, "-X", "importtime", "-m", f"ddpp_bench.{command}",
+                          *[a.format(tmp=tmp_path) for a in args]], capture_output=True, text=True, cwd=REPO, check=True)
+    assert out.stdout
     imported = {line.rpartition("|")[2].strip() for line in out.stderr.splitlines()}
-    assert "ddpp_bench.config" in imported
-    assert not imported & {"torch", "numpy", "mani_skill", "sapien", "gymnasium"}
+    assert "ddpp_bench.config" in imported and not imported & heavy
 
 
 @pytest.mark.slow
@@ -473,17 +483,17 @@ def test_a_full_disk_keeps_the_old_file_and_names_the_new_one(tmp_path, monkeypa
 
 
 def test_threads_follow_the_machine_and_a_resumed_run_keeps_its_count(tmp_path, monkeypatch):
-    import ddpp_bench.run_folder as run_folder
-    monkeypatch.setattr(run_folder, "available_cores", lambda: 4)
+    import ddpp_bench.run_record as run_record
+    monkeypatch.setattr(run_record, "available_cores", lambda: 4)
     cfg = tiny(tmp_path, algo="dqn", iterations=1)
-    assert cfg.torch_threads is None and run_folder.with_threads(cfg).torch_threads == 4  # a lone run: every core
+    assert cfg.torch_threads is None and run_record.with_threads(cfg).torch_threads == 4  # a lone run: every core
     jobs = SweepConfig(tasks=["PlanarReach6-v1"], algos=["dqn"], seeds="0-1", workers=2, out_root=tmp_path).jobs()
     assert [j.torch_threads for j in jobs] == [2, 2]  # a sweep shares them out
     train(dataclasses.replace(cfg, torch_threads=1), progress=False)
     record = json.loads((cfg.run_dir / "config.json").read_text())
     assert record["torch_threads"] == 1 and record["starts"][0]["torch_threads"] == 1
     # resumed without a count: the recorded one, whatever the machine now has
-    assert run_folder.with_threads(cfg).torch_threads == 1
+    assert run_record.with_threads(cfg).torch_threads == 1
     assert SweepConfig(tasks=["PlanarReach6-v1"], algos=["dqn"], seeds="0", workers=2,
                        out_root=tmp_path).jobs()[0].torch_threads == 1
     train(dataclasses.replace(cfg, iterations=2, resume=True), progress=False)

@@ -8,7 +8,7 @@ import optuna
 import pytest
 import tyro
 
-import ddpp_bench.tune as tune_module
+import ddpp_bench.training as training_module
 from ddpp_bench.agents import AGENTS, DQNConfig, config_type
 from ddpp_bench.io import exclusive_lock, read_csv
 from ddpp_bench.training import RunDiverged
@@ -113,13 +113,13 @@ def test_trial_interrupted_after_its_first_run_continues_with_its_parameters(tmp
     """A crash leaves the trial FAIL; a killed process (simulated by a SystemExit, which Optuna
     does not catch) leaves it RUNNING. Either way the rerun continues it in its run folder."""
     cfg = tiny(tmp_path, trials=1, seeds="100-101")
-    real_train = tune_module.train
+    real_train = training_module.train
 
     def train_once_then_stop(run, progress):
         real_train(run, progress)
         raise interruption("stopped after the first run")
 
-    monkeypatch.setattr(tune_module, "train", train_once_then_stop)
+    monkeypatch.setattr(training_module, "train", train_once_then_stop)
     with pytest.raises(interruption):
         tune(cfg)
     runs = tmp_path / "PlanarReach6-v1_dqn" / "trial_0" / "PlanarReach6-v1" / "dqn"
@@ -129,7 +129,7 @@ def test_trial_interrupted_after_its_first_run_continues_with_its_parameters(tmp
     assert interrupted.state == (optuna.trial.TrialState.FAIL if interruption is RuntimeError
                                  else optuna.trial.TrialState.RUNNING)
 
-    monkeypatch.setattr(tune_module, "train", real_train)
+    monkeypatch.setattr(training_module, "train", real_train)
     tune(cfg)
     failed, resumed = load(cfg).trials
     assert failed.state == optuna.trial.TrialState.FAIL and resumed.state == optuna.trial.TrialState.COMPLETE
@@ -146,7 +146,7 @@ def test_diverged_trial_is_pruned_and_counts(tmp_path, monkeypatch):
     def diverge(run, progress):
         raise RunDiverged("diverged in iteration 1: loss is nan")
 
-    monkeypatch.setattr(tune_module, "train", diverge)
+    monkeypatch.setattr(training_module, "train", diverge)
     cfg = tiny(tmp_path, trials=1)
     tune(cfg)
     (trial,) = load(cfg).trials
@@ -182,8 +182,12 @@ def test_bad_tune_settings(tmp_path, kw, match):
 def test_cli_and_defaults(tmp_path):
     cfg = tyro.cli(TuneConfig, args=["--task", "FlipCloth-v0", "--algo", "mdqn", "--trials", "6",
                                      "--mdqn.batch-size", "16", "--out-root", str(tmp_path)])
+    assert cfg.iterations is None  # the task's default, resolved when the study trains: --best needs no simulator
+    cfg.resolve_schedule()
     assert (cfg.study_name, cfg.iterations, cfg.seed_list, cfg.objective_iterations) == ("FlipCloth-v0_mdqn", 16,
                                                                                          [100, 101], 5)
+    with pytest.raises(ValueError, match="objective_iterations must be in"):
+        TuneConfig(iterations=3, objective_iterations=4)
     assert cfg.db_path == tmp_path / "FlipCloth-v0_mdqn.db" and cfg.fixed_agent_config.batch_size == 16
     assert isinstance(search_space("duel_ddpp")["eta"], FloatRange)
     demos = tyro.cli(TuneConfig, args=["--algo", "ddpp", "--protocol", "planner_demos", "--out-root", str(tmp_path)])

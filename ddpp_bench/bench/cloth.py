@@ -21,7 +21,8 @@ from torch.utils._python_dispatch import TorchDispatchMode
 
 from ddpp_bench.choices import TorchDevice
 from ddpp_bench.cloth import Cloth, ClothConfig
-from ddpp_bench.io import atomic_write_csv, check_replaceable, device_name, git_commit
+from ddpp_bench.io import atomic_write_csv, check_replaceable, git_commit
+from ddpp_bench.machine import device_name
 from ddpp_bench.rollout import resolve_device
 
 

@@ -22,7 +22,8 @@ import torch
 
 from ddpp_bench.agents import AlgoName, make_agent
 from ddpp_bench.envs import make_env
-from ddpp_bench.io import atomic_write_csv, check_replaceable, device_name, git_commit
+from ddpp_bench.io import atomic_write_csv, check_replaceable, git_commit
+from ddpp_bench.machine import device_name
 from ddpp_bench.rollout import run_episodes
 from ddpp_bench.task_env import SimBackend, resolve_backend
 from ddpp_bench.tasks import TaskId, task_class

@@ -21,7 +21,8 @@ import torch
 from ddpp_bench.envs import make_env
 from ddpp_bench.task_env import SimBackend, render_backend, resolve_backend
 from ddpp_bench.tasks import TaskId, task_class
-from ddpp_bench.io import atomic_write_csv, check_replaceable, device_name, git_commit
+from ddpp_bench.io import atomic_write_csv, check_replaceable, git_commit
+from ddpp_bench.machine import device_name
 
 FIELDS = ["task", "num_envs", "sim_backend", "device", "repeats", "steps_per_repeat",
           "median_steps_per_s", "min_steps_per_s", "max_steps_per_s", "median_steps_per_cpu_s", "median_ms_per_step",

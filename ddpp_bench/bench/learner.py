@@ -29,7 +29,8 @@ import torch
 from ddpp_bench.choices import TorchDevice
 from ddpp_bench.agents import AGENTS, AlgoName, DDPPConfig, config_type, make_agent
 from ddpp_bench.agents.base import Agent, make_optimizer, regression_loss
-from ddpp_bench.io import atomic_write_csv, check_replaceable, device_name, git_commit
+from ddpp_bench.io import atomic_write_csv, check_replaceable, git_commit
+from ddpp_bench.machine import device_name
 
 
 RoofVariant = Literal["compiled", "bf16"]

@@ -1,0 +1,40 @@
+"""The reference returns table (``python -m ddpp_bench.reference`` computes it; a copy ships with
+the package): the random, never-move and planner returns per task that the leaderboard's
+normalized score stands on, and the reaching planner's plan. Read without torch or the
+simulator."""
+
+from __future__ import annotations
+
+from pathlib import Path
+from typing import Literal, get_args
+
+from ddpp_bench.io import read_csv
+from ddpp_bench.package_data import package_file
+
+FIELDS = ["task", "policy", "episodes", "return_mean", "return_std", "settings"]
+REFERENCE_RETURNS = package_file("data", "reference_returns.csv")
+Policy = Literal["random", "never_move", "planner"]
+REFERENCE_POLICIES: tuple[str, ...] = get_args(Policy)
+
+
+def planner_plan(task: str, path: Path | None = None) -> list[int] | None:
+    """The planner's action sequence for ``task`` from the reference table (default: the one
+    shipped with the package; None if absent, or where the planner has no one plan: the cloth's
+    plans per episode)."""
+    path = REFERENCE_RETURNS if path is None else Path(path)
+    if not path.exists():
+        return None
+    for row in read_csv(path):
+        if row["task"] == task and row["policy"] == "planner":
+            settings = dict(part.strip().split("=", 1) for part in row["settings"].split(";"))
+            return [int(a) for a in settings["plan"].split()] if "plan" in settings else None
+    return None
+
+
+def load_reference(path: Path | None = None) -> dict[tuple[str, str], float]:
+    """{(task, policy): return_mean} from the reference table (default: the one shipped with the
+    package; {} if it does not exist)."""
+    path = REFERENCE_RETURNS if path is None else Path(path)
+    if not path.exists():
+        return {}
+    return {(r["task"], r["policy"]): float(r["return_mean"]) for r in read_csv(path)}
