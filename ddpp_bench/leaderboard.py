@@ -34,7 +34,8 @@ Leaderboard columns:
   (rliable's ``aggregate_iqm``) with its 95% bootstrap percentile interval
   (``ddpp_bench.stats``), for the final greedy return, the last-3 mean, the greedy AUC, the
   training episodes' AUC (what the paper's curves plot), and each normalized.
-- ``random_return``, ``never_move_return``, ``planner_return``: the reference returns.
+- ``random_return``, ``never_move_return``, ``planner_return``, ``ceiling_return``: the reference
+  returns (the ceiling: the task's solved state at every step, where it has one).
 
 Claims: the probability of improvement P(better > worse) over seeds (rliable's
 ``probability_of_improvement``, i.e. the Mann-Whitney U statistic / (n_better·n_worse)) with

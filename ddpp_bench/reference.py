@@ -45,6 +45,7 @@ import gymnasium as gym
 import torch
 import tyro
 
+from ddpp_bench.config import Schedule
 from ddpp_bench.envs import make_env
 from ddpp_bench.io import atomic_write_csv, read_csv
 from ddpp_bench.reference_table import FIELDS, REFERENCE_POLICIES, REFERENCE_RETURNS, Policy, planner_plan
@@ -55,7 +56,7 @@ from ddpp_bench.tasks.planar_reach import EPISODE_STEPS, INCREMENTS, TARGET_XY, 
 @dataclass
 class ReferenceConfig:
     tasks: list[TaskId] = field(default_factory=lambda: ["PlanarReach6-v1", "PlanarReach15-v1"])
-    policies: list[Policy] = field(default_factory=lambda: ["random", "never_move", "planner"])
+    policies: list[Policy] = field(default_factory=lambda: ["random", "never_move", "planner", "ceiling"])
     """Reference policies to compute; the table's rows of the others are kept."""
     random_episodes: int = 1000
     """Episodes of the random policy (at least 1000 for the reaching tasks' table)."""
@@ -68,7 +69,8 @@ class ReferenceConfig:
     """Planner variants: weight of the 'if it stopped here' look-ahead in the beam ranking."""
     cloth_planner_episodes: int = 5
     """Jittered FlipCloth episodes of the cloth planner (depth 1: 37 simulated actions per
-    action, ~1 CPU minute an episode; 3-30 min of wall time on a shared 2-core machine)."""
+    action, ~1 CPU minute an episode; 3-30 min of wall time on a shared 2-core machine), and of
+    its ceiling (one render an episode)."""
     cloth_lookahead_depth: int = 1
     """Actions the cloth planner looks ahead (1: the best next reward)."""
     cloth_lookahead_width: int = 3
@@ -309,9 +311,30 @@ def never_move_row(task: str, cfg: ReferenceConfig) -> dict:
                 return_std=0.0, settings=f"steps={EPISODE_STEPS}")
 
 
+def ceiling_row(task: str, cfg: ReferenceConfig) -> dict:
+    """The task's physical ceiling over ``cloth_planner_episodes`` jittered episodes: T = 30 times
+    the reward of its solved state (``show_solved_state``) from each episode's start."""
+    env = make_env(task, num_envs=1, seed=cfg.seed, sim_backend="cpu")
+    seeds = [cfg.seed + ep for ep in range(cfg.cloth_planner_episodes)]
+    returns = []
+    try:
+        for seed in seeds:
+            env.reset(seed=seed)
+            solved = env.unwrapped
+            solved.show_solved_state()
+            reward = float(solved.compute_dense_reward(None, None, solved.evaluate())[0])
+            returns.append(reward * Schedule().steps_per_episode)
+    finally:
+        env.close()
+    return dict(task=task, policy="ceiling", episodes=len(returns), return_mean=round(statistics.mean(returns), 4),
+                return_std=round(statistics.pstdev(returns), 4),
+                settings=f"solved state at every step; seeds={seeds[0]}-{seeds[-1]}; "
+                         f"returns={' '.join(f'{r:.4f}' for r in returns)}")
+
+
 # what computes each reference row: the policy, and for "planner" the task's reference_planner
 REFERENCE_ROWS = {"random": random_row, "never_move": never_move_row, "beam_search": beam_search_planner_row,
-                  "lookahead": lookahead_planner_row}
+                  "lookahead": lookahead_planner_row, "ceiling": ceiling_row}
 
 
 def compute(cfg: ReferenceConfig) -> list[dict]:

@@ -1,6 +1,6 @@
 """The reference returns table (``python -m ddpp_bench.reference`` computes it; a copy ships with
 the package): the random, never-move and planner returns per task that the leaderboard's
-normalized score stands on, and the reaching planner's plan. Read without torch or the
+normalized score stands on, the reaching planner's plan, and a task's physical ceiling. Read without torch or the
 simulator."""
 
 from __future__ import annotations
@@ -13,7 +13,7 @@ from ddpp_bench.package_data import package_file
 
 FIELDS = ["task", "policy", "episodes", "return_mean", "return_std", "settings"]
 REFERENCE_RETURNS = package_file("data", "reference_returns.csv")
-Policy = Literal["random", "never_move", "planner"]
+Policy = Literal["random", "never_move", "planner", "ceiling"]
 REFERENCE_POLICIES: tuple[str, ...] = get_args(Policy)
 
 

@@ -17,6 +17,7 @@ from ddpp_bench import reference
 from ddpp_bench.envs import make_env
 from ddpp_bench.tasks import task_class
 from ddpp_bench.io import atomic_write_csv, read_csv
+from ddpp_bench.reference_table import load_reference
 from ddpp_bench.robots import Nextage, NextageKinematics
 from ddpp_bench.tasks import flip_cloth as fc
 
@@ -525,3 +526,17 @@ def test_the_reference_skips_the_policies_a_task_does_not_have(tmp_path, monkeyp
     monkeypatch.setattr(reference, "make_env", lambda *args, **kwargs: pytest.fail("built an env"))
     rows = reference.compute(reference.ReferenceConfig(tasks=[TASK], policies=["never_move"], out=tmp_path / "r.csv"))
     assert rows == [] and read_csv(tmp_path / "r.csv") == []
+
+
+def test_the_solved_state_is_the_cloth_turned_over_on_its_footprint(envs):
+    agent_env, _ = envs
+    agent_env.reset(seed=2)
+    task = agent_env.unwrapped
+    footprint = task.cloth.bounding_box_xy().clone()
+    assert float(task.evaluate()["red_fraction"][0]) == 0.0  # green side up at the start
+    task.show_solved_state()
+    assert torch.allclose(task.cloth.bounding_box_xy(), footprint)  # where it lay, red side up
+    red = float(task.evaluate()["red_fraction"][0])
+    # the ceiling's per-step reward (41.85 / 30 in the reference table: 5 x 28% of the image)
+    assert red == pytest.approx(load_reference()[(TASK, "ceiling")] / 30 / task.reward_scale, abs=0.02)
+    agent_env.reset(seed=2)

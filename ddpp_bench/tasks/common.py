@@ -112,7 +112,9 @@ class DiscreteTaskEnv(BaseEnv):
     # The reference policies the leaderboard scores against (ddpp_bench.reference computes them):
     # "random" for every task; "never_move" where an action holds the start pose; "planner"
     # with the planner ``reference_planner`` names ("beam_search": over exact kinematics, for a
-    # deterministic task; "lookahead": tries the actions in the simulator itself).
+    # deterministic task; "lookahead": tries the actions in the simulator itself); "ceiling",
+    # the return of being in the solved state at every step (``show_solved_state``), where no
+    # planner reaches it.
     reference_policies: tuple[str, ...] = ("random",)
     reference_planner: str | None = None
     # The task's batched torch path without a ManiSkill scene (sim_backend="torch"), if it has one.
@@ -147,6 +149,11 @@ class DiscreteTaskEnv(BaseEnv):
         self._batched_episode_rng[idx] = BatchedRNG.from_seeds(self._episode_seed[idx],
                                                                backend=self._batched_rng_backend).rngs
         self._episode_rng = self._batched_episode_rng[0]
+
+    def show_solved_state(self) -> None:
+        """Put every env in its best state, whose reward is the task's highest (tasks with a
+        "ceiling" reference)."""
+        raise NotImplementedError(f"{type(self).__name__} has no solved state to show")
 
     def step(self, action):
         obs, reward, _, truncated, info = super().step(action)

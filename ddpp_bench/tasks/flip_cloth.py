@@ -132,7 +132,7 @@ class FlipClothEnv(DiscreteTaskEnv):
     deterministic = False  # the cloth's placement is jittered at every reset
     episode_metrics = ("red_fraction",)
     exploration_metric = ("red_fraction", "max")
-    reference_policies = ("random", "planner")
+    reference_policies = ("random", "planner", "ceiling")
     reference_planner = "lookahead"
     reward_scale = REWARD_SCALE
     success_threshold = SUCCESS_RED_FRACTION
@@ -457,6 +457,14 @@ class FlipClothEnv(DiscreteTaskEnv):
             rgb = cam.get_obs(rgb=True, depth=False, position=False, segmentation=False)
             self._sensor_cache = {uid: rgb}
         return self._sensor_cache[uid]["rgb"]
+
+    def show_solved_state(self) -> None:
+        """Every env's cloth turned over on its own footprint (its columns mirrored, so its
+        triangles face down: the red side up), at rest: the state a perfect flip leaves."""
+        cloth, R = self.cloth, self.cloth.R
+        cloth.pos = cloth.pos.view(cloth.B, R, R, 3).flip(2).reshape(cloth.B, R * R, 3).clone()
+        cloth.vel = torch.zeros_like(cloth.vel)
+        self._state_changed()
 
     def evaluate(self) -> dict[str, Any]:
         rgb = self.head_camera_rgb()
