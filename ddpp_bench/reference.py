@@ -22,7 +22,10 @@
   ``cloth_lookahead_depth`` d > 1 a candidate is scored by its reward plus the best reward
   sum of the d - 1 actions after it, expanding only the ``cloth_lookahead_width`` best
   candidates (by reward) at each level. One episode per jittered placement (episode seeds
-  ``seed`` .. ``seed + episodes - 1``); mean and std over the episodes.
+  ``seed`` .. ``seed + episodes - 1``); mean and std over the episodes. A run stopped part way
+  resumes with the episodes it finished (kept beside ``--out`` until the row is written).
+- ceiling (FlipCloth): the reward of the task's solved state (``show_solved_state``: the cloth
+  turned over on its own footprint) at every step of an episode, per jittered placement.
 
 Writes ``--out`` (task, policy, episodes, return_mean, return_std, ...), replacing the rows of
 the (task, policy) pairs computed and keeping the others. The table that runs and the
@@ -33,7 +36,11 @@ is (R - R_random) / (R_planner - R_random).
 
 from __future__ import annotations
 
+import contextlib
+import hashlib
+import json
 import multiprocessing as mp
+import shutil
 import statistics
 import time
 from concurrent.futures import ProcessPoolExecutor
@@ -47,7 +54,7 @@ import tyro
 
 from ddpp_bench.config import Schedule
 from ddpp_bench.envs import make_env
-from ddpp_bench.io import atomic_write_csv, read_csv
+from ddpp_bench.io import atomic_write_csv, atomic_write_json, read_csv
 from ddpp_bench.reference_table import FIELDS, REFERENCE_POLICIES, REFERENCE_RETURNS, Policy, planner_plan
 from ddpp_bench.tasks import TaskId, flip_cloth, task_class
 from ddpp_bench.tasks.planar_reach import EPISODE_STEPS, INCREMENTS, TARGET_XY, planar_fk
@@ -232,21 +239,38 @@ def cloth_planner_episode(env, seed: int, candidates: Sequence[int], depth: int 
     return rewards, actions
 
 
+def finished_episodes(task: str, cfg: ReferenceConfig) -> Path:
+    """Where the lookahead planner keeps each finished episode until its row is written, one
+    JSON file per episode seed, beside ``--out`` in a folder named by the search: a run stopped
+    part way resumes with the episodes it had finished (a deep search takes CPU-hours)."""
+    search = json.dumps([task, cfg.cloth_lookahead_depth, cfg.cloth_lookahead_width, cfg.cloth_candidates])
+    return Path(cfg.out).parent / f".{Path(cfg.out).stem}_planner" / hashlib.sha256(search.encode()).hexdigest()[:16]
+
+
 def cloth_planner_episodes(task: str, cfg: ReferenceConfig, seeds: list[int]) -> list[float]:
-    """The cloth planner's returns of the episodes with these seeds, in one env."""
+    """The cloth planner's returns of the episodes with these seeds, in one env; each episode
+    finished before (``finished_episodes``) is read back instead of run."""
     torch.set_num_threads(cfg.torch_threads)
-    env = make_env(task, num_envs=1, seed=cfg.seed, sim_backend="cpu")
-    returns = []
+    kept = finished_episodes(task, cfg)
+    returns, env = [], None
     try:
         for seed in seeds:
+            path = kept / f"seed_{seed}.json"
+            if path.exists():
+                returns.append(json.loads(path.read_text())["return"])
+                print(f"{task}: planner episode {seed}: return {returns[-1]:.4f}, finished before ({path})", flush=True)
+                continue
+            env = env or make_env(task, num_envs=1, seed=cfg.seed, sim_backend="cpu")
             t0 = time.perf_counter()
             rewards, actions = cloth_planner_episode(env, seed, cfg.cloth_candidates, cfg.cloth_lookahead_depth,
                                                      cfg.cloth_lookahead_width)
             returns.append(sum(rewards))
+            atomic_write_json(path, {"return": returns[-1], "actions": actions})
             print(f"{task}: planner episode {seed}: return {returns[-1]:.4f} "
                   f"({time.perf_counter() - t0:.0f} s), actions {' '.join(map(str, actions))}", flush=True)
     finally:
-        env.close()
+        if env is not None:
+            env.close()
     return returns
 
 
@@ -351,6 +375,10 @@ def compute(cfg: ReferenceConfig) -> list[dict]:
             print(f"{task}: {policy} {row['return_mean']} ± {row['return_std']} ({row['episodes']} episodes; "
                   f"{row['settings'][:60]})", flush=True)
     atomic_write_csv(cfg.out, merged_rows(read_csv(cfg.out) if cfg.out.exists() else [], new_rows), FIELDS)
+    for task in cfg.tasks:  # their rows hold the finished episodes now
+        shutil.rmtree(finished_episodes(task, cfg), ignore_errors=True)
+        with contextlib.suppress(OSError):  # unless a stopped run of another search still needs it
+            finished_episodes(task, cfg).parent.rmdir()
     print(f"wrote {cfg.out}")
     return new_rows
 

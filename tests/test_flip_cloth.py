@@ -5,6 +5,7 @@ Two env instances are shared by the whole module (both built with the network bl
 agent-facing ``make_env`` one and a ``gym.make(..., render_mode="rgb_array")`` one.
 """
 
+import dataclasses
 import socket
 
 import gymnasium as gym
@@ -540,3 +541,28 @@ def test_the_solved_state_is_the_cloth_turned_over_on_its_footprint(envs):
     # the ceiling's per-step reward (41.85 / 30 in the reference table: 5 x 28% of the image)
     assert red == pytest.approx(load_reference()[(TASK, "ceiling")] / 30 / task.reward_scale, abs=0.02)
     agent_env.reset(seed=2)
+
+
+def test_a_stopped_planner_reference_resumes_with_the_episodes_it_finished(tmp_path, monkeypatch):
+    ran = []
+
+    def episode(env, seed, candidates, depth, width):
+        ran.append(seed)
+        if seed == 6 and len(ran) == 2:
+            raise KeyboardInterrupt  # stopped during its second episode
+        return [float(seed)], [0]
+
+    monkeypatch.setattr(reference, "make_env", lambda task, **kwargs: type("Env", (), {"close": lambda self: None})())
+    monkeypatch.setattr(reference, "cloth_planner_episode", episode)
+    cfg = reference.ReferenceConfig(tasks=[TASK], policies=["planner"], cloth_planner_episodes=2, seed=5,
+                                    cloth_lookahead_depth=2, cloth_candidates=[FOLD, 3], out=tmp_path / "r.csv")
+    with pytest.raises(KeyboardInterrupt):
+        reference.compute(cfg)
+    assert (reference.finished_episodes(TASK, cfg) / "seed_5.json").exists() and not (tmp_path / "r.csv").exists()
+    reference.compute(dataclasses.replace(cfg, cloth_lookahead_width=2))  # another search: starts afresh
+    assert ran == [5, 6, 5, 6]
+    reference.compute(cfg)
+    assert ran == [5, 6, 5, 6, 6]  # episode 5 read back, 6 run
+    (row,) = [r for r in read_csv(cfg.out) if r["settings"].startswith("lookahead_depth=2; lookahead_width=3")]
+    assert row["settings"].endswith("returns=5.0000 6.0000")
+    assert not (tmp_path / ".r_planner").exists()  # the rows hold them now
