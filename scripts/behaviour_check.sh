@@ -18,22 +18,22 @@ for group in dqn drq mdqn boot-dqn boot-dqn-rnd; do SMALL+=" --$group.learning-s
 runs() {  # runs <tree> <out>
   cd "$1"
   for algo in $ALGOS; do
-    "$PY" -m ddpp_bench.run --task PlanarReach6-v1 --algo "$algo" $SHORT $SMALL --out-root "$2/paper" > /dev/null
+    "$PY" -m ddpp_bench.run --task PlanarReach6-v1 --algo "$algo" $SHORT $SMALL --out-root "$2/paper"
   done
   for algo in ddpp dqn; do
     "$PY" -m ddpp_bench.run --task PlanarReach15-v1 --algo "$algo" $SHORT $SMALL --protocol planner_demos \
-      --out-root "$2/planner_demos" > /dev/null
+      --out-root "$2/planner_demos"
   done
   "$PY" -m ddpp_bench.run --task FlipCloth-v0 --algo duel_dqn --iterations 2 --episodes-per-iteration 1 \
     --steps-per-episode 4 --eval-episodes 1 --dqn.learning-starts 2 --dqn.batch-size 2 --sim-backend cpu \
-    --device cpu --out-root "$2/cloth" > /dev/null
+    --device cpu --out-root "$2/cloth"
 }
 
 for side in base head; do
   rev=$([ "$side" = base ] && echo "$BASE" || echo "$HEAD")
   git -C "$ROOT" worktree add -q --detach "$WORK/$side" "$rev"
   echo "training the short runs at $(git -C "$WORK/$side" log --oneline -1)"
-  (runs "$WORK/$side" "$WORK/out_$side" 2>&1 | tail -3)
+  (runs "$WORK/$side" "$WORK/out_$side") > "$WORK/$side.log" 2>&1 || { tail -20 "$WORK/$side.log"; exit 1; }
 done
 "$PY" - "$WORK/out_base" "$WORK/out_head" <<'PYEOF'
 import csv, sys
