@@ -15,18 +15,18 @@ SHORT="--iterations 2 --episodes-per-iteration 2 --steps-per-episode 8 --sim-bac
 SMALL=""
 for group in dqn drq mdqn boot-dqn boot-dqn-rnd; do SMALL+=" --$group.learning-starts 8 --$group.batch-size 8"; done
 
-runs() {  # runs <tree> <out>
+runs() {  # runs <tree> <out>; each run's failure ends it (set -e does not act in a || list)
   cd "$1"
   for algo in $ALGOS; do
-    "$PY" -m ddpp_bench.run --task PlanarReach6-v1 --algo "$algo" $SHORT $SMALL --out-root "$2/paper"
+    "$PY" -m ddpp_bench.run --task PlanarReach6-v1 --algo "$algo" $SHORT $SMALL --out-root "$2/paper" || return 1
   done
   for algo in ddpp dqn; do
     "$PY" -m ddpp_bench.run --task PlanarReach15-v1 --algo "$algo" $SHORT $SMALL --protocol planner_demos \
-      --out-root "$2/planner_demos"
+      --out-root "$2/planner_demos" || return 1
   done
   "$PY" -m ddpp_bench.run --task FlipCloth-v0 --algo duel_dqn --iterations 2 --episodes-per-iteration 1 \
     --steps-per-episode 4 --eval-episodes 1 --dqn.learning-starts 2 --dqn.batch-size 2 --sim-backend cpu \
-    --device cpu --out-root "$2/cloth"
+    --device cpu --out-root "$2/cloth" || return 1
 }
 
 for side in base head; do
