@@ -11,9 +11,8 @@ from pathlib import Path
 import numpy as np
 
 from ddpp_bench.agents import AlgoName
-from ddpp_bench.choices import check_choice
+from ddpp_bench.choices import TaskId, check_choice
 from ddpp_bench.run_record import read_metrics, read_run_record, recorded_protocol
-from ddpp_bench.choices import TaskId
 
 
 # Per-seed scores with an IQM and its interval in the leaderboard: (raw name, normalized name).

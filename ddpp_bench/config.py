@@ -199,8 +199,7 @@ class RunConfig(Schedule, AgentConfigGroups):
                              f"{preset.demos}; pass --protocol custom to choose them yourself")
         self.agent_obs, self.demos = preset.agent_obs, dataclasses.replace(preset.demos)
         if preset.episodes_per_iteration is not None:
-            schedule_default = Schedule.__dataclass_fields__["episodes_per_iteration"].default
-            if self.episodes_per_iteration not in (schedule_default, preset.episodes_per_iteration):
+            if self.episodes_per_iteration not in (Schedule().episodes_per_iteration, preset.episodes_per_iteration):
                 raise ValueError(f"protocol {self.protocol!r} sets episodes_per_iteration="
                                  f"{preset.episodes_per_iteration}; pass --protocol custom to choose it yourself")
             self.episodes_per_iteration = preset.episodes_per_iteration

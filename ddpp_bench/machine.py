@@ -4,6 +4,7 @@ and BLAS / oneDNN builds torch uses (recorded in every run, and beside every ben
 from __future__ import annotations
 
 import os
+import platform
 from pathlib import Path
 from typing import Any
 

@@ -29,8 +29,8 @@
 
 Writes ``--out`` (task, policy, episodes, return_mean, return_std, ...), replacing the rows of
 the (task, policy) pairs computed and keeping the others. The table that runs and the
-leaderboard read by default ships with the package (``REFERENCE_RETURNS``); to change it,
-compute into ``--out ddpp_bench/data/reference_returns.csv``. The leaderboard's normalized score
+leaderboard read by default ships with the package (``reference_table.REFERENCE_RETURNS``); to
+change it, compute into ``--out ddpp_bench/data/reference_returns.csv``. The leaderboard's normalized score
 is (R - R_random) / (R_planner - R_random).
 """
 
@@ -46,16 +46,15 @@ import time
 from concurrent.futures import ProcessPoolExecutor
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Literal, Sequence, get_args
+from typing import Sequence
 
-import gymnasium as gym
 import torch
 import tyro
 
 from ddpp_bench.config import Schedule
 from ddpp_bench.envs import make_env
 from ddpp_bench.io import atomic_write_csv, atomic_write_json, read_csv
-from ddpp_bench.reference_table import FIELDS, REFERENCE_POLICIES, REFERENCE_RETURNS, Policy, planner_plan
+from ddpp_bench.reference_table import FIELDS, Policy, planner_plan
 from ddpp_bench.tasks import TaskId, flip_cloth, task_class
 from ddpp_bench.tasks.planar_reach import EPISODE_STEPS, INCREMENTS, TARGET_XY, planar_fk
 
@@ -301,7 +300,7 @@ def lookahead_planner_row(task: str, cfg: ReferenceConfig) -> dict:
 
 def beam_search_planner_row(task: str, cfg: ReferenceConfig) -> dict:
     """The reaching planner's reference row: the best beam-search variant's return and plan."""
-    n_links = gym.make(task, obs_mode="none", sim_backend="cpu", render_backend="none").unwrapped.n_links
+    n_links = task_class(task).default_n_links
     variants = [(beam_search_reach(n_links, cfg.beam_width, stop_weight=w, joint_stride=s), s, w)
                 for s in cfg.joint_strides if s < n_links for w in cfg.stop_weights]
     (best, plan), stride, weight = max(variants, key=lambda v: v[0][0])
@@ -330,7 +329,7 @@ def random_row(task: str, cfg: ReferenceConfig) -> dict:
 
 
 def never_move_row(task: str, cfg: ReferenceConfig) -> dict:
-    n_links = gym.make(task, obs_mode="none", sim_backend="cpu", render_backend="none").unwrapped.n_links
+    n_links = task_class(task).default_n_links
     return dict(task=task, policy="never_move", episodes=1, return_mean=round(never_move_return(n_links), 4),
                 return_std=0.0, settings=f"steps={EPISODE_STEPS}")
 

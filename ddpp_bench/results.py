@@ -33,8 +33,7 @@ from ddpp_bench.io import atomic_write_text, read_csv
 VERDICT_FOLDERS = (("final/planner_demos", "`planner_demos`"), ("final/paper", "`paper`"),
                    ("final/cloth_transfer", "reaching settings"))
 # Every runs folder with a leaderboard: the reported ones, then the v0 history at the root.
-FOLDER_OF = tuple(folder for folder, _ in VERDICT_FOLDERS)
-FOLDERS = FOLDER_OF + (".",)
+FOLDERS = tuple(folder for folder, _ in VERDICT_FOLDERS) + (".",)
 # The condition of a folder's runs that ran at the config defaults (experiments.STAGES: untuned).
 AT_DEFAULTS = "defaults"
 ALGO_LABELS = {"ddpp": "DDPP", "duel_ddpp": "Duel DDPP", "dqn": "DQN", "duel_dqn": "Duel DQN", "mdqn": "M-DQN",
@@ -80,27 +79,30 @@ def _verdict(by_score: dict[str, dict], column: str) -> str:
     return "; ".join(f"{SCORE_LABELS[name]}: {word}" for name, word in words.items())
 
 
+def stages_of(folder: str, task: str) -> list:
+    """The stages (experiments.STAGES) whose runs of ``task`` lie in ``folder``."""
+    return [stage for stage in STAGES.values() if f"final/{stage.folder}" == folder and stage.task == task]
+
+
 def untuned(folder: str, task: str) -> bool:
-    """The stage behind ``folder``'s runs of ``task`` runs the config defaults, no study's settings."""
-    return any(f"final/{stage.folder}" == folder and stage.task == task and stage.tuned_under is None
-               for stage in STAGES.values())
+    """``folder``'s runs of ``task`` run the config defaults, no study's settings."""
+    return any(stage.tuned_under is None for stage in stages_of(folder, task))
 
 
 def rests_on(folder: str, task: str) -> str:
     """What a verdict row rests on besides the agents' own samples of an instance they were not
     tuned on: the studies' instance (PlanarReach6-v1 is deterministic, with one start state),
     and demonstrations outside the sample count."""
-    stages = [s for s in STAGES.values() if f"final/{s.folder}" == folder and s.task == task]
+    stages = stages_of(folder, task)
     notes = []
-    if task == TUNED_ON and any(s.tuned_under is not None for s in stages):
+    if task == TUNED_ON and any(stage.tuned_under is not None for stage in stages):
         notes.append("tuned on this instance")
-    for stage in stages:
-        protocol = PROTOCOLS[stage.protocol]
-        if protocol.demos.episodes_per_iteration and protocol.episodes_per_iteration is None:
-            schedule = Schedule.task_defaults(task) | {"steps_per_episode": Schedule().steps_per_episode}
-            demos = protocol.demos.episodes_per_iteration * schedule["steps_per_episode"] * schedule["iterations"]
-            notes.append(f"{demos} transitions of the planner (whose return is 1.0) beside the samples")
-            break
+    outside = [PROTOCOLS[stage.protocol] for stage in stages if PROTOCOLS[stage.protocol].demos.episodes_per_iteration
+               and PROTOCOLS[stage.protocol].episodes_per_iteration is None]  # demonstrations not in the budget
+    if outside:
+        demos = (outside[0].demos.episodes_per_iteration * Schedule().steps_per_episode
+                 * Schedule.task_defaults(task)["iterations"])
+        notes.append(f"{demos} transitions of the planner (whose return is 1.0) beside the samples")
     return "; ".join(notes) or "–"
 
 
@@ -128,7 +130,7 @@ def verdicts_markdown(root: Path) -> str:
             cells = [_interval(by_score[score]) if score in by_score else "" for score in SCORE_LABELS]
             lines.append(f"| {f'{_label(name)} ({claim.source})' if i == 0 else ''} | {task}, {where} | {seeds} | "
                          + " | ".join(cells) + f" | {_verdict(by_score, 'verdict')} | {_verdict(by_score, 'verdict_holm')} "
-                         f"| {rests_on(FOLDER_OF[folder_index], task)} |")
+                         f"| {rests_on(VERDICT_FOLDERS[folder_index][0], task)} |")
     return "\n".join(lines) + "\n"
 
 

@@ -32,8 +32,7 @@ from ddpp_bench.agents import AGENTS, AlgoName
 from ddpp_bench.config import (CONFIG_FIELDS, AgentConfigGroups, DemoConfig, ProtocolName, RayConfig, RunConfig,
                                Schedule)
 from ddpp_bench.run_record import available_cores, check_reportable, differing_settings, load_run_config, with_threads
-from ddpp_bench.choices import AgentObs
-from ddpp_bench.choices import TaskId
+from ddpp_bench.choices import AgentObs, TaskId
 
 
 def parse_seeds(text: str) -> list[int]:

@@ -178,3 +178,14 @@ def test_gpu_backend_without_physx_gpu_says_so_in_one_line(capsys):
     assert resolve_backend("auto", GPU_SIM_MIN_ENVS, cuda=True, physx_gpu=False) == "cpu"
     said = capsys.readouterr().err
     assert said.count("\n") == 1 and "the CPU backend" in said and library.name in said
+
+
+def test_the_machine_is_named_without_proc_cpuinfo(monkeypatch):
+    import ddpp_bench.machine as machine_module
+
+    def unreadable(self, *args, **kwargs):
+        raise OSError("no /proc here")
+
+    monkeypatch.setattr(machine_module.Path, "read_text", unreadable)
+    assert machine_module.device_name("cpu").endswith("cores)")
+    assert machine_module.machine("cpu")["cpu_isa_flags"] == []

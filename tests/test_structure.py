@@ -183,7 +183,8 @@ def test_no_module_outside_tasks_names_a_task():
 
 
 def test_every_task_names_reference_policies_the_reference_computes():
-    from ddpp_bench.reference import REFERENCE_POLICIES, REFERENCE_ROWS
+    from ddpp_bench.reference import REFERENCE_ROWS
+    from ddpp_bench.reference_table import REFERENCE_POLICIES
     from ddpp_bench.tasks import task_class
 
     for task in get_args(TaskId):

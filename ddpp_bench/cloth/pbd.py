@@ -34,11 +34,12 @@ Physics per substep (``dt`` = 1/120 s; 1/60 s did not hold a fold in earlier wor
    matmul of quantised distances and an ``amin`` of float keys ``level * N + j`` (index and
    distance in one value), rebuilt every ``collision_rebuild_every`` substeps;
 4. support ``z >= table_height + thickness/2`` over the table top (``table_xy``), the floor's
-   (``floor_height``) beyond its edges, so a cloth pulled over an edge drapes and slides off;
-   ``v = (x - x_prev) / dt``; Coulomb friction on what supports a particle, at velocity level (normal force = the particle's weight: sliding is
-   braked by ``kinetic_friction g dt`` per substep, stopped below ``static_friction g dt``;
-   it never undoes constraint corrections, which would freeze a stretched cloth); cloth-cloth
-   contacts lose ``contact_damping`` of their velocity.
+   (``floor_height``) beyond its edges, and the table's sides keep out the particles below its
+   top, so a cloth pulled over an edge hangs down the side; ``v = (x - x_prev) / dt``; Coulomb
+   friction on what supports a particle, at velocity level (normal force = the particle's
+   weight: sliding is braked by ``kinetic_friction g dt`` per substep, stopped below
+   ``static_friction g dt``; it never undoes constraint corrections, which would freeze a
+   stretched cloth); cloth-cloth contacts lose ``contact_damping`` of their velocity.
 
 No Python loop runs over particles or constraints: a substep is a fixed sequence of small
 tensor ops whatever ``B``, so at small ``B`` on CPU per-op overhead dominates, which
@@ -100,8 +101,8 @@ class ClothConfig:
     """World z of the table top."""
     table_xy: tuple[float, float, float, float] = (-1.0, -1.0, 1.0, 1.0)
     """The table top's extent (xmin, ymin, xmax, ymax) [m]: pick and place points outside it
-    are refused, and the top supports only the particles over it that were not below it (its
-    sides are not modelled: a particle that fell off stays under the top until lifted above)."""
+    are refused, and the top supports only the particles over it that were not below it; the
+    table is a box from the floor up, so a particle below the top stays outside its sides."""
     floor_height: float = -0.75
     """World z of the floor beyond the table's edges [m], where a cloth that fell off rests."""
     long_range_attachment: bool = True
@@ -666,12 +667,12 @@ class Cloth:
                 x = torch.where(held, torch.addcmul(gripb, dp, scale), x)
         if cfg.self_collision and n_act is None:
             x, n_act = self._collide(x, prev, wf, nbr, nbr_valid)
-        # 4. support (the table top or the floor); velocity; Coulomb friction on it (the normal force of a
-        # resting particle is its weight: sliding is braked by mu_k g dt per substep and
+        # 4. support (the table top or the floor); velocity; Coulomb friction on it (the normal
+        # force of a resting particle is its weight: sliding is braked by mu_k g dt per substep and
         # stopped below mu_s g dt), lossy cloth-cloth contact
-        x_free = x[2]
+        z_free = x[2]
         x, on_top = self._outside_table(x, prev)
-        contact = torch.where(on_top, x_free <= cfg.rest_z + 1e-5, x_free <= cfg.floor_rest_z + 1e-5)
+        contact = torch.where(on_top, z_free <= cfg.rest_z + 1e-5, z_free <= cfg.floor_rest_z + 1e-5)
         x = torch.where(pin, gripb, x)
         v = (x - prev) * (1.0 / dt)
         gdt = cfg.gravity * dt

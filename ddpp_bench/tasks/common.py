@@ -93,8 +93,9 @@ class IntDiscrete(spaces.Discrete):
 
 class DiscreteTaskEnv(BaseEnv):
     """Base of the ddpp-bench tasks: a ``Discrete(num_actions)`` action space (``MultiDiscrete``
-    over envs; a task may offer a continuous control mode too, see ``_action_spaces``), episodes that never terminate (the paper's are truncated after T steps; success
-    goes to ``info`` only), and gymnasium-style seeding of ``np_random`` on ``reset(seed=...)``.
+    over envs; a task may offer a continuous control mode too, see ``_action_spaces``), episodes
+    that never terminate (the paper's are truncated after T steps; success goes to ``info`` only),
+    and gymnasium-style seeding of ``np_random`` on ``reset(seed=...)``.
     Subclasses set ``self.num_actions`` before calling ``super().__init__``."""
 
     num_actions: int

@@ -144,8 +144,9 @@ class FlipClothEnv(DiscreteTaskEnv):
         ``table_height``, ``table_xy`` and ``floor_height`` are set to the scene's).
         ``compile_cloth``: ``torch.compile`` the cloth substep (faster actions on CPU, where a
         substep is bound by per-op overhead, after a compile on the first action of a process;
-        figures in the README's benchmarks). ``None`` (default): compile on the CPU backend where a C++ compiler is found (inductor needs
-        one), not on the GPU backend (untested there); ``cloth_config.compile`` also forces it.
+        figures in the README's benchmarks). ``None`` (default): compile on the CPU backend where a
+        C++ compiler is found (inductor needs one), not on the GPU backend (untested there);
+        ``cloth_config.compile`` also forces it.
         ``cloth_drawing``: how the renderer draws the cloth: triangle meshes (the CPU backend's
         default) or one box pair per grid cell ("tiles", the GPU backend's, which works on both),
         e.g. to compare the backends with the same drawing."""

@@ -151,7 +151,8 @@ class PlanarReachEnv(DiscreteTaskEnv):
     ``control_mode="pd_joint_delta_pos"`` (for continuous-control agents, ManiSkill's PPO and SAC
     baselines among them) the action is a ``Box(-1, 1, (n,))``, clipped, and every joint moves by
     its action times the largest increment, 0.0875 rad. Both are exact kinematic writes (no PD
-    lag, no physics step), the continuous one named for ManiSkill's mode of the same bounds.
+    lag, no physics step); the continuous one takes the name of ManiSkill's normalised joint-delta
+    mode, which its baselines ask for.
 
     **Observation** (84x84, seen from straight above, world +x up, the whole reachable disc in a
     2.1 m square: 40 px/m; agents use the grayscale): ``observation="drawn"`` (v1, the default)
