@@ -312,3 +312,39 @@ def test_a_table_that_is_no_table_is_refused():
         Cloth(ClothConfig(table_xy=(0.5, -0.5, 0.2, 0.5)), num_envs=1)
     with pytest.raises(ValueError, match="must lie below its top"):
         Cloth(ClothConfig(floor_height=0.1), num_envs=1)
+
+
+def test_jacobi_sweep_matches_a_sum_over_an_explicit_constraint_list():
+    """The stencil sweep (shifted slices of the grid) against the textbook form: every
+    constraint of the group listed, its correction added to both ends (float64 index_add),
+    divided by the particle's constraint count and over-relaxed."""
+    torch.manual_seed(0)
+    c = Cloth(ClothConfig(), num_envs=2)
+    c.pos = c.pos + 0.004 * torch.randn(2, c.N, 3)
+    c.grasp(torch.tensor([True, False]), torch.tensor([37, 0]))
+    x = c._x.clone()
+    for grp, end_w, cap in ((c._groups[0], c._end_w[0], c.cfg.soft_max_correction), (c._groups[1], c._end_w[1], 0.0)):
+        got = c._jacobi(x, grp, end_w, cap)
+        xd = x.double()
+        w = c._wf[0].double()  # (B, N) inverse masses
+        delta = torch.zeros_like(xd)
+        count = torch.zeros(c.N, dtype=torch.float64)
+        for fam in grp.fams:
+            e = fam.edges(c.R)
+            a, b = e[:, 0], e[:, 1]
+            d = xd[:, :, b] - xd[:, :, a]
+            length = d.norm(dim=0)
+            rest = fam.rest.reshape(-1).double()
+            if cap > 0:
+                dl = torch.maximum(torch.minimum(length - rest, torch.full_like(length, cap)), torch.full_like(length, -cap))
+            else:
+                dl = length - rest
+            corr = d / length * dl * float(fam.k)
+            s = (w[:, a] + w[:, b]).clamp_min(1e-12)
+            delta.index_add_(2, a, corr * w[:, a] / s)
+            delta.index_add_(2, b, -corr * w[:, b] / s)
+            count.index_add_(0, a, torch.ones(len(a), dtype=torch.float64))
+            count.index_add_(0, b, torch.ones(len(b), dtype=torch.float64))
+        want = xd + delta * c.cfg.relaxation / count.clamp_min(1.0)
+        assert (got.double() - want).abs().max() < 1e-6
+        assert (got - x).abs().max() > 1e-5  # the sweep moved something

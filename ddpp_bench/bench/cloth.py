@@ -1,7 +1,7 @@
 """Time one pick-and-place action of the cloth (physics, and optionally one 84x84 render).
 
     python -m ddpp_bench.bench cloth                  # B=1 and B=16, eager
-    python -m ddpp_bench.bench cloth --compile        # also torch.compile (slow first call)
+    python -m ddpp_bench.bench cloth --compile        # also the compiled substep (slow first call)
     python -m ddpp_bench.bench cloth --envs 1 --reps 9 --render
 
 Actions are random picks inside the cloth's bounding box and random places over the table
@@ -33,7 +33,7 @@ class ClothBenchConfig:
     reps: int = 7
     """Timed actions per batch size."""
     compile: bool = False
-    """Also time the torch.compile'd substep."""
+    """Also time the compiled substep (TorchInductor, ``ClothConfig.compile``)."""
     render: bool = False
     """Add one 84x84 render (env 0) to every action."""
     device: TorchDevice = "cpu"
@@ -71,7 +71,7 @@ def time_actions(num_envs: int, reps: int, compile: bool = False, render: bool =
         if device.type == "cuda":
             torch.cuda.synchronize()
 
-    action()  # warm-up (includes torch.compile's first call)
+    action()  # warm-up (includes the compile)
     first = time.perf_counter() - t0
     ts = []
     for _ in range(reps):
@@ -79,13 +79,23 @@ def time_actions(num_envs: int, reps: int, compile: bool = False, render: bool =
         action()
         ts.append((time.perf_counter() - t) * 1e3)
     ts.sort()
-    ops = ""
-    if not compile:  # a compiled substep runs as fused kernels, which the dispatcher does not see
-        with _OpCounter() as counter:
-            action()
-        ops = counter.count
+    # the dispatcher sees every eager op, and of a compiled call only its extern kernels (the
+    # collision search's batched matmul): the fused kernels are counted as calls
+    graph_calls = 0
+
+    def counted(fn):
+        def call(*args):
+            nonlocal graph_calls
+            graph_calls += 1
+            return fn(*args)
+        return call
+
+    cloth._compiled = {name: counted(fn) for name, fn in cloth._compiled.items()}
+    with _OpCounter() as counter:
+        action()
     return {"envs": num_envs, "compile": compile, "render": render, "median_ms": ts[len(ts) // 2],
-            "min_ms": ts[0], "max_ms": ts[-1], "first_call_s": first, "aten_ops_per_action": ops}
+            "min_ms": ts[0], "max_ms": ts[-1], "first_call_s": first, "aten_ops_per_action": counter.count,
+            "compiled_calls_per_action": graph_calls}
 
 
 class _OpCounter(TorchDispatchMode):
@@ -101,7 +111,7 @@ class _OpCounter(TorchDispatchMode):
 
 
 FIELDS = ["envs", "compile", "render", "device", "threads", "median_ms", "min_ms", "max_ms",
-          "actions_per_s", "first_call_s", "aten_ops_per_action", "commit"]
+          "actions_per_s", "first_call_s", "aten_ops_per_action", "compiled_calls_per_action", "commit"]
 
 
 def main(cfg: ClothBenchConfig) -> list[dict]:

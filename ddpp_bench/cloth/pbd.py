@@ -18,10 +18,11 @@ Physics per substep (``dt`` = 1/120 s; 1/60 s did not hold a fold in earlier wor
 2. ``iterations`` Jacobi sweeps.  Constraints are distance constraints in two groups: soft
    (shear = cell diagonals, bend = skip-one neighbours; in the first ``soft_iterations``
    sweeps only, each correction capped at ``soft_max_correction``) and structural (grid
-   neighbours; every sweep, last, so stretch has the last word).  A sweep is one gather of
-   all constraint ends, the corrections, and one gather through a fixed per-particle table
-   of constraint ends + a sum (no scatter: deterministic on CUDA too), divided by the
-   particle's constraint count and over-relaxed (``relaxation``).  Long range attachments
+   neighbours; every sweep, last, so stretch has the last word).  Each family of a group
+   (one grid offset) is a stencil: its corrections come from two shifted slices of the
+   ``(3, B, R, R)`` grid and go back to both ends by padding, summed in a fixed order (no
+   gather, no scatter: deterministic on CUDA too), divided by the particle's constraint count
+   and over-relaxed (``relaxation``).  Long range attachments
    (Kim et al. 2012) keep every particle within ``(1 + lra_slack)`` times its rest distance
    of the grasped one (a hanging cloth would otherwise stretch, Jacobi moves a pull by one
    edge per sweep);
@@ -43,8 +44,9 @@ Physics per substep (``dt`` = 1/120 s; 1/60 s did not hold a fold in earlier wor
 
 No Python loop runs over particles or constraints: a substep is a fixed sequence of small
 tensor ops whatever ``B``, so at small ``B`` on CPU per-op overhead dominates, which
-``compile=True`` removes by fusing the substep into one kernel (after a compile on the first
-call); timings: ``python -m ddpp_bench.bench cloth`` and the README's benchmarks.
+``compile=True`` removes: the substep is traced once and TorchInductor fuses it into one
+kernel, called without TorchDynamo's per-call guards (after a compile on the first call);
+timings: ``python -m ddpp_bench.bench cloth`` and docs/benchmarks.md.
 
 ``pick_and_place`` is the action primitive (approach, grasp, lift, move, lower, release,
 settle); all envs run the same fixed number of substeps per phase, so a batch gives the
@@ -55,9 +57,11 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass, field
+from functools import partial
 from typing import Callable, Optional, Sequence, Union
 
 import torch
+import torch.nn.functional as F
 
 EnvIdx = Union[None, int, Sequence[int], torch.Tensor]
 
@@ -151,7 +155,8 @@ class ClothConfig:
     """Gripper way points reported (callback only, no physics) while descending to the
     pick point, and while retreating during the settle."""
     compile: bool = False
-    """torch.compile the substep (opt-in: the first call pays the compile)."""
+    """Compile the substep and the collision search with TorchInductor (opt-in: the first
+    call pays the compile)."""
 
     @property
     def spacing(self) -> float:
@@ -219,45 +224,79 @@ def _smoothstep(t: float) -> float:
     return 0.5 - 0.5 * math.cos(math.pi * t)
 
 
+def _inductor_build(fn: Callable, example_args: tuple) -> Callable:
+    """``fn`` traced once (``make_fx``) on ``example_args`` (tensors and tuples of tensors)
+    and compiled by TorchInductor. Unlike ``torch.compile`` the call runs no TorchDynamo
+    guards, which cost more than a substep's arithmetic at B=1: the trace fixes shapes and
+    constants, and the caller passes arguments of the traced shapes."""
+    import torch._inductor
+    from torch.fx.experimental.proxy_tensor import make_fx
+
+    lengths = [len(a) if isinstance(a, tuple) else None for a in example_args]
+
+    def leaves(args):
+        return [t for a in args for t in (a if isinstance(a, tuple) else (a,))]
+
+    def unflatten(flat):
+        args, i = [], 0
+        for n in lengths:
+            args.append(flat[i] if n is None else tuple(flat[i:i + n]))
+            i += 1 if n is None else n
+        return args
+
+    graph = make_fx(lambda *flat: fn(*unflatten(flat)))(*leaves(example_args))
+    # no per-call size asserts: the Cloth passes its own fixed-shape state
+    compiled = torch._inductor.compile(graph, leaves(example_args), options={"size_asserts": False})
+    return lambda *args: compiled(*leaves(args))
+
+
+class _Family:
+    """The distance constraints ``(i, j) -> (i + di, j + dj)`` of an ``R x R`` grid: a
+    stencil, so a sweep reads shifted slices of the ``(3, B, R, R)`` grid (no gather)."""
+
+    def __init__(self, R: int, di: int, dj: int, stiffness: float, local: torch.Tensor, dev):
+        self.di, self.dj = di, dj
+        r0, r1 = max(0, -di), R - max(0, di)  # rows and columns of the first ends
+        c0, c1 = max(0, -dj), R - max(0, dj)
+        self.first = (slice(r0, r1), slice(c0, c1))
+        self.second = (slice(r0 + di, r1 + di), slice(c0 + dj, c1 + dj))
+        # F.pad widths (left, right, top, bottom) putting a first-end / second-end grid back
+        # on the R x R grid
+        self.pad_first = (c0, R - c1, r0, R - r1)
+        self.pad_second = (c0 + dj, R - c1 - dj, r0 + di, R - r1 - di)
+        g = local.view(R, R, 3)
+        self.rest = (g[self.second] - g[self.first]).norm(dim=-1).to(dev)  # (rows, cols)
+        self.k = torch.tensor(float(stiffness), device=dev)
+
+    def edges(self, R: int) -> torch.Tensor:
+        """``(E, 2)`` flat particle indices of the constraint ends, row-major."""
+        idx = torch.arange(R * R).view(R, R)
+        return torch.stack([idx[self.first].reshape(-1), idx[self.second].reshape(-1)], 1)
+
+
 class _Group:
-    """One Jacobi group of distance constraints (+ a dummy constraint of weight 0 used as
-    padding), with precomputed global gather indices for ``B`` envs."""
+    """One Jacobi group: families of distance constraints swept together."""
 
-    def __init__(self, fams, local, B, N, relaxation, dev):
-        i64 = torch.long
-        edges = torch.cat([e for e, _ in fams] + [torch.zeros(1, 2, dtype=i64)])
-        k = torch.cat([torch.full((len(e),), float(st)) for e, st in fams] + [torch.zeros(1)])
-        self.C = C = len(edges)
-        self.edges = edges.to(dev)
-        self.rest = (local[edges[:, 1]] - local[edges[:, 0]]).norm(dim=-1).to(dev)
-        self.k = k.to(dev)
-        env_off = torch.arange(B) * N
-        # global gather index of the constraint ends: [B, 2, C] -> flat
-        self.edge_g = (edges.t().reshape(1, 2, C) + env_off.view(B, 1, 1)).reshape(-1).to(dev)
-        # per-particle table of the constraint ends touching it (slot-major [D, N]), padded
-        # with the dummy; entry = position in the [B, 2, C] end-correction tensor
-        ends = [[] for _ in range(N)]
-        for e in range(C - 1):
-            ends[int(edges[e, 0])].append(e)
-            ends[int(edges[e, 1])].append(C + e)
-        self.D = D = max(1, max(len(x) for x in ends))
-        table = torch.full((D, N), C - 1, dtype=i64)
-        cnt = torch.zeros(N)
-        for n, lst in enumerate(ends):
-            if lst:
-                table[: len(lst), n] = torch.tensor(lst, dtype=i64)
-            cnt[n] = len(lst)
-        self.end_table_g = (table.view(1, D, N) + (torch.arange(B) * 2 * C).view(B, 1, 1)
-                            ).reshape(-1).to(dev)
+    def __init__(self, fams: list[_Family], R: int, relaxation: float, dev):
+        self.fams = fams
+        cnt = torch.zeros(R, R)
+        for f in fams:
+            one = torch.ones(f.rest.shape)
+            cnt += F.pad(one, f.pad_first) + F.pad(one, f.pad_second)
         # Jacobi averaging with over-relaxation: relaxation / (constraints at the particle)
-        self.inv_cnt = (relaxation / cnt.clamp_min(1.0)).view(1, 1, N).to(dev)
+        self.inv_cnt = (relaxation / cnt.clamp_min(1.0)).view(1, 1, R * R).to(dev)
 
-    def end_weights(self, w: torch.Tensor) -> torch.Tensor:
-        """``(1, B, 2, C)`` signed weights ``k w_a/(w_a+w_b)``, ``-k w_b/(w_a+w_b)``."""
-        e = self.edges
-        wa, wb = w[:, e[:, 0]], w[:, e[:, 1]]
-        s = (wa + wb).clamp_min(1e-12)
-        return torch.stack([self.k * wa / s, -self.k * wb / s], dim=1).unsqueeze(0)
+    def end_weights(self, w: torch.Tensor, R: int) -> tuple[torch.Tensor, ...]:
+        """Per family, the ``(1, B, rows, cols)`` signed weights ``k w_a/(w_a+w_b)`` of the
+        first ends and ``-k w_b/(w_a+w_b)`` of the second, in one flat tuple (``w`` ``(B, N)``
+        inverse masses)."""
+        wg = w.view(1, -1, R, R)
+        out = []
+        for f in self.fams:
+            wa, wb = wg[(..., *f.first)], wg[(..., *f.second)]
+            s = (wa + wb).clamp_min(1e-12)
+            out += [f.k * wa / s, -f.k * wb / s]
+        return tuple(out)
 
 
 class Cloth:
@@ -296,27 +335,16 @@ class Cloth:
 
         # ---- distance constraints, in two Jacobi groups: soft (shear + bend), then
         # structural (stretch), so that the stiff stretch constraints have the last word ----
-        fam_soft = [
-            (_grid_edges(R, 1, 1), cfg.shear_stiffness),
-            (_grid_edges(R, 1, -1), cfg.shear_stiffness),
-            (_grid_edges(R, 0, 2), cfg.bend_stiffness),
-            (_grid_edges(R, 2, 0), cfg.bend_stiffness),
-        ]
-        fam_struct = [
-            (_grid_edges(R, 0, 1), cfg.stretch_stiffness),
-            (_grid_edges(R, 1, 0), cfg.stretch_stiffness),
-        ]
-        self._groups = [_Group(fam_soft, local, B, N, cfg.relaxation, dev),
-                        _Group(fam_struct, local, B, N, cfg.relaxation, dev)]
-        self._struct_edges = torch.cat([e for e, _ in fam_struct]).to(dev)
-        self._struct_rest = self._groups[1].rest[:-1]
-
-        # ---- neighbours for vertex normals (clamped at the border): +x, -x, +y, -y ----
-        def flat(a, b):
-            return (a.clamp(0, R - 1) * R + b.clamp(0, R - 1)).reshape(-1)
-
-        nrm = torch.stack([flat(ii, jj + 1), flat(ii, jj - 1), flat(ii + 1, jj), flat(ii - 1, jj)])
-        self._nrm_g = (nrm.view(1, 4, N) + env_off.view(B, 1, 1)).reshape(-1).to(dev)
+        soft_fams = [_Family(R, 1, 1, cfg.shear_stiffness, local, dev),
+                     _Family(R, 1, -1, cfg.shear_stiffness, local, dev),
+                     _Family(R, 0, 2, cfg.bend_stiffness, local, dev),
+                     _Family(R, 2, 0, cfg.bend_stiffness, local, dev)]
+        struct_fams = [_Family(R, 0, 1, cfg.stretch_stiffness, local, dev),
+                       _Family(R, 1, 0, cfg.stretch_stiffness, local, dev)]
+        self._groups = [_Group(soft_fams, R, cfg.relaxation, dev),
+                        _Group(struct_fams, R, cfg.relaxation, dev)]
+        self._struct_edges = torch.cat([f.edges(R) for f in struct_fams]).to(dev)
+        self._struct_rest = torch.cat([f.rest.reshape(-1) for f in struct_fams])
 
         # ---- self-collision: candidate search ----
         gi, gj = ii.reshape(-1), jj.reshape(-1)
@@ -368,11 +396,7 @@ class Cloth:
         self._top_z = torch.tensor(cfg.rest_z, device=dev)
         self._floor_z = torch.tensor(cfg.floor_rest_z, device=dev)
         self._refresh_pin()
-        self._substep_fn = self._substep_impl
-        self._rebuild_fn = self._rebuild_impl
-        if cfg.compile:
-            self._substep_fn = torch.compile(self._substep_impl, dynamic=False)
-            self._rebuild_fn = torch.compile(self._rebuild_impl, dynamic=False)
+        self._compiled: dict[str, Callable] = {}  # cfg.compile: traced and compiled at first use
         self.reset()
 
     # ------------------------------------------------------------------ views ----
@@ -426,7 +450,7 @@ class Cloth:
         w = (~pin).float()
         self._wf = w.view(1, B, N)
         # per group [1, B, 2, C]: end 0 of a constraint moves along +corr, end 1 along -corr
-        self._end_w = tuple(grp.end_weights(w) for grp in self._groups)
+        self._end_w = tuple(grp.end_weights(w, self.R) for grp in self._groups)
         # long range attachments: rest distance of every particle to the grasped one
         lra = (self._local.unsqueeze(0) - self._local[g.clamp_min(0)].unsqueeze(1)).norm(dim=-1)
         lra = lra * (1.0 + self.cfg.lra_slack)
@@ -438,9 +462,12 @@ class Cloth:
         return self._normals(self._x).permute(1, 2, 0)
 
     def _normals(self, x: torch.Tensor) -> torch.Tensor:
-        B, N = self.B, self.N
-        g = torch.index_select(x.reshape(3, B * N), 1, self._nrm_g).view(3, B, 4, N)
-        n = torch.linalg.cross(g[:, :, 0] - g[:, :, 1], g[:, :, 2] - g[:, :, 3], dim=0)
+        B, R = self.B, self.R
+        # central differences along the grid, one-sided at the border (edge padding)
+        g = F.pad(x.reshape(3 * B, R, R), (1, 1, 1, 1), mode="replicate").view(3, B, R + 2, R + 2)
+        along_j = g[:, :, 1:-1, 2:] - g[:, :, 1:-1, :-2]
+        along_i = g[:, :, 2:, 1:-1] - g[:, :, :-2, 1:-1]
+        n = torch.linalg.cross(along_j, along_i, dim=0).reshape(3, B, R * R)
         return n * torch.rsqrt((n * n).sum(0, keepdim=True) + 1e-20)
 
     def triangles(self) -> torch.Tensor:
@@ -573,20 +600,25 @@ class Cloth:
 
     def _jacobi(self, x, grp: "_Group", end_w, max_corr: float = 0.0):
         """One Jacobi sweep over ``grp``; ``max_corr`` > 0 caps each constraint's length
-        correction (a bounded, force-like soft constraint)."""
-        B, N, C = self.B, self.N, grp.C
-        pe = torch.index_select(x.reshape(3, B * N), 1, grp.edge_g).view(3, B, 2, C)
-        d = pe[:, :, 1] - pe[:, :, 0]  # [3, B, C]
-        inv_l = torch.rsqrt((d * d).sum(0) + 1e-20)  # [B, C]
-        if max_corr > 0:
-            frac = 1.0 - grp.rest * inv_l  # (l - l0) / l
-            bound = inv_l * max_corr
-            corr = d * torch.maximum(torch.minimum(frac, bound), -bound)
-        else:
-            corr = torch.addcmul(d, d, grp.rest * inv_l, value=-1.0)  # d (l - l0) / l
-        ends = (corr.unsqueeze(2) * end_w).reshape(3, B * 2 * C)
-        delta = torch.index_select(ends, 1, grp.end_table_g).view(3, B, grp.D, N).sum(2)
-        return torch.addcmul(x, delta, grp.inv_cnt)
+        correction (a bounded, force-like soft constraint). A particle sums its corrections
+        family by family, second end before first, as a table of its constraints in
+        row-major order would."""
+        B, R = self.B, self.R
+        xg = x.reshape(3, B, R, R)
+        delta = None
+        for fam, w_first, w_second in zip(grp.fams, end_w[0::2], end_w[1::2]):
+            d = xg[(..., *fam.second)] - xg[(..., *fam.first)]  # [3, B, rows, cols]
+            inv_l = torch.rsqrt((d * d).sum(0) + 1e-20)
+            if max_corr > 0:
+                frac = 1.0 - fam.rest * inv_l  # (l - l0) / l
+                bound = inv_l * max_corr
+                corr = d * torch.maximum(torch.minimum(frac, bound), -bound)
+            else:
+                corr = torch.addcmul(d, d, fam.rest * inv_l, value=-1.0)  # d (l - l0) / l
+            second = F.pad(corr * w_second, fam.pad_second)
+            delta = second if delta is None else delta + second
+            delta = delta + F.pad(corr * w_first, fam.pad_first)
+        return torch.addcmul(x, delta.view(3, B, R * R), grp.inv_cnt)
 
     def _collide(self, x, prev, wf, nbr, nbr_valid):
         """Self-collision projection; returns the new ``x`` and the number of active
@@ -634,12 +666,13 @@ class Cloth:
         z = torch.maximum(x[2:], torch.where(on_top, self._top_z, self._floor_z))
         return torch.cat([xy, z]), on_top
 
-    def _substep_impl(self, x, v, gripb, pin, held, wf, end_w, lra, nbr, nbr_valid, frozen,
+    def _substep_impl(self, x, v, gripb, pin, held, wf, soft_w, struct_w, lra, nbr, nbr_valid, frozen,
                       dt: float, has_frozen: bool):
         """One substep on the ``(3, B, N)`` state; returns the new ``(x, v)``.
 
         ``gripb`` ``(3, B, 1)`` gripper, ``pin`` ``(1, B, N)`` bool, ``held`` ``(1, B, 1)``
-        its any over particles, ``wf`` its float complement, ``frozen`` ``(1, B, 1)`` bool
+        its any over particles, ``wf`` its float complement, ``soft_w`` / ``struct_w`` the
+        groups' end weights (``_Group.end_weights``), ``frozen`` ``(1, B, 1)`` bool
         (envs at rest are left untouched). The pin and the attachments are selects, exact
         no-ops in envs that hold nothing, so that no step reads the grasp back to the host."""
         cfg = self.cfg
@@ -659,8 +692,8 @@ class Cloth:
             if cfg.self_collision and it == cfg.collision_iteration:
                 x, n_act = self._collide(x, prev, wf, nbr, nbr_valid)
             if it < cfg.soft_iterations:
-                x = self._jacobi(x, soft, end_w[0], cfg.soft_max_correction)
-            x = self._jacobi(x, struct, end_w[1])
+                x = self._jacobi(x, soft, soft_w, cfg.soft_max_correction)
+            x = self._jacobi(x, struct, struct_w)
             if cfg.long_range_attachment and it == cfg.iterations - 1:
                 dp = x - gripb
                 scale = (lra * torch.rsqrt((dp * dp).sum(0, keepdim=True) + 1e-20)).clamp_max(1.0)
@@ -690,20 +723,29 @@ class Cloth:
             v = v.masked_fill(frozen, 0.0)
         return x, v
 
+    def _run(self, name: str, fn: Callable, *args):
+        """``fn(*args)``, or with ``cfg.compile`` its TorchInductor build (traced on the first
+        call's arguments, whose shapes and Python constants it then fixes)."""
+        if not self.cfg.compile:
+            return fn(*args)
+        compiled = self._compiled.get(name)
+        if compiled is None:
+            compiled = self._compiled[name] = _inductor_build(fn, args)
+        return compiled(*args)
+
     def _substep(self, grip: torch.Tensor, frozen: Optional[torch.Tensor] = None):
         """One substep with the gripper at ``grip`` ``(B, 3)`` (assumed above the table)."""
         cfg = self.cfg
         if cfg.self_collision and self._steps_since_rebuild >= cfg.collision_rebuild_every:
-            self._nbr, self._nbr_valid = self._rebuild_fn(self._x)
+            self._nbr, self._nbr_valid = self._run("rebuild", self._rebuild_impl, self._x)
             self._steps_since_rebuild = 0
         self.gripper = grip
-        has_frozen = frozen is not None
-        fr = frozen.view(1, self.B, 1) if has_frozen else self._no_frozen
-        if cfg.compile:  # one graph: always run the (then no-op) freeze selects
-            has_frozen = True
-        self._x, self._v = self._substep_fn(
-            self._x, self._v, grip.t().unsqueeze(2), self._pin, self._held, self._wf, self._end_w,
-            self._lra, self._nbr, self._nbr_valid, fr, cfg.dt, has_frozen)
+        fr = self._no_frozen if frozen is None else frozen.view(1, self.B, 1)
+        # compiled: one graph, so the (then no-op) freeze selects always run
+        impl = partial(self._substep_impl, dt=cfg.dt, has_frozen=cfg.compile or frozen is not None)
+        self._x, self._v = self._run(
+            "substep", impl, self._x, self._v, grip.t().unsqueeze(2), self._pin, self._held, self._wf,
+            *self._end_w, self._lra, self._nbr, self._nbr_valid, fr)
         self._steps_since_rebuild += 1
 
     @torch.no_grad()

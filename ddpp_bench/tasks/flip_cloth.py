@@ -142,7 +142,7 @@ class FlipClothEnv(DiscreteTaskEnv):
                  compile_cloth: Optional[bool] = None, cloth_drawing: ClothDrawing = "auto", **kwargs):
         """``cloth_config``: the cloth (default :meth:`default_cloth_config`; its
         ``table_height``, ``table_xy`` and ``floor_height`` are set to the scene's).
-        ``compile_cloth``: ``torch.compile`` the cloth substep (faster actions on CPU, where a
+        ``compile_cloth``: compile the cloth substep with TorchInductor (faster actions on CPU, where a
         substep is bound by per-op overhead, after a compile on the first action of a process;
         figures in the README's benchmarks). ``None`` (default): compile on the CPU backend where a
         C++ compiler is found (inductor needs one), not on the GPU backend (untested there);
