@@ -21,7 +21,8 @@
   reward: the task's own, 5 x the red fraction of the rendered head-camera image. With
   ``cloth_lookahead_depth`` d > 1 a candidate is scored by its reward plus the best reward
   sum of the d - 1 actions after it, expanding only the ``cloth_lookahead_width`` best
-  candidates (by reward) at each level. One episode per jittered placement (episode seeds
+  candidates (by reward) at each level (the reference planner: d = 2; d = 1, the best next
+  reward, is the ``greedy_planner`` row). One episode per jittered placement (episode seeds
   ``seed`` .. ``seed + episodes - 1``); mean and std over the episodes. A run stopped part way
   resumes with the episodes it finished (kept beside ``--out`` until the row is written).
 - ceiling (FlipCloth): the reward of the task's solved state (``show_solved_state``: the cloth
@@ -44,7 +45,7 @@ import shutil
 import statistics
 import time
 from concurrent.futures import ProcessPoolExecutor
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from pathlib import Path
 from typing import Sequence
 
@@ -62,7 +63,7 @@ from ddpp_bench.tasks.planar_reach import EPISODE_STEPS, INCREMENTS, TARGET_XY, 
 @dataclass
 class ReferenceConfig:
     tasks: list[TaskId] = field(default_factory=lambda: ["PlanarReach6-v1", "PlanarReach15-v1"])
-    policies: list[Policy] = field(default_factory=lambda: ["random", "never_move", "planner", "ceiling"])
+    policies: list[Policy] = field(default_factory=lambda: ["random", "never_move", "planner", "greedy_planner", "ceiling"])
     """Reference policies to compute; the table's rows of the others are kept."""
     random_episodes: int = 1000
     """Episodes of the random policy (at least 1000 for the reaching tasks' table)."""
@@ -74,11 +75,12 @@ class ReferenceConfig:
     stop_weights: list[float] = field(default_factory=lambda: [0.6, 1.0])
     """Planner variants: weight of the 'if it stopped here' look-ahead in the beam ranking."""
     cloth_planner_episodes: int = 5
-    """Jittered FlipCloth episodes of the cloth planner (depth 1: 37 simulated actions per
-    action, ~1 CPU minute an episode; 3-30 min of wall time on a shared 2-core machine), and of
-    its ceiling (one render an episode)."""
-    cloth_lookahead_depth: int = 1
-    """Actions the cloth planner looks ahead (1: the best next reward)."""
+    """Jittered FlipCloth episodes of the cloth planner (depth 2, width 3: 144 simulated actions
+    per action, 4,320 an episode), of the greedy planner (depth 1: 36 per action) and of the
+    ceiling (one render an episode)."""
+    cloth_lookahead_depth: int = 2
+    """Actions the cloth planner looks ahead (the greedy planner's row is depth 1: the best
+    next reward)."""
     cloth_lookahead_width: int = 3
     """Candidates expanded at each further level of a deeper lookahead (depth > 1 only)."""
     cloth_candidates: list[int] = field(default_factory=lambda: list(range(flip_cloth.FlipClothEnv.num_actions)))
@@ -298,6 +300,12 @@ def lookahead_planner_row(task: str, cfg: ReferenceConfig) -> dict:
                 return_std=round(statistics.pstdev(returns), 4), settings=settings)
 
 
+def greedy_planner_row(task: str, cfg: ReferenceConfig) -> dict:
+    """The cloth planner at depth 1 (the action with the best next reward), kept as a row
+    beside the deeper reference planner."""
+    return lookahead_planner_row(task, replace(cfg, cloth_lookahead_depth=1)) | dict(policy="greedy_planner")
+
+
 def beam_search_planner_row(task: str, cfg: ReferenceConfig) -> dict:
     """The reaching planner's reference row: the best beam-search variant's return and plan."""
     n_links = task_class(task).default_n_links
@@ -357,7 +365,7 @@ def ceiling_row(task: str, cfg: ReferenceConfig) -> dict:
 
 # what computes each reference row: the policy, and for "planner" the task's reference_planner
 REFERENCE_ROWS = {"random": random_row, "never_move": never_move_row, "beam_search": beam_search_planner_row,
-                  "lookahead": lookahead_planner_row, "ceiling": ceiling_row}
+                  "lookahead": lookahead_planner_row, "greedy_planner": greedy_planner_row, "ceiling": ceiling_row}
 
 
 def compute(cfg: ReferenceConfig) -> list[dict]:
@@ -374,10 +382,12 @@ def compute(cfg: ReferenceConfig) -> list[dict]:
             print(f"{task}: {policy} {row['return_mean']} ± {row['return_std']} ({row['episodes']} episodes; "
                   f"{row['settings'][:60]})", flush=True)
     atomic_write_csv(cfg.out, merged_rows(read_csv(cfg.out) if cfg.out.exists() else [], new_rows), FIELDS)
+    searches = [cfg] * ("planner" in cfg.policies) + [replace(cfg, cloth_lookahead_depth=1)] * ("greedy_planner" in cfg.policies)
     for task in cfg.tasks:  # their rows hold the finished episodes now
-        shutil.rmtree(finished_episodes(task, cfg), ignore_errors=True)
-        with contextlib.suppress(OSError):  # unless a stopped run of another search still needs it
-            finished_episodes(task, cfg).parent.rmdir()
+        for search in searches:
+            shutil.rmtree(finished_episodes(task, search), ignore_errors=True)
+            with contextlib.suppress(OSError):  # unless a stopped run of another search still needs it
+                finished_episodes(task, search).parent.rmdir()
     print(f"wrote {cfg.out}")
     return new_rows
 

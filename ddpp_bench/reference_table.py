@@ -13,7 +13,8 @@ from ddpp_bench.package_data import package_file
 
 FIELDS = ["task", "policy", "episodes", "return_mean", "return_std", "settings"]
 REFERENCE_RETURNS = package_file("data", "reference_returns.csv")
-Policy = Literal["random", "never_move", "planner", "ceiling"]
+# "greedy_planner": the cloth planner at depth 1 (the best next reward), a row beside the planner
+Policy = Literal["random", "never_move", "planner", "greedy_planner", "ceiling"]
 REFERENCE_POLICIES: tuple[str, ...] = get_args(Policy)
 
 

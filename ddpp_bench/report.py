@@ -85,7 +85,7 @@ def plot_task(task: str, found, reference: dict, path: Path) -> Path:
             mean, std = values.mean(0), values.std(0)
             line, = ax.plot(samples, mean, marker="o", ms=3, label=f"{algo} ({len(seeds)} seeds)")
             ax.fill_between(samples, mean - std, mean + std, color=line.get_color(), alpha=0.2)
-        for policy, style in zip(REFERENCE_POLICIES, (":", "-.", "--", (0, (1, 4)))):
+        for policy, style in zip(REFERENCE_POLICIES, (":", "-.", "--", (0, (3, 1, 1, 1)), (0, (1, 4))), strict=True):
             if (task, policy) in reference:
                 ax.axhline(reference[(task, policy)], color="k", ls=style, lw=1, label=policy)
         ax.set_title(title)

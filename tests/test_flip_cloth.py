@@ -404,6 +404,15 @@ def test_reference_writes_the_planner_row_and_keeps_the_others(tmp_path, monkeyp
                                     "reward=head camera; seeds=5-6; returns=10.0000 12.0000")
     assert reference.planner_plan(TASK, out) is None  # one plan per episode: none to replay
 
+    # the greedy planner: the same search at depth 1, its own row beside the planner's
+    episodes.clear()
+    reference.compute(dataclasses.replace(cfg, policies=["greedy_planner"]))
+    assert episodes == [(5, [FOLD, 3], 1, 3), (6, [FOLD, 3], 1, 3), "closed"]
+    rows = read_csv(out)
+    assert rows[2]["policy"] == "planner" and rows[3]["policy"] == "greedy_planner"
+    assert rows[3]["settings"].startswith(f"lookahead_depth=1; candidates={FOLD} 3;")
+    assert not (out.parent / f".{out.stem}_planner").exists()  # finished episodes cleared with their rows
+
 
 def test_reference_rows_are_replaced_in_place():
     old = [dict(task="A", policy="random", v=1), dict(task="A", policy="planner", v=2), dict(task="B", policy="random", v=3)]

@@ -132,7 +132,7 @@ class FlipClothEnv(DiscreteTaskEnv):
     deterministic = False  # the cloth's placement is jittered at every reset
     episode_metrics = ("red_fraction",)
     exploration_metric = ("red_fraction", "max")
-    reference_policies = ("random", "planner", "ceiling")
+    reference_policies = ("random", "planner", "greedy_planner", "ceiling")
     reference_planner = "lookahead"
     reward_scale = REWARD_SCALE
     success_threshold = SUCCESS_RED_FRACTION
