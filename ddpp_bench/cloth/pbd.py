@@ -230,7 +230,9 @@ def _inductor_build(fn: Callable, example_args: tuple) -> Callable:
     guards, which cost more than a substep's arithmetic at B=1: the trace fixes shapes and
     constants, and the caller passes arguments of the traced shapes."""
     import torch._inductor
+    from torch._subclasses.fake_tensor import FakeTensorMode
     from torch.fx.experimental.proxy_tensor import make_fx
+    from torch.fx.experimental.symbolic_shapes import ShapeEnv
 
     lengths = [len(a) if isinstance(a, tuple) else None for a in example_args]
 
@@ -245,8 +247,11 @@ def _inductor_build(fn: Callable, example_args: tuple) -> Callable:
         return args
 
     graph = make_fx(lambda *flat: fn(*unflatten(flat)))(*leaves(example_args))
+    # fake inputs with a (static) shape environment: Inductor's on-disk graph cache needs one
+    fake_mode = FakeTensorMode(shape_env=ShapeEnv())
+    fake = [fake_mode.from_tensor(t, static_shapes=True) for t in leaves(example_args)]
     # no per-call size asserts: the Cloth passes its own fixed-shape state
-    compiled = torch._inductor.compile(graph, leaves(example_args), options={"size_asserts": False})
+    compiled = torch._inductor.compile(graph, fake, options={"size_asserts": False})
     return lambda *args: compiled(*leaves(args))
 
 
@@ -734,19 +739,28 @@ class Cloth:
         return compiled(*args)
 
     def _substep(self, grip: torch.Tensor, frozen: Optional[torch.Tensor] = None):
-        """One substep with the gripper at ``grip`` ``(B, 3)`` (assumed above the table)."""
+        """One substep with the gripper at ``grip`` ``(B, 3)`` (assumed above the table), after a
+        new collision search when one is due (in the same compiled call)."""
         cfg = self.cfg
-        if cfg.self_collision and self._steps_since_rebuild >= cfg.collision_rebuild_every:
-            self._nbr, self._nbr_valid = self._run("rebuild", self._rebuild_impl, self._x)
-            self._steps_since_rebuild = 0
         self.gripper = grip
         fr = self._no_frozen if frozen is None else frozen.view(1, self.B, 1)
         # compiled: one graph, so the (then no-op) freeze selects always run
         impl = partial(self._substep_impl, dt=cfg.dt, has_frozen=cfg.compile or frozen is not None)
-        self._x, self._v = self._run(
-            "substep", impl, self._x, self._v, grip.t().unsqueeze(2), self._pin, self._held, self._wf,
-            *self._end_w, self._lra, self._nbr, self._nbr_valid, fr)
+        state = (self._x, self._v, grip.t().unsqueeze(2), self._pin, self._held, self._wf, *self._end_w, self._lra)
+        if cfg.self_collision and self._steps_since_rebuild >= cfg.collision_rebuild_every:
+            self._x, self._v, self._nbr, self._nbr_valid = self._run(
+                "rebuild_substep", partial(self._rebuild_then_substep, impl), *state, fr)
+            self._steps_since_rebuild = 0
+        else:
+            self._x, self._v = self._run("substep", impl, *state, self._nbr, self._nbr_valid, fr)
         self._steps_since_rebuild += 1
+
+    def _rebuild_then_substep(self, substep: Callable, x, *state_and_frozen):
+        """The collision search on ``x``, then ``substep`` with its candidates."""
+        nbr, nbr_valid = self._rebuild_impl(x)
+        *state, frozen = state_and_frozen
+        x, v = substep(x, *state, nbr, nbr_valid, frozen)
+        return x, v, nbr, nbr_valid
 
     @torch.no_grad()
     def step(self, gripper_pos: Optional[torch.Tensor] = None, n_substeps: int = 1):
@@ -825,9 +839,12 @@ class Cloth:
                 path.append(g.clone())
                 phases.append(phase)
 
+        def smooth_path(a, b, n):  # (n, B, 3): the gripper at k = 1..n of a smooth-step move
+            s = torch.tensor([_smoothstep(k / n) for k in range(1, n + 1)], device=dev).view(n, 1, 1)
+            return a + (b - a) * s
+
         def segment(a, b, n, phase, physics=True):
-            for k in range(1, n + 1):
-                g = a + (b - a) * _smoothstep(k / n)
+            for k, g in enumerate(smooth_path(a, b, n), start=1):
                 if physics:
                     self._substep(g)
                 report(g, phase, k)
@@ -847,8 +864,7 @@ class Cloth:
         every = max(1, n // max(1, cfg.approach_points))
         frozen = torch.zeros(B, dtype=torch.bool, device=dev)
         done = False
-        for k in range(1, n + 1):
-            g = release_pt + (above_place - release_pt) * _smoothstep(k / n)
+        for k, g in enumerate(smooth_path(release_pt, above_place, n), start=1):
             if not done:
                 self._substep(g, frozen=frozen)
                 if cfg.rest_speed > 0 and k >= cfg.settle_min_substeps and k % 4 == 0:
