@@ -8,8 +8,8 @@ PY := .venv/bin/python
 setup:
 	bash scripts/setup.sh
 
-# The paper's cloth experiment for one seed (16 iterations, 2400 samples; ~10-15 min on 2 CPU
-# cores), then its leaderboard row, learning-curve plot and a video of a greedy episode.
+# The paper's cloth experiment for one seed (16 iterations, 2400 samples; about 9.5 min on 2 CPU
+# cores, docs/benchmarks.md), then its leaderboard row, learning-curve plot and a video of a greedy episode.
 # Re-running it continues or skips the finished run.
 demo: setup
 	$(PY) -m ddpp_bench.run --task FlipCloth-v0 --algo duel_ddpp --seed 0 --out-root runs/demo --resume --video
