@@ -190,18 +190,6 @@ class PickPlaceResult:
     """Phase name of each row of ``path``."""
 
 
-def _grid_edges(R: int, di: int, dj: int) -> torch.Tensor:
-    """All pairs ((i, j), (i+di, j+dj)) inside an R x R grid, as flat indices (E, 2)."""
-    i = torch.arange(R)
-    j = torch.arange(R)
-    ii, jj = torch.meshgrid(i, j, indexing="ij")
-    ii2, jj2 = ii + di, jj + dj
-    ok = (ii2 >= 0) & (ii2 < R) & (jj2 >= 0) & (jj2 < R)
-    a = (ii * R + jj)[ok]
-    b = (ii2 * R + jj2)[ok]
-    return torch.stack([a, b], dim=1)
-
-
 def _table_points(points, name: str, B: int, table_xy, device: torch.device) -> torch.Tensor:
     """``points`` as float32 ``(B, 2)`` on ``device``; a ValueError names one that is not finite
     or not over the table ``table_xy`` (on an accelerator the check is asynchronous: no sync)."""
@@ -454,7 +442,7 @@ class Cloth:
         self._held = has.view(1, B, 1)
         w = (~pin).float()
         self._wf = w.view(1, B, N)
-        # per group [1, B, 2, C]: end 0 of a constraint moves along +corr, end 1 along -corr
+        # per group and family: the first end of a constraint moves along +corr, the second along -corr
         self._end_w = tuple(grp.end_weights(w, self.R) for grp in self._groups)
         # long range attachments: rest distance of every particle to the grasped one
         lra = (self._local.unsqueeze(0) - self._local[g.clamp_min(0)].unsqueeze(1)).norm(dim=-1)
@@ -606,8 +594,8 @@ class Cloth:
     def _jacobi(self, x, grp: "_Group", end_w, max_corr: float = 0.0):
         """One Jacobi sweep over ``grp``; ``max_corr`` > 0 caps each constraint's length
         correction (a bounded, force-like soft constraint). A particle sums its corrections
-        family by family, second end before first, as a table of its constraints in
-        row-major order would."""
+        family by family, second end before first: the order of a row-major list of the
+        constraints, which the published cloth runs were made with (same bits)."""
         B, R = self.B, self.R
         xg = x.reshape(3, B, R, R)
         delta = None
