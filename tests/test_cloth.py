@@ -348,3 +348,24 @@ def test_jacobi_sweep_matches_a_sum_over_an_explicit_constraint_list():
         want = xd + delta * c.cfg.relaxation / count.clamp_min(1.0)
         assert (got.double() - want).abs().max() < 1e-6
         assert (got - x).abs().max() > 1e-5  # the sweep moved something
+
+
+def test_cloths_of_one_config_share_their_compiled_builds(monkeypatch):
+    """A compiled build bakes in constants of its cloth, all set by the config, the batch size and
+    the device: cloths alike share one build, a cloth that differs in any of them gets its own."""
+    from ddpp_bench.cloth import pbd
+
+    built = []
+
+    def build(fn, args):  # the eager function stands in for its compiled build
+        built.append(fn)
+        return fn
+
+    monkeypatch.setattr(pbd, "_inductor_build", build)
+    monkeypatch.setattr(pbd, "_BUILDS", {})
+    picks, places = torch.tensor([[-H, -H]]), torch.tensor([[0.05, 0.05]])
+    for cfg, B in ((ClothConfig(compile=True), 1), (ClothConfig(compile=True), 1),
+                   (ClothConfig(compile=True, damping=2.0), 1), (ClothConfig(compile=True), 2)):
+        Cloth(cfg, num_envs=B).pick_and_place(picks.expand(B, 2), places.expand(B, 2))
+    assert len(built) == 6  # substep and rebuild_substep, for three of the four cloths
+    assert len(pbd._BUILDS) == 6

@@ -243,6 +243,11 @@ def _inductor_build(fn: Callable, example_args: tuple) -> Callable:
     return lambda *args: compiled(*leaves(args))
 
 
+# The Inductor builds of this process, shared by its cloths: a build bakes in only constants
+# that the config, the batch size and the device determine (a new env then skips the trace)
+_BUILDS: dict[tuple, Callable] = {}
+
+
 class _Family:
     """The distance constraints ``(i, j) -> (i + di, j + dj)`` of an ``R x R`` grid: a
     stencil, so a sweep reads shifted slices of the ``(3, B, R, R)`` grid (no gather)."""
@@ -723,7 +728,10 @@ class Cloth:
             return fn(*args)
         compiled = self._compiled.get(name)
         if compiled is None:
-            compiled = self._compiled[name] = _inductor_build(fn, args)
+            key = (name, repr(self.cfg), self.B, str(self.device))
+            if key not in _BUILDS:
+                _BUILDS[key] = _inductor_build(fn, args)
+            compiled = self._compiled[name] = _BUILDS[key]
         return compiled(*args)
 
     def _substep(self, grip: torch.Tensor, frozen: Optional[torch.Tensor] = None):
