@@ -78,3 +78,13 @@ def test_cloth_bench_rows_name_the_device_and_count_the_ops(tmp_path):
     [row] = cloth_main(ClothBenchConfig(envs=[1], reps=1, out=out))
     assert out.read_text().splitlines()[0].startswith("envs,compile,render,device")
     assert row["device"] and row["aten_ops_per_action"] > 1000 and row["actions_per_s"] > 0
+
+
+def test_cloth_bench_times_a_baseline_commits_cloth_alternately(tmp_path):
+    from ddpp_bench.bench.cloth import ClothBenchConfig
+    from ddpp_bench.bench.cloth import main as cloth_main
+
+    [row] = cloth_main(ClothBenchConfig(envs=[1], reps=2, baseline="HEAD", out=tmp_path / "cloth.csv"))
+    assert row["baseline"] == "HEAD" and row["baseline_median_ms"] > 0 and row["speedup"] > 0
+    with pytest.raises(SystemExit, match="no-such-revision"):
+        cloth_main(ClothBenchConfig(envs=[1], reps=1, baseline="no-such-revision"))
