@@ -76,8 +76,8 @@ class ReferenceConfig:
     """Planner variants: weight of the 'if it stopped here' look-ahead in the beam ranking."""
     cloth_planner_episodes: int = 5
     """Jittered FlipCloth episodes of the cloth planner (depth 2, width 3: 144 simulated actions
-    per action, 4,320 an episode), of the greedy planner (depth 1: 36 per action) and of the
-    ceiling (one render an episode)."""
+    per action, about 4,200 an episode), of the greedy planner (depth 1: 36 per action) and of
+    the ceiling (one render an episode)."""
     cloth_lookahead_depth: int = 2
     """Actions the cloth planner looks ahead (the greedy planner's row is depth 1: the best
     next reward)."""

@@ -24,7 +24,7 @@ import torch
 from torch.utils._python_dispatch import TorchDispatchMode
 
 from ddpp_bench.choices import TorchDevice
-from ddpp_bench.cloth import Cloth, ClothConfig
+from ddpp_bench.cloth import pbd
 from ddpp_bench.io import atomic_write_csv, check_replaceable, git_commit
 from ddpp_bench.machine import device_name
 from ddpp_bench.rollout import resolve_device
@@ -69,7 +69,7 @@ class _TimedCloth:
 
     def __init__(self, num_envs: int, compile: bool, render: bool, device: torch.device, seed: int,
                  module=None, **cfg_kw):
-        module = module or sys.modules[Cloth.__module__]
+        module = module or pbd
         self.device, self.num_envs, self.render = device, num_envs, render
         self.g = torch.Generator().manual_seed(seed)
         self.cloth = module.Cloth(module.ClothConfig(compile=compile, **cfg_kw), num_envs=num_envs, device=device)

@@ -222,6 +222,7 @@ def _inductor_build(fn: Callable, example_args: tuple) -> Callable:
     from torch.fx.experimental.proxy_tensor import make_fx
     from torch.fx.experimental.symbolic_shapes import ShapeEnv
 
+    # a one-level flatten of our own: torch's pytree costs more per call than a substep's kernel
     lengths = [len(a) if isinstance(a, tuple) else None for a in example_args]
 
     def leaves(args):
