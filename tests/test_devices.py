@@ -117,6 +117,17 @@ def test_drawing_window_from_the_link_length_draws_what_a_full_window_draws():
     assert torch.equal(drawn, draw_segments(points, 84, 40.0, 2.0, 3.0))  # a window over the whole image
 
 
+def test_drawing_in_chunks_draws_what_one_batch_draws(monkeypatch):
+    from ddpp_bench.tasks import planar_reach
+
+    points = planar_joint_positions(torch.rand(16, 6, generator=torch.Generator().manual_seed(1)) * 6 - 3)
+    monkeypatch.setattr(planar_reach, "CPU_CHUNK_ELEMENTS", 10**9)
+    whole = draw_segments(points, 84, 40.0, 2.0, 1 / 6)
+    monkeypatch.setattr(planar_reach, "CPU_CHUNK_ELEMENTS", 3 * 6 * 11**2)  # 3 arms a chunk, 1 in the last
+    assert torch.equal(whole, draw_segments(points, 84, 40.0, 2.0, 1 / 6))
+    assert whole.any(dim=(1, 2)).all()
+
+
 @pytest.mark.filterwarnings("ignore:.*meta parameter")  # loading values into meta tensors keeps none
 @pytest.mark.parametrize("algo", ["duel_ddpp", "bootstrapped_dqn_rnd"])
 def test_checkpoint_resumes_onto_another_device(tmp_path, algo):

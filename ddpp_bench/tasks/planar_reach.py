@@ -43,6 +43,13 @@ def planar_fk(qpos: torch.Tensor) -> torch.Tensor:
     return planar_joint_positions(qpos)[..., -1, :]
 
 
+# Window pixels per chunk when drawing on the CPU. Unchunked, a batch of 1,024 arms allocates tens
+# of MB per draw; glibc hands such blocks back to the OS when they are freed, and faulting their
+# pages in again at every step cost more than the drawing's arithmetic. Chunks this size stay in
+# the allocator's reach (and the cache); every env's pixels are the same either way.
+CPU_CHUNK_ELEMENTS = 2**16
+
+
 def draw_segments(points: torch.Tensor, image_size: int, px_per_m: float, width_px: float,
                   max_length_m: float) -> torch.Tensor:
     """Anti-aliased drawing of polylines: uint8 (B, H, W) images of the chains ``points``
@@ -57,14 +64,27 @@ def draw_segments(points: torch.Tensor, image_size: int, px_per_m: float, width_
     1 - prod(1 - coverage), so one moving under a partly covered pixel still shows. Only a
     window around each segment is evaluated (the rest of its coverage is 0); its size comes
     from ``max_length_m``, a bound on every segment's length, not from the points, so that
-    drawing reads nothing back from the device."""
+    drawing reads nothing back from the device. On the CPU the batch is drawn in chunks of
+    about ``CPU_CHUNK_ELEMENTS`` window pixels."""
+    reach = width_px / 2 + 0.5  # coverage is 0 farther than this from a segment
+    # pixels floor(lo - reach) .. ceil(hi + reach) - 1 of a segment spanning [lo, hi] (1e-4 px: rounding)
+    window = int(math.ceil(max_length_m * px_per_m + 2 * reach + 1e-4)) + 1
+    batch = points.shape[0]
+    chunk = batch if points.device.type != "cpu" else max(1, CPU_CHUNK_ELEMENTS // ((points.shape[1] - 1) * window**2))
+    if chunk >= batch:
+        return _draw_windows(points, image_size, px_per_m, reach, window)
+    drawn = torch.empty(batch, image_size, image_size, device=points.device, dtype=torch.uint8)
+    for first in range(0, batch, chunk):
+        drawn[first:first + chunk] = _draw_windows(points[first:first + chunk], image_size, px_per_m, reach, window)
+    return drawn
+
+
+def _draw_windows(points: torch.Tensor, image_size: int, px_per_m: float, reach: float, window: int) -> torch.Tensor:
+    """:func:`draw_segments` of one batch, ``window`` pixels square around each segment."""
     centre = image_size / 2
     # (row, col) pixel coordinates; pixel i covers [i, i + 1), its centre is i + 0.5.
     rc = torch.stack([centre - points[..., 0] * px_per_m, centre - points[..., 1] * px_per_m], dim=-1)
     start, seg = rc[:, :-1], rc[:, 1:] - rc[:, :-1]  # (B, n, 2)
-    reach = width_px / 2 + 0.5  # coverage is 0 farther than this from a segment
-    # pixels floor(lo - reach) .. ceil(hi + reach) - 1 of a segment spanning [lo, hi] (1e-4 px: rounding)
-    window = int(math.ceil(max_length_m * px_per_m + 2 * reach + 1e-4)) + 1
     first = torch.floor(torch.minimum(start, start + seg) - reach).long()  # (B, n, 2)
     offsets = torch.arange(window, device=points.device)
     rows = first[..., 0, None] + offsets  # (B, n, K)
