@@ -20,6 +20,7 @@ COMMANDS = {
     "reference": ("ddpp_bench.reference", "main", "the random, never-move and planner reference returns"),
     "bench": ("ddpp_bench.bench.__main__", "cli", "throughput benchmarks (env, learner, collect, visibility, cloth)"),
     "diagnosis": ("ddpp_bench.diagnosis", "main", "what holds agents at never-move under the paper's protocol"),
+    "exploration-probe": ("ddpp_bench.exploration_probe", "main", "how close untrained agents' exploration comes to the target"),
     "results": ("ddpp_bench.results", "main", "regenerate the published archive results/ from its runs"),
 }
 

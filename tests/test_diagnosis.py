@@ -304,3 +304,46 @@ def test_summary_counts_seeds_beating_never_move_at_the_end_and_over_the_last_fi
     assert row["closest_l1_dist_mean"] == pytest.approx(0.25) and row["commits"] == "abc1234"
     assert read_rows(tmp_path / "summary.csv")[0]["seeds_last5_beating_never_move"] == "1"
 
+
+
+def test_exploration_probe_takes_each_episodes_closest_approach(monkeypatch):
+    from ddpp_bench import exploration_probe
+
+    # the last joint by +0.0875 rad for 25 steps (the tip swings towards the target), then back
+    steps = []
+
+    def chooser(policy, obs_shape, num_actions, episodes, seed):
+        def choose(obs):
+            steps.append(len(steps))
+            return torch.full((episodes,), 5 * 5 + (4 if len(steps) <= 25 else 0))
+        return choose
+
+    monkeypatch.setattr(exploration_probe, "policy_chooser", chooser)
+    closest, start = exploration_probe.closest_approaches("PlanarReach6-v1", "swing", 3, seed=0)
+    qpos = torch.zeros(31, 6)
+    qpos[:, 5] = torch.cat([torch.arange(26), 25 - torch.arange(1, 6)]) * 0.0875
+    l1 = (planar_fk(qpos) - torch.tensor(TARGET_XY)).abs().sum(1)
+    assert len(steps) == 30 and int(l1.argmin()) == 25
+    assert start == pytest.approx(float(l1[0]), abs=1e-6)
+    torch.testing.assert_close(closest, l1.min().expand(3), atol=1e-5, rtol=0)
+    assert closest[0] < min(start, float(l1[-1])) - 0.05  # neither the start's distance nor the last step's
+
+
+def test_exploration_probe_rows_are_seeded_and_replace_only_what_was_computed(tmp_path):
+    from ddpp_bench.exploration_probe import FIELDS, ProbeConfig, probe
+
+    out = tmp_path / "probe.csv"
+    other = {f: "" for f in FIELDS} | dict(task="PlanarReach15-v1", policy="uniform")
+    atomic_write_csv(out, [other, {f: "" for f in FIELDS} | dict(task="PlanarReach6-v1", policy="dqn")], FIELDS)
+    cfg = ProbeConfig(tasks=["PlanarReach6-v1"], algos=["dqn", "bootstrapped_dqn"], episodes=4, seeds="0-1", out=out)
+    rows = probe(cfg)
+    assert [r["policy"] for r in rows] == ["uniform", "one_action", "dqn", "bootstrapped_dqn"]
+    assert all(r["episodes"] == 8 and r["closest_min"] <= min(r["closest_p10"], r["closest_mean"])
+               and max(r["closest_p10"], r["closest_mean"]) <= r["start_l1_dist"] for r in rows)
+    with open(out) as f:
+        written = list(csv.DictReader(f))
+    assert [(r["task"], r["policy"]) for r in written] == [("PlanarReach15-v1", "uniform")] + [
+        ("PlanarReach6-v1", r["policy"]) for r in rows]
+    assert probe(cfg) == rows  # the same seeds, the same episodes
+    with pytest.raises(SystemExit, match="--episodes"):
+        probe(ProbeConfig(episodes=0, out=out))

@@ -76,7 +76,7 @@ LAYERS = [
                        "ddpp_bench.evaluate")),
     (4, "training", ("ddpp_bench.training",)),
     (5, "commands", ("ddpp_bench.run", "ddpp_bench.sweep", "ddpp_bench.ray_backend", "ddpp_bench.tune", "ddpp_bench.leaderboard",
-                     "ddpp_bench.diagnosis", "ddpp_bench.results", "ddpp_bench.rerun", "ddpp_bench.verdict_check",
+                     "ddpp_bench.diagnosis", "ddpp_bench.exploration_probe", "ddpp_bench.results", "ddpp_bench.rerun", "ddpp_bench.verdict_check",
                      "ddpp_bench.experiments", "ddpp_bench.collect", "ddpp_bench.report",
                      "ddpp_bench.bench",
                      "ddpp_bench.__main__")),

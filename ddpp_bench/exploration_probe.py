@@ -1,0 +1,121 @@
+"""How far each exploring policy reaches before it has learned anything: the closest approach
+to the target of untrained agents' exploration on the reaching tasks.
+
+``python -m ddpp_bench.exploration_probe --tasks PlanarReach6-v1 PlanarReach15-v1``
+
+Every agent's first episodes act with a freshly initialised network (``act(obs, explore=True)``
+at the config's settings: DDPP's softmax at η, DQN's ε at its start, a bootstrapped agent's
+head of the episode with its random prior). How close those episodes come to the target bounds
+what the first iterations can learn from (results/DIAGNOSIS.md §1), so the probe separates the
+reach of a behaviour policy from the learning that follows it. Two policies without a network
+frame it: ``uniform`` (a uniformly random action every step) and ``one_action`` (one uniformly
+drawn action repeated all episode: commitment without any judgement).
+
+Each policy runs ``episodes`` episodes at once for every agent seed, on the task's batched
+torch path (the ManiSkill task's observations, bit for bit). A row per (task, policy): the
+closest L1 distance of each episode to the target (mean, 10th percentile, min), and the share of
+episodes that came within 0.2 m, 0.1 m and the task's success threshold (the start is 0.317 m
+away on PlanarReach6). Writes ``--out``, replacing the rows of the (task, policy) pairs computed
+and keeping the others.
+"""
+
+from __future__ import annotations
+
+import statistics
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import torch
+import tyro
+
+from ddpp_bench.agents import AlgoName, config_type, make_agent
+from ddpp_bench.choices import TaskId
+from ddpp_bench.envs import make_env
+from ddpp_bench.io import atomic_write_csv, read_csv
+from ddpp_bench.sweep import parse_seeds
+from ddpp_bench.tasks import task_class
+from ddpp_bench.tasks.planar_reach import EPISODE_STEPS, PlanarReachEnv
+
+BASELINES = ("uniform", "one_action")
+FIELDS = ["task", "policy", "settings", "episodes", "start_l1_dist", "closest_mean", "closest_p10", "closest_min",
+          "share_within_0.2", "share_within_0.1", "share_within_success", "agent_seeds"]
+
+
+@dataclass
+class ProbeConfig:
+    tasks: list[TaskId] = field(default_factory=lambda: ["PlanarReach6-v1"])
+    """Reaching tasks with a batched torch path (the v1 tasks)."""
+    algos: list[AlgoName] = field(default_factory=lambda: ["ddpp", "duel_ddpp", "dqn", "duel_dqn", "mdqn", "drq",
+                                                            "bootstrapped_ddpp", "bootstrapped_dqn"])
+    """Agents whose untrained exploration is probed (at their config defaults, the paper's
+    numbers), beside the ``uniform`` and ``one_action`` policies."""
+    episodes: int = 64
+    """Episodes per agent seed (run as one batch of envs)."""
+    seeds: str = "0-4"
+    """Agent seeds (network initialisation and action draws), e.g. '0-4'."""
+    out: Path = Path("results/diagnosis/exploration_probe.csv")
+
+
+def closest_approaches(task: str, policy: str, episodes: int, seed: int) -> tuple[torch.Tensor, float]:
+    """The smallest tip-to-target L1 distance (episodes,) of each episode of one batch, the start
+    included, with ``policy`` (a baseline, or a fresh agent seeded ``seed``); and the start's."""
+    env = make_env(task, num_envs=episodes, seed=seed, sim_backend="torch", device="cpu")
+    choose = policy_chooser(policy, env.obs_shape, env.num_actions, episodes, seed)
+    obs, info = env.reset()
+    start = float(info["l1_dist"][0])
+    closest = info["l1_dist"].clone()
+    for _ in range(EPISODE_STEPS):
+        obs, _, _, _, info = env.step(choose(obs))
+        closest = torch.minimum(closest, info["l1_dist"])
+    return closest, start
+
+
+def policy_chooser(policy: str, obs_shape: tuple[int, ...], num_actions: int, episodes: int, seed: int):
+    """``choose(obs)``: the actions (episodes,) of a baseline policy or of a fresh agent."""
+    generator = torch.Generator().manual_seed(seed)
+    if policy == "uniform":
+        return lambda obs: torch.randint(num_actions, (episodes,), generator=generator)
+    if policy == "one_action":
+        held = torch.randint(num_actions, (episodes,), generator=generator)
+        return lambda obs: held
+    agent = make_agent(policy, obs_shape, num_actions, config_type(policy)(), seed=seed)
+    return lambda obs: agent.act(obs, explore=True)
+
+
+def probe(cfg: ProbeConfig) -> list[dict]:
+    seeds = parse_seeds(cfg.seeds)
+    if cfg.episodes < 1:
+        raise SystemExit(f"--episodes must be at least 1, got {cfg.episodes}")
+    for task in cfg.tasks:
+        if not issubclass(task_class(task), PlanarReachEnv) or task_class(task).torch_batch is None:
+            raise SystemExit(f"--tasks {task}: the probe runs the reaching tasks' batched torch path, which {task} has not")
+    rows = []
+    for task in cfg.tasks:
+        for policy in (*BASELINES, *cfg.algos):
+            batches = [closest_approaches(task, policy, cfg.episodes, seed) for seed in seeds]
+            closest = torch.cat([c for c, _ in batches]).tolist()
+            shares = {f"share_within_{name}": round(sum(c < bound for c in closest) / len(closest), 4)
+                      for name, bound in (("0.2", 0.2), ("0.1", 0.1), ("success", PlanarReachEnv.success_threshold))}
+            row = dict(task=task, policy=policy, settings="" if policy in BASELINES else "defaults",
+                       episodes=len(closest), start_l1_dist=round(batches[0][1], 4),
+                       closest_mean=round(statistics.mean(closest), 4),
+                       closest_p10=round(statistics.quantiles(closest, n=10, method="inclusive")[0], 4)
+                       if len(closest) > 1 else round(closest[0], 4),
+                       closest_min=round(min(closest), 4), **shares, agent_seeds=cfg.seeds)
+            rows.append(row)
+            print(f"{task} {policy:<18} closest {row['closest_mean']:.3f} m (p10 {row['closest_p10']:.3f}, min "
+                  f"{row['closest_min']:.3f}); within 0.2 m {row['share_within_0.2']:.0%}, "
+                  f"0.1 m {row['share_within_0.1']:.0%}", flush=True)
+    computed = {(r["task"], r["policy"]) for r in rows}
+    kept = [r for r in (read_csv(cfg.out) if cfg.out.exists() else []) if (r["task"], r["policy"]) not in computed]
+    atomic_write_csv(cfg.out, kept + rows, FIELDS)
+    print(f"wrote {cfg.out} ({len(rows)} rows computed, {len(kept)} kept)")
+    return rows
+
+
+def main() -> None:
+    probe(tyro.cli(ProbeConfig))
+
+
+if __name__ == "__main__":
+    main()
