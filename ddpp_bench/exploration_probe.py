@@ -12,15 +12,15 @@ frame it: ``uniform`` (a uniformly random action every step) and ``one_action`` 
 drawn action repeated all episode: commitment without any judgement).
 
 Each policy runs ``episodes`` episodes at once for every agent seed, on the task's batched
-torch path (the ManiSkill task's observations, bit for bit). A row per (task, policy): the
-closest L1 distance of each episode to the target (mean, 10th percentile, min), and the share of
-episodes that came within 0.2 m, 0.1 m and the task's success threshold (the start is 0.317 m
-away on PlanarReach6). Writes ``--out``, replacing the rows of the (task, policy) pairs computed
-and keeping the others.
+torch path (the ManiSkill task's observations, bit for bit). A row per (task, policy,
+settings): the closest L1 distance of each episode to the target (mean, 10th percentile, min),
+and the share of episodes that came within 0.2 m, 0.1 m and the task's success threshold (the
+start is 0.317 m away). Writes ``--out``, replacing the rows computed and keeping the others.
 """
 
 from __future__ import annotations
 
+import dataclasses
 import statistics
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -30,6 +30,7 @@ import tyro
 
 from ddpp_bench.agents import AlgoName, config_type, make_agent
 from ddpp_bench.choices import TaskId
+from ddpp_bench.config import CONFIG_FIELDS, AgentConfigGroups
 from ddpp_bench.envs import make_env
 from ddpp_bench.io import atomic_write_csv, read_csv
 from ddpp_bench.sweep import parse_seeds
@@ -42,13 +43,15 @@ FIELDS = ["task", "policy", "settings", "episodes", "start_l1_dist", "closest_me
 
 
 @dataclass
-class ProbeConfig:
+class ProbeConfig(AgentConfigGroups):
+    """An agent acts with its group's settings (--ddpp.eta, --boot-ddpp.prior-scale, ...)."""
+
     tasks: list[TaskId] = field(default_factory=lambda: ["PlanarReach6-v1"])
     """Reaching tasks with a batched torch path (the v1 tasks)."""
     algos: list[AlgoName] = field(default_factory=lambda: ["ddpp", "duel_ddpp", "dqn", "duel_dqn", "mdqn", "drq",
                                                             "bootstrapped_ddpp", "bootstrapped_dqn"])
-    """Agents whose untrained exploration is probed (at their config defaults, the paper's
-    numbers), beside the ``uniform`` and ``one_action`` policies."""
+    """Agents whose untrained exploration is probed (with their group's settings: by default the
+    config defaults, the paper's numbers), beside the ``uniform`` and ``one_action`` policies."""
     episodes: int = 64
     """Episodes per agent seed (run as one batch of envs)."""
     seeds: str = "0-4"
@@ -56,11 +59,12 @@ class ProbeConfig:
     out: Path = Path("results/diagnosis/exploration_probe.csv")
 
 
-def closest_approaches(task: str, policy: str, episodes: int, seed: int) -> tuple[torch.Tensor, float]:
+def closest_approaches(task: str, policy: str, episodes: int, seed: int, agent_config=None) -> tuple[torch.Tensor, float]:
     """The smallest tip-to-target L1 distance (episodes,) of each episode of one batch, the start
-    included, with ``policy`` (a baseline, or a fresh agent seeded ``seed``); and the start's."""
+    included, with ``policy`` (a baseline, or a fresh agent seeded ``seed`` with ``agent_config``,
+    default: its config's defaults); and the start's."""
     env = make_env(task, num_envs=episodes, seed=seed, sim_backend="torch", device="cpu")
-    choose = policy_chooser(policy, env.obs_shape, env.num_actions, episodes, seed)
+    choose = policy_chooser(policy, env.obs_shape, env.num_actions, episodes, seed, agent_config)
     obs, info = env.reset()
     start = float(info["l1_dist"][0])
     closest = info["l1_dist"].clone()
@@ -70,7 +74,8 @@ def closest_approaches(task: str, policy: str, episodes: int, seed: int) -> tupl
     return closest, start
 
 
-def policy_chooser(policy: str, obs_shape: tuple[int, ...], num_actions: int, episodes: int, seed: int):
+def policy_chooser(policy: str, obs_shape: tuple[int, ...], num_actions: int, episodes: int, seed: int,
+                   agent_config=None):
     """``choose(obs)``: the actions (episodes,) of a baseline policy or of a fresh agent."""
     generator = torch.Generator().manual_seed(seed)
     if policy == "uniform":
@@ -78,8 +83,19 @@ def policy_chooser(policy: str, obs_shape: tuple[int, ...], num_actions: int, ep
     if policy == "one_action":
         held = torch.randint(num_actions, (episodes,), generator=generator)
         return lambda obs: held
-    agent = make_agent(policy, obs_shape, num_actions, config_type(policy)(), seed=seed)
+    agent = make_agent(policy, obs_shape, num_actions, agent_config, seed=seed)
     return lambda obs: agent.act(obs, explore=True)
+
+
+def settings_of(agent_config) -> str:
+    """The fields of ``agent_config`` that differ from its defaults, as ``name=value`` pairs
+    ("defaults" where none does; "" for a baseline policy)."""
+    if agent_config is None:
+        return ""
+    defaults = type(agent_config)()
+    changed = [f"{f.name}={getattr(agent_config, f.name)}" for f in dataclasses.fields(agent_config)
+               if getattr(agent_config, f.name) != getattr(defaults, f.name)]
+    return " ".join(changed) or "defaults"
 
 
 def probe(cfg: ProbeConfig) -> list[dict]:
@@ -92,11 +108,12 @@ def probe(cfg: ProbeConfig) -> list[dict]:
     rows = []
     for task in cfg.tasks:
         for policy in (*BASELINES, *cfg.algos):
-            batches = [closest_approaches(task, policy, cfg.episodes, seed) for seed in seeds]
+            agent_config = None if policy in BASELINES else getattr(cfg, CONFIG_FIELDS[config_type(policy)])
+            batches = [closest_approaches(task, policy, cfg.episodes, seed, agent_config) for seed in seeds]
             closest = torch.cat([c for c, _ in batches]).tolist()
             shares = {f"share_within_{name}": round(sum(c < bound for c in closest) / len(closest), 4)
                       for name, bound in (("0.2", 0.2), ("0.1", 0.1), ("success", PlanarReachEnv.success_threshold))}
-            row = dict(task=task, policy=policy, settings="" if policy in BASELINES else "defaults",
+            row = dict(task=task, policy=policy, settings=settings_of(agent_config),
                        episodes=len(closest), start_l1_dist=round(batches[0][1], 4),
                        closest_mean=round(statistics.mean(closest), 4),
                        closest_p10=round(statistics.quantiles(closest, n=10, method="inclusive")[0], 4)
@@ -106,8 +123,9 @@ def probe(cfg: ProbeConfig) -> list[dict]:
             print(f"{task} {policy:<18} closest {row['closest_mean']:.3f} m (p10 {row['closest_p10']:.3f}, min "
                   f"{row['closest_min']:.3f}); within 0.2 m {row['share_within_0.2']:.0%}, "
                   f"0.1 m {row['share_within_0.1']:.0%}", flush=True)
-    computed = {(r["task"], r["policy"]) for r in rows}
-    kept = [r for r in (read_csv(cfg.out) if cfg.out.exists() else []) if (r["task"], r["policy"]) not in computed]
+    computed = {(r["task"], r["policy"], r["settings"]) for r in rows}
+    kept = [r for r in (read_csv(cfg.out) if cfg.out.exists() else [])
+            if (r["task"], r["policy"], r["settings"]) not in computed]
     atomic_write_csv(cfg.out, kept + rows, FIELDS)
     print(f"wrote {cfg.out} ({len(rows)} rows computed, {len(kept)} kept)")
     return rows

@@ -4,6 +4,7 @@ demonstrations, the DQN family's replay ratio and the joint-angle observation.""
 from __future__ import annotations
 
 import csv
+import dataclasses
 import json
 import math
 from pathlib import Path
@@ -312,7 +313,7 @@ def test_exploration_probe_takes_each_episodes_closest_approach(monkeypatch):
     # the last joint by +0.0875 rad for 25 steps (the tip swings towards the target), then back
     steps = []
 
-    def chooser(policy, obs_shape, num_actions, episodes, seed):
+    def chooser(policy, obs_shape, num_actions, episodes, seed, agent_config):
         def choose(obs):
             steps.append(len(steps))
             return torch.full((episodes,), 5 * 5 + (4 if len(steps) <= 25 else 0))
@@ -329,12 +330,13 @@ def test_exploration_probe_takes_each_episodes_closest_approach(monkeypatch):
     assert closest[0] < min(start, float(l1[-1])) - 0.05  # neither the start's distance nor the last step's
 
 
-def test_exploration_probe_rows_are_seeded_and_replace_only_what_was_computed(tmp_path):
+def test_exploration_probe_rows_are_seeded_and_replace_only_what_was_computed(tmp_path, monkeypatch):
+    from ddpp_bench import exploration_probe
     from ddpp_bench.exploration_probe import FIELDS, ProbeConfig, probe
 
     out = tmp_path / "probe.csv"
     other = {f: "" for f in FIELDS} | dict(task="PlanarReach15-v1", policy="uniform")
-    atomic_write_csv(out, [other, {f: "" for f in FIELDS} | dict(task="PlanarReach6-v1", policy="dqn")], FIELDS)
+    atomic_write_csv(out, [other, {f: "" for f in FIELDS} | dict(task="PlanarReach6-v1", policy="dqn", settings="defaults")], FIELDS)
     cfg = ProbeConfig(tasks=["PlanarReach6-v1"], algos=["dqn", "bootstrapped_dqn"], episodes=4, seeds="0-1", out=out)
     rows = probe(cfg)
     assert [r["policy"] for r in rows] == ["uniform", "one_action", "dqn", "bootstrapped_dqn"]
@@ -345,5 +347,13 @@ def test_exploration_probe_rows_are_seeded_and_replace_only_what_was_computed(tm
     assert [(r["task"], r["policy"]) for r in written] == [("PlanarReach15-v1", "uniform")] + [
         ("PlanarReach6-v1", r["policy"]) for r in rows]
     assert probe(cfg) == rows  # the same seeds, the same episodes
+    assert [r["settings"] for r in rows] == ["", "", "defaults", "defaults"]
+    built = []
+    monkeypatch.setattr(exploration_probe, "make_agent", lambda *a, **kw: built.append(a[3]) or make_agent(*a, **kw))
+    cfg.boot_dqn.prior_scale = 3.0
+    (*_, changed) = probe(dataclasses.replace(cfg, algos=["bootstrapped_dqn"]))
+    assert changed["settings"] == "prior_scale=3.0" and [c.prior_scale for c in built] == [3.0, 3.0]
+    with open(out) as f:
+        assert sum(r["policy"] == "bootstrapped_dqn" for r in csv.DictReader(f)) == 2  # each settings its row
     with pytest.raises(SystemExit, match="--episodes"):
         probe(ProbeConfig(episodes=0, out=out))
