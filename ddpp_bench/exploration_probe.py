@@ -23,6 +23,7 @@ from __future__ import annotations
 import dataclasses
 import statistics
 from dataclasses import dataclass, field
+from typing import get_args
 from pathlib import Path
 
 import torch
@@ -126,7 +127,9 @@ def probe(cfg: ProbeConfig) -> list[dict]:
     computed = {(r["task"], r["policy"], r["settings"]) for r in rows}
     kept = [r for r in (read_csv(cfg.out) if cfg.out.exists() else [])
             if (r["task"], r["policy"], r["settings"]) not in computed]
-    atomic_write_csv(cfg.out, kept + rows, FIELDS)
+    order = [*BASELINES, *get_args(AlgoName)]  # per task: the baselines, then the agents at their defaults first
+    atomic_write_csv(cfg.out, sorted(kept + rows, key=lambda r: (r["task"], order.index(r["policy"]),
+                                                                 r["settings"] != "defaults", r["settings"])), FIELDS)
     print(f"wrote {cfg.out} ({len(rows)} rows computed, {len(kept)} kept)")
     return rows
 
