@@ -33,14 +33,16 @@ from ddpp_bench.agents import AlgoName, config_type, make_agent
 from ddpp_bench.choices import TaskId
 from ddpp_bench.config import CONFIG_FIELDS, AgentConfigGroups
 from ddpp_bench.envs import make_env
-from ddpp_bench.io import atomic_write_csv, read_csv
+from ddpp_bench.io import atomic_write_csv, git_commit, read_csv
+from ddpp_bench.machine import device_name
+from ddpp_bench.run_record import check_reportable
 from ddpp_bench.sweep import parse_seeds
 from ddpp_bench.tasks import task_class
 from ddpp_bench.tasks.planar_reach import EPISODE_STEPS, PlanarReachEnv
 
 BASELINES = ("uniform", "one_action")
 FIELDS = ["task", "policy", "settings", "episodes", "start_l1_dist", "closest_mean", "closest_p10", "closest_min",
-          "share_within_0.2", "share_within_0.1", "share_within_success", "agent_seeds"]
+          "share_within_0.2", "share_within_0.1", "share_within_success", "agent_seeds", "device", "commit"]
 
 
 @dataclass
@@ -58,6 +60,9 @@ class ProbeConfig(AgentConfigGroups):
     seeds: str = "0-4"
     """Agent seeds (network initialisation and action draws), e.g. '0-4'."""
     out: Path = Path("results/diagnosis/exploration_probe.csv")
+    allow_dirty: bool = False
+    """Write into results/, the published archive, from a tree with uncommitted code (refused by
+    default: a published row names the code that made it)."""
 
 
 def closest_approaches(task: str, policy: str, episodes: int, seed: int, agent_config=None) -> tuple[torch.Tensor, float]:
@@ -101,6 +106,8 @@ def settings_of(agent_config) -> str:
 
 def probe(cfg: ProbeConfig) -> list[dict]:
     seeds = parse_seeds(cfg.seeds)
+    check_reportable(cfg.out.parent, cfg.allow_dirty)
+    made_by = dict(device=device_name("cpu"), commit=git_commit())
     if cfg.episodes < 1:
         raise SystemExit(f"--episodes must be at least 1, got {cfg.episodes}")
     for task in cfg.tasks:
@@ -119,7 +126,7 @@ def probe(cfg: ProbeConfig) -> list[dict]:
                        closest_mean=round(statistics.mean(closest), 4),
                        closest_p10=round(statistics.quantiles(closest, n=10, method="inclusive")[0], 4)
                        if len(closest) > 1 else round(closest[0], 4),
-                       closest_min=round(min(closest), 4), **shares, agent_seeds=cfg.seeds)
+                       closest_min=round(min(closest), 4), **shares, agent_seeds=cfg.seeds, **made_by)
             rows.append(row)
             print(f"{task} {policy:<18} closest {row['closest_mean']:.3f} m (p10 {row['closest_p10']:.3f}, min "
                   f"{row['closest_min']:.3f}); within 0.2 m {row['share_within_0.2']:.0%}, "

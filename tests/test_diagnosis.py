@@ -357,3 +357,7 @@ def test_exploration_probe_rows_are_seeded_and_replace_only_what_was_computed(tm
         assert sum(r["policy"] == "bootstrapped_dqn" for r in csv.DictReader(f)) == 2  # each settings its row
     with pytest.raises(SystemExit, match="--episodes"):
         probe(ProbeConfig(episodes=0, out=out))
+    assert {r["commit"] for r in rows} == {exploration_probe.git_commit()} and rows[0]["device"]
+    monkeypatch.setattr("ddpp_bench.run_record.code_state", lambda: {"dirty": True})
+    with pytest.raises(SystemExit, match="published archive"):  # uncommitted code writes no published rows
+        probe(ProbeConfig(out=Path("results/diagnosis/exploration_probe.csv")))
