@@ -14,17 +14,18 @@ drawn action repeated all episode: commitment without any judgement).
 Each policy runs ``episodes`` episodes at once for every agent seed, on the task's batched
 torch path (the ManiSkill task's observations, bit for bit). A row per (task, policy,
 settings): the closest L1 distance of each episode to the target (mean, 10th percentile, min),
-and the share of episodes that came within 0.2 m, 0.1 m and the task's success threshold (the
-start is 0.317 m away). Writes ``--out``, replacing the rows computed and keeping the others.
+and the share of episodes that came within 0.2 m, 0.1 m and the task's success threshold. The
+baselines are computed with every call (the same seeds give the same rows). Writes ``--out``,
+replacing its rows of the same (task, policy, settings, episodes, agent seeds) and keeping the
+others.
 """
 
 from __future__ import annotations
 
 import dataclasses
 import statistics
-from dataclasses import dataclass, field
-from typing import get_args
 from pathlib import Path
+from typing import get_args
 
 import torch
 import tyro
@@ -37,7 +38,6 @@ from ddpp_bench.io import atomic_write_csv, git_commit, read_csv
 from ddpp_bench.machine import device_name
 from ddpp_bench.run_record import check_reportable
 from ddpp_bench.sweep import parse_seeds
-from ddpp_bench.tasks import task_class
 from ddpp_bench.tasks.planar_reach import EPISODE_STEPS, PlanarReachEnv
 
 BASELINES = ("uniform", "one_action")
@@ -45,13 +45,13 @@ FIELDS = ["task", "policy", "settings", "episodes", "start_l1_dist", "closest_me
           "share_within_0.2", "share_within_0.1", "share_within_success", "agent_seeds", "device", "commit"]
 
 
-@dataclass
+@dataclasses.dataclass
 class ProbeConfig(AgentConfigGroups):
     """An agent acts with its group's settings (--ddpp.eta, --boot-ddpp.prior-scale, ...)."""
 
-    tasks: list[TaskId] = field(default_factory=lambda: ["PlanarReach6-v1"])
+    tasks: list[TaskId] = dataclasses.field(default_factory=lambda: ["PlanarReach6-v1"])
     """Reaching tasks with a batched torch path (the v1 tasks)."""
-    algos: list[AlgoName] = field(default_factory=lambda: ["ddpp", "duel_ddpp", "dqn", "duel_dqn", "mdqn", "drq",
+    algos: list[AlgoName] = dataclasses.field(default_factory=lambda: ["ddpp", "duel_ddpp", "dqn", "duel_dqn", "mdqn", "drq",
                                                             "bootstrapped_ddpp", "bootstrapped_dqn"])
     """Agents whose untrained exploration is probed (with their group's settings: by default the
     config defaults, the paper's numbers), beside the ``uniform`` and ``one_action`` policies."""
@@ -104,15 +104,22 @@ def settings_of(agent_config) -> str:
     return " ".join(changed) or "defaults"
 
 
+def row_key(row: dict) -> tuple[str, ...]:
+    """What a row measured: task, policy, settings, episodes and agent seeds."""
+    return tuple(str(row[name]) for name in ("task", "policy", "settings", "episodes", "agent_seeds"))
+
+
 def probe(cfg: ProbeConfig) -> list[dict]:
     seeds = parse_seeds(cfg.seeds)
-    check_reportable(cfg.out.parent, cfg.allow_dirty)
-    made_by = dict(device=device_name("cpu"), commit=git_commit())
     if cfg.episodes < 1:
         raise SystemExit(f"--episodes must be at least 1, got {cfg.episodes}")
     for task in cfg.tasks:
-        if not issubclass(task_class(task), PlanarReachEnv) or task_class(task).torch_batch is None:
-            raise SystemExit(f"--tasks {task}: the probe runs the reaching tasks' batched torch path, which {task} has not")
+        try:
+            make_env(task, num_envs=1, sim_backend="torch", device="cpu")
+        except ValueError as err:
+            raise SystemExit(f"--tasks {task}: the probe runs a reaching task's batched torch path ({err})") from None
+    check_reportable(cfg.out.parent, cfg.allow_dirty)
+    made_by = dict(device=device_name("cpu"), commit=git_commit())
     rows = []
     for task in cfg.tasks:
         for policy in (*BASELINES, *cfg.algos):
@@ -131,11 +138,12 @@ def probe(cfg: ProbeConfig) -> list[dict]:
             print(f"{task} {policy:<18} closest {row['closest_mean']:.3f} m (p10 {row['closest_p10']:.3f}, min "
                   f"{row['closest_min']:.3f}); within 0.2 m {row['share_within_0.2']:.0%}, "
                   f"0.1 m {row['share_within_0.1']:.0%}", flush=True)
-    computed = {(r["task"], r["policy"], r["settings"]) for r in rows}
-    kept = [r for r in (read_csv(cfg.out) if cfg.out.exists() else [])
-            if (r["task"], r["policy"], r["settings"]) not in computed]
-    order = [*BASELINES, *get_args(AlgoName)]  # per task: the baselines, then the agents at their defaults first
-    atomic_write_csv(cfg.out, sorted(kept + rows, key=lambda r: (r["task"], order.index(r["policy"]),
+    computed = {row_key(r) for r in rows}
+    kept = [r for r in (read_csv(cfg.out) if cfg.out.exists() else []) if row_key(r) not in computed]
+    # per task: the baselines, then the agents (their defaults first); a policy of another version last
+    order = [*BASELINES, *get_args(AlgoName)]
+    rank = {policy: i for i, policy in enumerate(order)}
+    atomic_write_csv(cfg.out, sorted(kept + rows, key=lambda r: (r["task"], rank.get(r["policy"], len(order)),
                                                                  r["settings"] != "defaults", r["settings"])), FIELDS)
     print(f"wrote {cfg.out} ({len(rows)} rows computed, {len(kept)} kept)")
     return rows

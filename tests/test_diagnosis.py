@@ -1,5 +1,6 @@
 """The diagnosis tools: what agents report of the start state, exploration holds, planner
-demonstrations, the DQN family's replay ratio and the joint-angle observation."""
+demonstrations, the DQN family's replay ratio, the joint-angle observation and the probe of
+untrained exploration."""
 
 from __future__ import annotations
 
@@ -17,7 +18,7 @@ from ddpp_bench.agents.policies import ActionHolds, entropy, epsilon_greedy_prob
 from ddpp_bench.envs import make_env
 from ddpp_bench.config import DemoConfig, RunConfig
 from ddpp_bench.diagnosis import DiagnosisConfig, summarize
-from ddpp_bench.io import atomic_write_csv, atomic_write_json
+from ddpp_bench.io import REPO_ROOT, atomic_write_csv, atomic_write_json
 from ddpp_bench.reference import plan_return_to_go
 from ddpp_bench.reference_table import REFERENCE_RETURNS, load_reference, planner_plan
 from ddpp_bench.training import train
@@ -306,7 +307,6 @@ def test_summary_counts_seeds_beating_never_move_at_the_end_and_over_the_last_fi
     assert read_rows(tmp_path / "summary.csv")[0]["seeds_last5_beating_never_move"] == "1"
 
 
-
 def test_exploration_probe_takes_each_episodes_closest_approach(monkeypatch):
     from ddpp_bench import exploration_probe
 
@@ -336,7 +336,8 @@ def test_exploration_probe_rows_are_seeded_and_replace_only_what_was_computed(tm
 
     out = tmp_path / "probe.csv"
     other = {f: "" for f in FIELDS} | dict(task="PlanarReach15-v1", policy="uniform")
-    atomic_write_csv(out, [other, {f: "" for f in FIELDS} | dict(task="PlanarReach6-v1", policy="dqn", settings="defaults")], FIELDS)
+    atomic_write_csv(out, [other, {f: "" for f in FIELDS} | dict(task="PlanarReach6-v1", policy="dqn", settings="defaults",
+                                                            episodes=8, agent_seeds="0-1")], FIELDS)
     cfg = ProbeConfig(tasks=["PlanarReach6-v1"], algos=["dqn", "bootstrapped_dqn"], episodes=4, seeds="0-1", out=out)
     rows = probe(cfg)
     assert [r["policy"] for r in rows] == ["uniform", "one_action", "dqn", "bootstrapped_dqn"]
@@ -355,9 +356,16 @@ def test_exploration_probe_rows_are_seeded_and_replace_only_what_was_computed(tm
     assert changed["settings"] == "prior_scale=3.0" and [c.prior_scale for c in built] == [3.0, 3.0]
     with open(out) as f:
         assert sum(r["policy"] == "bootstrapped_dqn" for r in csv.DictReader(f)) == 2  # each settings its row
+    probe(dataclasses.replace(cfg, episodes=2, algos=[]))
+    with open(out) as f:  # another sample size is another measurement: a row beside
+        assert sum(r["policy"] == "uniform" and r["task"] == "PlanarReach6-v1" for r in csv.DictReader(f)) == 2
     with pytest.raises(SystemExit, match="--episodes"):
         probe(ProbeConfig(episodes=0, out=out))
     assert {r["commit"] for r in rows} == {exploration_probe.git_commit()} and rows[0]["device"]
+    for task in ("PlanarReach6-v0", "FlipCloth-v0"):  # SAPIEN's camera; the cloth: no torch path
+        with pytest.raises(SystemExit, match=f"--tasks {task}: the probe runs a reaching task's batched torch path"):
+            probe(ProbeConfig(tasks=[task], out=out))
+    monkeypatch.setattr(exploration_probe, "closest_approaches", lambda *a: pytest.fail("probed"))
     monkeypatch.setattr("ddpp_bench.run_record.code_state", lambda: {"dirty": True})
     with pytest.raises(SystemExit, match="published archive"):  # uncommitted code writes no published rows
-        probe(ProbeConfig(out=Path("results/diagnosis/exploration_probe.csv")))
+        probe(ProbeConfig(out=REPO_ROOT / "results/diagnosis/exploration_probe.csv"))

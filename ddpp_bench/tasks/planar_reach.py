@@ -46,7 +46,7 @@ def planar_fk(qpos: torch.Tensor) -> torch.Tensor:
 # Window pixels per chunk when drawing on the CPU. Unchunked, a batch of 1,024 arms allocates tens
 # of MB per draw; glibc hands such blocks back to the OS when they are freed, and faulting their
 # pages in again at every step cost more than the drawing's arithmetic. Chunks this size stay in
-# the allocator's reach (and the cache); every env's pixels are the same either way.
+# the allocator's reach (and the cache); the pixels are those of one batch (tests/test_devices.py).
 CPU_CHUNK_ELEMENTS = 2**16
 
 
