@@ -31,7 +31,8 @@ from ddpp_bench.io import atomic_write_text, read_csv
 
 # (folder under the root, what its runs are) for the verdicts: the tuned agents' reported runs.
 VERDICT_FOLDERS = (("final/planner_demos", "`planner_demos`"), ("final/paper", "`paper`"),
-                   ("final/cloth_transfer", "reaching settings"))
+                   ("final/cloth_transfer", "reaching settings"),
+                   ("final/planner_demos_in_budget", "`planner_demos_in_budget`"))
 # Every runs folder with a leaderboard: the reported ones, then the v0 history at the root.
 FOLDERS = tuple(folder for folder, _ in VERDICT_FOLDERS) + (".",)
 # The condition of a folder's runs that ran at the config defaults (experiments.STAGES: untuned).
