@@ -3,10 +3,11 @@
 ``python -m ddpp_bench.evaluate --run runs/PlanarReach6-v1/duel_ddpp/seed_0 --episodes 5 [--video]``
 
 Loads the run's config.json and checkpoint, plays ``episodes`` greedy episodes (env seeds
-disjoint from training's), prints the returns and writes ``eval.csv`` in the run folder;
-``--video`` records the episodes with ManiSkill's RecordEpisode (the task's 512x512 human-view
-camera) under ``<run>/videos/`` and logs them to the run's TensorBoard events (greedy_video/<name>,
-at the checkpoint's sample count).
+disjoint from training's, or with ``--seeds-of`` those of an in-training evaluation), prints the
+returns and writes ``eval.csv`` in the run folder; ``--video`` records the episodes with
+ManiSkill's RecordEpisode (the task's 512x512 human-view camera) under ``<run>/videos/`` and
+logs them to the run's TensorBoard events (greedy_video/<name>, at the checkpoint's sample
+count).
 """
 
 from __future__ import annotations
@@ -21,7 +22,7 @@ import tyro
 from ddpp_bench.agents import make_agent
 from ddpp_bench.envs import make_env
 from ddpp_bench.io import atomic_write_csv
-from ddpp_bench.rollout import evaluate_greedy, resolve_device
+from ddpp_bench.rollout import evaluate_greedy, evaluation_seed_base, resolve_device
 from ddpp_bench.run_folder import RunFolder
 from ddpp_bench.run_record import load_run_config
 from ddpp_bench.choices import SimBackend
@@ -38,12 +39,20 @@ class EvalConfig:
     """Greedy episodes to play."""
     video: bool = False
     """Record the episodes as mp4 under <run>/videos/ (single env, CPU or GPU backend)."""
+    seeds_of: tuple[int, int] | None = None
+    """(iteration, evaluation episodes per iteration): play the env seeds that a run of this seed
+    drew for its greedy evaluation after that iteration (from 1) when it evaluated that many
+    episodes an iteration, instead of seeds of evaluate's own. E.g. the last iteration and the
+    run's own count repeat the evaluation its metrics.csv records; another count plays another
+    run's episodes (the cloth's placements), so two checkpoints meet the same ones."""
     sim_backend: SimBackend = "auto"
 
 
 def evaluate(cfg: EvalConfig) -> list[float]:
     if cfg.episodes < 1:
         raise SystemExit(f"--episodes must be >= 1, got {cfg.episodes}")
+    if cfg.seeds_of is not None and min(cfg.seeds_of) < 1:
+        raise SystemExit(f"--seeds-of takes an iteration and an episode count, both >= 1, got {cfg.seeds_of}")
     run_cfg = load_run_config(cfg.run)
     folder = RunFolder(run_cfg, cfg.run)
     if not folder.checkpoint.exists():
@@ -60,7 +69,9 @@ def evaluate(cfg: EvalConfig) -> list[float]:
         agent = make_agent(run_cfg.algo, env.obs_shape, env.num_actions, run_cfg.agent_config(), device, run_cfg.seed)
         agent.load_state_dict(state["agent"])
         iteration = state["iteration"]
-        [(returns, finals)] = evaluate_greedy(env, [agent], [EVAL_SEED], cfg.episodes, run_cfg.steps_per_episode,
+        first_seed = EVAL_SEED if cfg.seeds_of is None else evaluation_seed_base(run_cfg.seed, cfg.seeds_of[0] - 1,
+                                                                                 cfg.seeds_of[1])
+        [(returns, finals)] = evaluate_greedy(env, [agent], [first_seed], cfg.episodes, run_cfg.steps_per_episode,
                                               metrics)
     finally:
         env.close()  # writes the last video

@@ -10,6 +10,17 @@ import torch
 
 from ddpp_bench.choices import TorchDevice, check_choice
 
+# A run's env seeds: its training episodes count up from seed * SEED_STRIDE, and its greedy
+# evaluations from EVAL_SEED_OFFSET above that (no evaluation reuses a training episode's seed).
+SEED_STRIDE = 100_003
+EVAL_SEED_OFFSET = 1_000_000
+
+
+def evaluation_seed_base(run_seed: int, iteration: int, eval_episodes: int) -> int:
+    """The env seed of the first greedy episode evaluated after iteration ``iteration`` (from 0)
+    by a run seeded ``run_seed`` that evaluates ``eval_episodes`` episodes an iteration."""
+    return run_seed * SEED_STRIDE + EVAL_SEED_OFFSET + iteration * eval_episodes
+
 
 def resolve_device(device: TorchDevice) -> torch.device:
     """"auto" -> CUDA where present, else the CPU."""

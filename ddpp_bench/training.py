@@ -30,12 +30,12 @@ from ddpp_bench.envs import make_env
 from ddpp_bench.io import exclusive_lock
 from ddpp_bench.reference import planner_start_value
 from ddpp_bench.reference_table import REFERENCE_RETURNS, planner_plan
-from ddpp_bench.rollout import evaluate_greedy, planner_episode, resolve_device, run_episodes
+from ddpp_bench.rollout import (SEED_STRIDE, evaluate_greedy, evaluation_seed_base, planner_episode, resolve_device,
+                                run_episodes)
 from ddpp_bench.run_folder import RunFolder, exploration_field
 from ddpp_bench.run_record import check_reportable, with_threads
 from ddpp_bench.tasks import task_class
 
-EVAL_SEED_OFFSET = 1_000_000  # evaluation episodes never reuse a training episode's env seed
 DEMO_SEED = 3_000_000  # the planner's demonstration episode (the reaching tasks ignore it: no randomness)
 
 
@@ -104,7 +104,7 @@ def train_seeds(cfgs: list[RunConfig], progress: bool = True, root: Path | None 
         for folder in folders:
             folder.write_config(device, start)
         M, T, k = cfg.episodes_per_iteration, cfg.steps_per_episode, cfg.num_envs
-        seed_bases = [c.seed * 100_003 for c in cfgs]
+        seed_bases = [c.seed * SEED_STRIDE for c in cfgs]
         task = task_class(cfg.task)
         track = (task.exploration_metric,)
         planner_values = [planner_start_value(c.task, c.agent_config().gamma, c.reference) for c in cfgs]
@@ -132,7 +132,7 @@ def train_seeds(cfgs: list[RunConfig], progress: bool = True, root: Path | None 
             for agent in agents:
                 agent.on_iteration_end()
             beliefs = [agent.diagnose(torch.cat(obs)) for agent, obs in zip(agents, start_obs)]
-            evals = evaluate_greedy(env, agents, [base + EVAL_SEED_OFFSET + it * cfg.eval_episodes for base in seed_bases],
+            evals = evaluate_greedy(env, agents, [evaluation_seed_base(c.seed, it, cfg.eval_episodes) for c in cfgs],
                                     cfg.eval_episodes, T, task.episode_metrics)
             elapsed = time.perf_counter() - t0
             for j, (agent, folder, (greedy, finals)) in enumerate(zip(agents, folders, evals)):

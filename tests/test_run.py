@@ -6,6 +6,7 @@ import json
 import os
 import re
 import signal
+import statistics
 import subprocess
 import sys
 import time
@@ -515,3 +516,31 @@ def test_a_checkpoint_from_before_newer_settings_resumes(tmp_path):
     assert len(rows) == 2
     with pytest.raises(SystemExit, match="eval_episodes differ"):
         train(dataclasses.replace(cfg, iterations=3, resume=True, eval_episodes=4), progress=False)
+
+
+def test_evaluate_plays_the_seeds_of_an_in_training_evaluation(tmp_path, monkeypatch):
+    import ddpp_bench.evaluate
+    import ddpp_bench.training
+    from ddpp_bench.evaluate import EvalConfig, evaluate
+    from ddpp_bench.rollout import evaluate_greedy
+
+    def recording(calls):
+        def record(env, agents, base_seeds, episodes, *args):
+            calls.append((list(base_seeds), episodes))
+            return evaluate_greedy(env, agents, base_seeds, episodes, *args)
+        return record
+
+    trained, played = [], []
+    monkeypatch.setattr(ddpp_bench.training, "evaluate_greedy", recording(trained))
+    monkeypatch.setattr(ddpp_bench.evaluate, "evaluate_greedy", recording(played))
+    cfg = tiny(tmp_path, algo="dqn", seed=3, iterations=2, eval_episodes=2)
+    rows = train(cfg, progress=False)
+    returns = evaluate(EvalConfig(run=cfg.run_dir, episodes=2, seeds_of=(2, 2)))
+    assert played == [trained[-1]] and len({seeds[0] for seeds, _ in trained}) == 2
+    assert statistics.mean(returns) == pytest.approx(rows[-1]["greedy_return"], abs=1e-5)
+    evaluate(EvalConfig(run=cfg.run_dir, episodes=3, seeds_of=(2, 3)))  # a 3-episode run's placements
+    assert played[-1] == ([trained[0][0][0] + 3], 3)
+    evaluate(EvalConfig(run=cfg.run_dir, episodes=1))
+    assert played[-1][0] not in [seeds for seeds, _ in trained]
+    with pytest.raises(SystemExit, match="--seeds-of takes an iteration and an episode count, both >= 1"):
+        evaluate(EvalConfig(run=cfg.run_dir, seeds_of=(0, 2)))
