@@ -15,7 +15,6 @@ the study, before anything trains: a tuned stage whose study is missing or unfin
 
 from __future__ import annotations
 
-import dataclasses
 import functools
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -24,6 +23,7 @@ from typing import Literal
 import tyro
 
 from ddpp_bench.agents import AlgoName, config_type
+from ddpp_bench.agents.configs import changed_fields
 from ddpp_bench.config import CONFIG_FIELDS, ProtocolName
 from ddpp_bench.sweep import SweepConfig, sweep
 from ddpp_bench.tune import TuneConfig, best_agent_config
@@ -122,9 +122,7 @@ def plan(cfg: ExperimentsConfig) -> list[SweepConfig]:
 
 def describe(sweep_cfg: SweepConfig) -> str:
     group = CONFIG_FIELDS[config_type(sweep_cfg.algos[0])]
-    settings = getattr(sweep_cfg, group)
-    changed = {f.name: getattr(settings, f.name) for f in dataclasses.fields(settings)
-               if getattr(settings, f.name) != getattr(type(settings)(), f.name)}
+    changed = changed_fields(getattr(sweep_cfg, group))
     return (f"{sweep_cfg.tasks[0]} {sweep_cfg.protocol} seeds {sweep_cfg.seeds} -> {sweep_cfg.out_root}: "
             f"{' '.join(sweep_cfg.algos)}" + (f" with {changed}" if len(sweep_cfg.algos) == 1 and changed else ""))
 

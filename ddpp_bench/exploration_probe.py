@@ -31,6 +31,7 @@ import torch
 import tyro
 
 from ddpp_bench.agents import AlgoName, config_type, make_agent
+from ddpp_bench.agents.configs import changed_fields
 from ddpp_bench.choices import TaskId
 from ddpp_bench.config import CONFIG_FIELDS, AgentConfigGroups
 from ddpp_bench.envs import make_env
@@ -51,8 +52,8 @@ class ProbeConfig(AgentConfigGroups):
 
     tasks: list[TaskId] = dataclasses.field(default_factory=lambda: ["PlanarReach6-v1"])
     """Reaching tasks with a batched torch path (the v1 tasks)."""
-    algos: list[AlgoName] = dataclasses.field(default_factory=lambda: ["ddpp", "duel_ddpp", "dqn", "duel_dqn", "mdqn", "drq",
-                                                            "bootstrapped_ddpp", "bootstrapped_dqn"])
+    algos: list[AlgoName] = dataclasses.field(default_factory=lambda: [
+        "ddpp", "duel_ddpp", "dqn", "duel_dqn", "mdqn", "drq", "bootstrapped_ddpp", "bootstrapped_dqn"])
     """Agents whose untrained exploration is probed (with their group's settings: by default the
     config defaults, the paper's numbers), beside the ``uniform`` and ``one_action`` policies."""
     episodes: int = 64
@@ -98,10 +99,7 @@ def settings_of(agent_config) -> str:
     ("defaults" where none does; "" for a baseline policy)."""
     if agent_config is None:
         return ""
-    defaults = type(agent_config)()
-    changed = [f"{f.name}={getattr(agent_config, f.name)}" for f in dataclasses.fields(agent_config)
-               if getattr(agent_config, f.name) != getattr(defaults, f.name)]
-    return " ".join(changed) or "defaults"
+    return " ".join(f"{name}={value}" for name, value in changed_fields(agent_config).items()) or "defaults"
 
 
 def row_key(row: dict) -> tuple[str, ...]:

@@ -105,6 +105,13 @@ class AgentConfig:
         return self.augment_pad > 0 or self.augment_intensity > 0
 
 
+def changed_fields(config: AgentConfig) -> dict:
+    """The fields of ``config`` whose values differ from its type's defaults, in field order."""
+    defaults = type(config)()
+    return {f.name: getattr(config, f.name) for f in dataclasses.fields(config)
+            if getattr(config, f.name) != getattr(defaults, f.name)}
+
+
 def completed_config(config_cls: type[AgentConfig], recorded: dict) -> dict:
     """A config as recorded (a checkpoint's, a run's identity), with the fields added since it was
     written at their defaults: every new field's default is the behaviour from before it."""
