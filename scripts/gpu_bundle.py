@@ -69,11 +69,19 @@ TARGET_ENV = default_environment() | {"python_version": "3.12", "python_full_ver
                                       "platform_machine": "x86_64", "implementation_name": "cpython"}
 
 
-def closure() -> dict[str, str]:
-    """name -> version of every distribution the roots need on the GPU machine."""
-    need, todo = {}, list(ROOTS)
+# What the check and the modules it runs import from the image beside the bundle's requirements
+CHECK_USES_FROM_IMAGE = {"pytest", "pytest-timeout", "opencv-python-headless", "tensorboard", "tqdm", "scipy",
+                         "matplotlib"}
+
+
+def closure() -> tuple[dict[str, str], set[str]]:
+    """name -> version of every distribution the roots need on the GPU machine, and the names of
+    those of their requirements that the image holds."""
+    need, from_image, todo = {}, set(), list(ROOTS)
     while todo:
         name = canonicalize_name(todo.pop())
+        if name in THERE:
+            from_image.add(name)
         if name in need or name in THERE or name in NOT_LOADED:
             continue
         dist = md.distribution(name)
@@ -82,7 +90,7 @@ def closure() -> dict[str, str]:
             req = Requirement(line)
             if req.marker is None or req.marker.evaluate(TARGET_ENV | {"extra": ""}):
                 todo.append(req.name)
-    return need
+    return need, from_image
 
 
 def download(name: str, version: str, out: Path) -> Path:
@@ -121,8 +129,15 @@ def trim(wheel: Path, prefixes: list[str]) -> int:
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     parser.add_argument("--out", type=Path, default=ROOT / ".whl", help="the (git-ignored) bundle folder")
-    out = parser.parse_args().out
-    need = closure()
+    parser.add_argument("--image-packages", action="store_true",
+                        help="print the image's packages that the bundle and the check use (for a stand-in "
+                             "of the GPU machine: scripts/gpu_rehearsal.sh), and write nothing")
+    args = parser.parse_args()
+    need, from_image = closure()
+    if args.image_packages:
+        print(" ".join(sorted(from_image | CHECK_USES_FROM_IMAGE)))
+        return
+    out = args.out
     if out.exists():
         shutil.rmtree(out)
     out.mkdir(parents=True)

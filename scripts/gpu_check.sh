@@ -7,13 +7,24 @@
 # Rows go to results/bench/gpu/ as they are written (check.csv: one per stage), and to $OUT too
 # where it is set (the device tool's return folder).
 #   bash scripts/gpu_check.sh            (PY: the interpreter with CUDA torch, default python3)
+# DEVICE=cpu rehearses every stage on a machine without a GPU, at CPU-sized batches, into
+# RESULTS, each stage's limit times LIMIT_SCALE (scripts/gpu_rehearsal.sh runs it on a stand-in of
+# the GPU machine's Python).
 set -uo pipefail
 cd "$(dirname "$0")/.."
 ROOT=$PWD
 PY=${PY:-python3}
 BUNDLE=${BUNDLE:-$ROOT/.whl}
 SITE=${SITE:-/tmp/ddpp_site}
-RESULTS=results/bench/gpu
+DEVICE=${DEVICE:-cuda}
+case $DEVICE in
+  cuda) REACH_ENVS="1 1024 16384 65536" CLOTH_ENVS="1 16 256 1024 4096" LEARNER="--roof-variants compiled bf16" ;;
+  # the roof's compiled and bf16 variants take minutes to build on a CPU
+  cpu) REACH_ENVS="1 1024" CLOTH_ENVS="1 16" LEARNER="--steps 10 --repeats 2" ;;
+  *) echo "DEVICE must be cuda or cpu, not '$DEVICE'" >&2; exit 2 ;;
+esac
+RESULTS=${RESULTS:-results/bench/gpu}
+LIMIT_SCALE=${LIMIT_SCALE:-1}  # the rehearsal's: a 2-core CPU runs the stages slower than the GPU machine
 mkdir -p "$RESULTS"
 LOG=$RESULTS/gpu_check.log
 exec > >(tee "$LOG") 2>&1
@@ -27,7 +38,7 @@ echo "stage,status,seconds,detail" > "$CHECK"
 
 # stage NAME SECONDS CMD...: exit 0 PASS, 3 SKIP (the command's last line says why), else FAIL.
 stage() {
-  local name=$1 limit=$2; shift 2
+  local name=$1 limit=$(( $2 * LIMIT_SCALE )); shift 2
   local start=$SECONDS out rc status
   echo "=== $name (at most ${limit}s)"
   out=$(timeout --kill-after=10 "$limit" "$@" 2>&1); rc=$?
@@ -44,42 +55,52 @@ timed out after ${limit}s" ;; *) status=FAIL ;; esac
 # pytest, with a run whose every test skipped reported as SKIP (pytest says 0 for it)
 export PYTEST_STAGE='out=$("$0" -m pytest -q -p no:cacheprovider -rs "$@" 2>&1); rc=$?; echo "$out"
   [[ $rc -eq 0 ]] && ! grep -q " passed" <<<"$out" && exit 3; exit $rc'
-stage install 40 bash -c '[[ -f $1/requirements.txt ]] || { echo "no bundle at $1: run scripts/gpu_bundle.py on a machine with PyPI"; exit 1; }
+stage install 15 bash -c '[[ -f $1/requirements.txt ]] || { echo "no bundle at $1: run scripts/gpu_bundle.py on a machine with PyPI"; exit 1; }
   "$0" -m pip install -q --no-index --no-deps --no-compile --no-cache-dir --upgrade --target "$2" "$1"/*.whl \
     && echo "installed $(ls "$1"/*.whl | wc -l) wheels into $2"' "$PY" "$BUNDLE" "$SITE"
-stage environment 25 "$PY" - <<'EOF'
+stage environment 20 "$PY" - "$DEVICE" <<'EOF'
 import sys
+import numpy
 import torch
-assert torch.cuda.is_available(), "torch sees no CUDA device"
-print(f"python {sys.version.split()[0]}, torch {torch.__version__}, {torch.cuda.get_device_name()}")
+kind = sys.argv[1]
+assert kind == "cpu" or torch.cuda.is_available(), "torch sees no CUDA device"
+name = torch.cuda.get_device_name() if kind == "cuda" else "the CPU (a rehearsal)"
+print(f"python {sys.version.split()[0]}, torch {torch.__version__}, numpy {numpy.__version__}, {name}")
 import gymnasium, mani_skill, pytorch_kinematics, sapien, tyro  # noqa: F401
 import sapien.render
 from ddpp_bench.task_env import physx_gpu_library
-device = sapien.Device("cuda")
+device = sapien.Device(kind)
 sapien.render.RenderSystem(device)
 print(f"sapien {sapien.__version__} renders on {device}; mani_skill {mani_skill.__version__}")
 library = physx_gpu_library()
 print(f"PhysX GPU library {'present' if library.exists() else 'absent'} at {library}")
 EOF
 
-stage kinematics_cuda 30 bash -c "$PYTEST_STAGE" "$PY" tests/test_gpu.py -k kinematics
-stage cloth_cuda_agent_cpu_sim 50 bash -c "$PYTEST_STAGE" "$PY" tests/test_gpu.py -k cuda_agent
+# The CPU simulation's cloth compiles with TorchInductor on its first action (about a minute
+# on a fresh 2-core machine): one action in the background fills inductor's on-disk cache while
+# the next stages run, for the cloth stages after them to load (one still compiling then compiles
+# alongside: on the GPU machine's cores that costs no stage its time)
+timeout $(( 150 * LIMIT_SCALE )) "$PY" -m ddpp_bench.bench env --task FlipCloth-v0 --sim-backend cpu --num-envs 1 --steps 1 --repeats 1 \
+  --anchor none --out-dir "$(mktemp -d)" > "$RESULTS/cloth_warmup.log" 2>&1 &
+
+stage kinematics_cuda 25 bash -c "$PYTEST_STAGE" "$PY" tests/test_gpu.py -k kinematics
 stage run_and_evaluate_cuda 50 bash -c '
   set -e; out=$(mktemp -d)
-  "$0" -m ddpp_bench.run --task PlanarReach6-v1 --algo duel_ddpp --iterations 1 --device cuda --sim-backend cpu --out-root "$out"
-  "$0" -m ddpp_bench.evaluate --run "$out"/PlanarReach6-v1/duel_ddpp/seed_0 --episodes 1' "$PY"
+  "$0" -m ddpp_bench.run --task PlanarReach6-v1 --algo duel_ddpp --iterations 1 --device "$1" --sim-backend cpu --out-root "$out"
+  "$0" -m ddpp_bench.evaluate --run "$out"/PlanarReach6-v1/duel_ddpp/seed_0 --episodes 1' "$PY" "$DEVICE"
 stage reach_torch_path 25 "$PY" -m ddpp_bench.bench env --task PlanarReach6-v1 --sim-backend torch \
-  --num-envs 1 1024 16384 65536 --steps 20 --repeats 3 --out-dir "$RESULTS"
+  --num-envs $REACH_ENVS --steps 20 --repeats 3 --out-dir "$RESULTS"
+stage cloth_cuda_agent_cpu_sim 60 bash -c "$PYTEST_STAGE" "$PY" tests/test_gpu.py -k cuda_agent
 # exits 0 where PhysX's GPU library is installed, 3 where not
 export PHYSX_GPU='from ddpp_bench.task_env import physx_gpu_library as p; import sys; sys.exit(0 if p().exists() else 3)'
 stage test_gpu 50 bash -c 'bash -c "$PYTEST_STAGE" "$0" tests/test_gpu.py -k "not kinematics and not cuda_agent" || exit $?
   "$0" -c "$PHYSX_GPU" || echo "passed; the gpu_sim cases skipped: no PhysX GPU library"' "$PY"
 
-stage bench_learner 60 "$PY" -m ddpp_bench.bench learner --device cuda --algos duel_ddpp dqn --roof-variants compiled bf16 \
+stage bench_learner 60 "$PY" -m ddpp_bench.bench learner --device "$DEVICE" --algos duel_ddpp dqn $LEARNER \
   --out-dir "$RESULTS"
-stage bench_cloth 40 "$PY" -m ddpp_bench.bench cloth --device cuda --envs 1 16 256 1024 4096 --reps 3 \
-  --out "$RESULTS/cloth_cuda.csv"
-stage bench_render 25 "$PY" -m ddpp_bench.bench env --task FlipCloth-v0 --sim-backend cpu --num-envs 1 --steps 5 --repeats 3 \
+stage bench_cloth 40 "$PY" -m ddpp_bench.bench cloth --device "$DEVICE" --envs $CLOTH_ENVS --reps 3 \
+  --out "$RESULTS/cloth_$DEVICE.csv"
+stage bench_render 45 "$PY" -m ddpp_bench.bench env --task FlipCloth-v0 --sim-backend cpu --num-envs 1 --steps 5 --repeats 3 \
   --anchor none --out-dir "$RESULTS"
 stage bench_gpu_sim 25 bash -c '"$0" -c "$PHYSX_GPU" || { echo "ManiSkill GPU simulation: no PhysX GPU library, nothing to time"; exit 3; }
   "$0" -m ddpp_bench.bench env --task PlanarReach6-v1 --sim-backend gpu --num-envs 64 1024 --steps 50 --repeats 3 \

@@ -16,9 +16,6 @@ REPO = Path(__file__).resolve().parent.parent
 sys.path.insert(0, str(REPO / "scripts"))
 import gpu_bundle  # noqa: E402
 
-# Every test here downloads the bundle from PyPI (~40 s): the full tier only.
-pytestmark = pytest.mark.slow
-
 TRAVEL_LIMIT = 60 * 2**20  # bundle + working tree: what one device call may carry, with a margin
 
 
@@ -27,6 +24,22 @@ def test_check_stages_fit_seven_minutes():
     assert len(limits) >= 10 and sum(limits) <= 7 * 60
 
 
+def test_check_refuses_an_unknown_device_before_it_writes(tmp_path):
+    done = subprocess.run(["bash", str(REPO / "scripts/gpu_check.sh")], capture_output=True, text=True, timeout=60,
+                          env={"PATH": "/usr/bin:/bin", "DEVICE": "tpu", "RESULTS": str(tmp_path / "out")})
+    assert done.returncode == 2 and "DEVICE must be cuda or cpu, not 'tpu'" in done.stderr
+    assert not (tmp_path / "out").exists()
+
+
+def test_the_stand_in_takes_only_what_the_image_holds():
+    """scripts/gpu_rehearsal.sh installs these beside the bundle: none may be one the GPU image lacks."""
+    printed = subprocess.run([sys.executable, str(REPO / "scripts/gpu_bundle.py"), "--image-packages"], check=True,
+                             capture_output=True, text=True, timeout=60).stdout.split()
+    assert set(map(canonicalize_name, printed)) <= gpu_bundle.THERE
+    assert {"torch", "numpy", "pytest"} | gpu_bundle.CHECK_USES_FROM_IMAGE <= set(printed)
+
+
+# The tests below download the bundle from PyPI (~40 s): the full tier only.
 @pytest.fixture(scope="module")
 def bundle(tmp_path_factory) -> Path:
     out = tmp_path_factory.mktemp("bundle") / "whl"
@@ -41,11 +54,13 @@ def working_tree_bytes() -> int:
     return sum((REPO / f).stat().st_size for f in files if f and (REPO / f).is_file())
 
 
+@pytest.mark.slow
 def test_bundle_fits_beside_the_working_tree(bundle):
     wheels = sum(w.stat().st_size for w in bundle.glob("*.whl"))
     assert wheels + working_tree_bytes() < TRAVEL_LIMIT, f"{wheels / 2**20:.1f} MiB of wheels"
 
 
+@pytest.mark.slow
 def test_pip_resolves_the_bundle_offline_for_python_312(bundle, tmp_path):
     platforms = [arg for p in gpu_bundle.PLATFORMS for arg in ("--platform", p)]
     done = subprocess.run([sys.executable, "-m", "pip", "install", "--dry-run", "--no-index", "--no-deps",
@@ -62,6 +77,7 @@ def wheel_metadata(wheel: Path) -> str:
         return z.read(next(n for n in z.namelist() if n.endswith(".dist-info/METADATA"))).decode()
 
 
+@pytest.mark.slow
 def test_every_requirement_is_bundled_there_or_never_loaded(bundle):
     bundled = {canonicalize_name(w.name.split("-")[0]) for w in bundle.glob("*.whl")}
     for wheel in bundle.glob("*.whl"):
@@ -73,6 +89,7 @@ def test_every_requirement_is_bundled_there_or_never_loaded(bundle):
             assert name in bundled | gpu_bundle.THERE | set(gpu_bundle.NOT_LOADED), f"{wheel.name} needs {line}"
 
 
+@pytest.mark.slow
 def test_trimmed_wheels_keep_every_module(bundle):
     for name, prefixes in gpu_bundle.TRIM.items():
         (wheel,) = [w for w in bundle.glob("*.whl") if canonicalize_name(w.name.split("-")[0]) == name]
