@@ -34,6 +34,8 @@ mkdir -p "$XDG_RUNTIME_DIR" && chmod 700 "$XDG_RUNTIME_DIR"
 NVIDIA_ICD=/usr/local/nvidia/share/vulkan/icd.d/nvidia_icd.json  # where the lent machines keep it
 [[ -z "${VK_DRIVER_FILES:-}" && -f $NVIDIA_ICD ]] && export VK_DRIVER_FILES=$NVIDIA_ICD
 CHECK=$RESULTS/check.csv
+code=$(git rev-parse --short HEAD 2>/dev/null) && { git diff --quiet HEAD -- . ':!results' || code+=-dirty; } || code="unknown (no git)"
+echo "gpu_check at $code on $(uname -n): $(nproc) CPUs, $(grep -m1 'model name' /proc/cpuinfo | cut -d: -f2 | xargs), DEVICE=$DEVICE"
 echo "stage,status,seconds,detail" > "$CHECK"
 
 # stage NAME SECONDS CMD...: exit 0 PASS, 3 SKIP (the command's last line says why), else FAIL.

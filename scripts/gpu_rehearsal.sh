@@ -14,7 +14,8 @@ cd "$(dirname "$0")/.."
 TORCH_VERSION=2.11.0 NUMPY_VERSION=2.5.2  # the GPU image's, as KINDS.md reads them
 STANDIN=${STANDIN:-.gpu_standin}
 PY312=${PY312:-python3.12}
-command -v "$PY312" >/dev/null || { echo "no $PY312 on PATH (set PY312 to a CPython 3.12)" >&2; exit 1; }
+"$PY312" -c 'import sys; assert sys.version_info[:2] == (3, 12)' 2>/dev/null \
+  || { echo "'$PY312' does not run a CPython 3.12: set PY312 to one (with pyenv: \$(pyenv root)/versions/3.12.*/bin/python3.12)" >&2; exit 1; }
 [[ -x .venv/bin/python ]] || { echo "no .venv: run scripts/setup.sh first (the bundle is built from it)" >&2; exit 1; }
 
 if [[ ! -f $STANDIN/ready ]]; then
