@@ -50,7 +50,7 @@ timed out after ${limit}s" ;; *) status=FAIL ;; esac
   local detail; detail=$(echo "$out" | tail -n 1 | tr -d '\r' | tr ',' ';' | cut -c1-200)
   echo "$status $name: $detail"
   echo "$name,$status,$((SECONDS - start)),$detail" >> "$CHECK"
-  [[ -n "${OUT:-}" ]] && cp "$RESULTS"/*.csv "$LOG" "$OUT"/ 2>/dev/null
+  [[ -n "${OUT:-}" ]] && cp "$RESULTS"/*.csv "$RESULTS"/*.log "$OUT"/ 2>/dev/null
   return 0
 }
 
@@ -109,5 +109,5 @@ stage bench_gpu_sim 25 bash -c '"$0" -c "$PHYSX_GPU" || { echo "ManiSkill GPU si
     --out-dir "$1"' "$PY" "$RESULTS"
 echo "=== summary"
 cat "$CHECK"
-[[ -n "${OUT:-}" ]] && cp "$RESULTS"/*.csv "$LOG" "$OUT"/ 2>/dev/null
+[[ -n "${OUT:-}" ]] && cp "$RESULTS"/*.csv "$RESULTS"/*.log "$OUT"/ 2>/dev/null
 exit 0
