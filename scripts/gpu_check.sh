@@ -18,8 +18,7 @@ BUNDLE=${BUNDLE:-$ROOT/.whl}
 SITE=${SITE:-/tmp/ddpp_site}
 DEVICE=${DEVICE:-cuda}
 case $DEVICE in
-  cuda) REACH_ENVS="1 1024 16384 65536" CLOTH_ENVS="1 16 256 1024 4096" LEARNER="--roof-variants compiled bf16" ;;
-  # the roof's compiled and bf16 variants take minutes to build on a CPU
+  cuda) REACH_ENVS="1 1024 16384 65536" CLOTH_ENVS="1 16 256 1024 4096" LEARNER="" ;;
   cpu) REACH_ENVS="1 1024" CLOTH_ENVS="1 16" LEARNER="--steps 10 --repeats 2" ;;
   *) echo "DEVICE must be cuda or cpu, not '$DEVICE'" >&2; exit 2 ;;
 esac
@@ -98,13 +97,16 @@ export PHYSX_GPU='from ddpp_bench.task_env import physx_gpu_library as p; import
 stage test_gpu 50 bash -c 'bash -c "$PYTEST_STAGE" "$0" tests/test_gpu.py -k "not kinematics and not cuda_agent" || exit $?
   "$0" -c "$PHYSX_GPU" || echo "passed; the gpu_sim cases skipped: no PhysX GPU library"' "$PY"
 
-stage bench_learner 60 "$PY" -m ddpp_bench.bench learner --device "$DEVICE" --algos duel_ddpp dqn $LEARNER \
+stage bench_learner 30 "$PY" -m ddpp_bench.bench learner --device "$DEVICE" --algos duel_ddpp dqn $LEARNER \
   --out-dir "$RESULTS"
 stage bench_cloth 40 "$PY" -m ddpp_bench.bench cloth --device "$DEVICE" --envs $CLOTH_ENVS --reps 3 \
   --out "$RESULTS/cloth_$DEVICE.csv"
 stage bench_render 45 "$PY" -m ddpp_bench.bench env --task FlipCloth-v0 --sim-backend cpu --num-envs 1 --steps 5 --repeats 3 \
   --anchor none --out-dir "$RESULTS"
-stage bench_gpu_sim 25 bash -c '"$0" -c "$PHYSX_GPU" || { echo "ManiSkill GPU simulation: no PhysX GPU library, nothing to time"; exit 3; }
+# whether compiling the network or bf16 pays (one network: its compile is what takes the time)
+stage bench_learner_variants 40 "$PY" -m ddpp_bench.bench learner --device "$DEVICE" --algos dqn $LEARNER \
+  --roof-variants compiled bf16 --out-dir "$RESULTS"
+stage bench_gpu_sim 20 bash -c '"$0" -c "$PHYSX_GPU" || { echo "ManiSkill GPU simulation: no PhysX GPU library, nothing to time"; exit 3; }
   "$0" -m ddpp_bench.bench env --task PlanarReach6-v1 --sim-backend gpu --num-envs 64 1024 --steps 50 --repeats 3 \
     --out-dir "$1"' "$PY" "$RESULTS"
 echo "=== summary"
