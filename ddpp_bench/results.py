@@ -93,9 +93,15 @@ def untuned(folder: str, task: str) -> bool:
 def rests_on(folder: str, task: str) -> str:
     """What a verdict row rests on besides the agents' own samples of an instance they were not
     tuned on: the studies' instance (PlanarReach6-v1 is deterministic, with one start state),
-    and demonstrations outside the sample count."""
+    demonstrations outside the sample count, and fewer greedy episodes per evaluation than the
+    task's default."""
     stages = stages_of(folder, task)
     notes = []
+    default_episodes = Schedule.task_defaults(task)["eval_episodes"]
+    fewer = sorted({stage.eval_episodes for stage in stages
+                    if stage.eval_episodes is not None and stage.eval_episodes < default_episodes})
+    if fewer:
+        notes.append(f"{fewer[0]} greedy episodes per evaluation point (the task's default: {default_episodes})")
     if task == TUNED_ON and any(stage.tuned_under is not None for stage in stages):
         notes.append("tuned on this instance")
     outside = [PROTOCOLS[stage.protocol] for stage in stages if PROTOCOLS[stage.protocol].demos.episodes_per_iteration

@@ -263,6 +263,14 @@ def test_demonstrations_counted_in_the_budget_take_the_place_of_own_episodes(tmp
     assert rests_on("final/paper", "PlanarReach15-v1") == "–"
 
 
+def test_a_verdict_names_fewer_evaluation_episodes_than_its_tasks_default():
+    from ddpp_bench.results import rests_on
+
+    assert rests_on("final/cloth_transfer", "FlipCloth-v0") == (
+        "3 greedy episodes per evaluation point (the task's default: 10)")
+    assert rests_on("final/paper", "FlipCloth-v0") == "–"
+
+
 def test_a_demonstration_episode_leaves_the_envs_n_step_windows_alone():
     from ddpp_bench.agents.memory import ReplayMemory
 
