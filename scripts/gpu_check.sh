@@ -22,11 +22,13 @@ case $DEVICE in
   cpu) REACH_ENVS="1 1024" CLOTH_ENVS="1 16" LEARNER="--steps 10 --repeats 2" ;;
   *) echo "DEVICE must be cuda or cpu, not '$DEVICE'" >&2; exit 2 ;;
 esac
-RESULTS=${RESULTS:-results/bench/gpu}
+[[ $DEVICE == cuda ]] && RESULTS=${RESULTS:-results/bench/gpu} || RESULTS=${RESULTS:-results/bench/gpu_rehearsal}
 LIMIT_SCALE=${LIMIT_SCALE:-1}  # the rehearsal's: a 2-core CPU runs the stages slower than the GPU machine
+[[ $LIMIT_SCALE =~ ^[1-9][0-9]*$ ]] || { echo "LIMIT_SCALE must be a positive integer, not '$LIMIT_SCALE'" >&2; exit 2; }
 mkdir -p "$RESULTS"
 LOG=$RESULTS/gpu_check.log
 exec > >(tee "$LOG") 2>&1
+TEE=${!:-}  # tee's pid (bash >= 4.4)
 export PYTHONUNBUFFERED=1 PYTHONPATH="$ROOT:$SITE${PYTHONPATH:+:$PYTHONPATH}"
 export XDG_RUNTIME_DIR=${XDG_RUNTIME_DIR:-/tmp/runtime-$(id -u)}
 mkdir -p "$XDG_RUNTIME_DIR" && chmod 700 "$XDG_RUNTIME_DIR"
@@ -56,7 +58,7 @@ timed out after ${limit}s" ;; *) status=FAIL ;; esac
 # pytest, with a run whose every test skipped reported as SKIP (pytest says 0 for it)
 export PYTEST_STAGE='out=$("$0" -m pytest -q -p no:cacheprovider -rs "$@" 2>&1); rc=$?; echo "$out"
   [[ $rc -eq 0 ]] && ! grep -q " passed" <<<"$out" && exit 3; exit $rc'
-stage install 15 bash -c '[[ -f $1/requirements.txt ]] || { echo "no bundle at $1: run scripts/gpu_bundle.py on a machine with PyPI"; exit 1; }
+stage install 25 bash -c '[[ -f $1/requirements.txt ]] || { echo "no bundle at $1: run scripts/gpu_bundle.py on a machine with PyPI"; exit 1; }
   "$0" -m pip install -q --no-index --no-deps --no-compile --no-cache-dir --upgrade --target "$2" "$1"/*.whl \
     && echo "installed $(ls "$1"/*.whl | wc -l) wheels into $2"' "$PY" "$BUNDLE" "$SITE"
 stage environment 20 "$PY" - "$DEVICE" <<'EOF'
@@ -80,28 +82,37 @@ EOF
 # The CPU simulation's cloth compiles with TorchInductor on its first action (about a minute
 # on a fresh 2-core machine): one action in the background fills inductor's on-disk cache while
 # the next stages run, for the cloth stages after them to load (one still compiling then compiles
-# alongside: on the GPU machine's cores that costs no stage its time)
-timeout $(( 150 * LIMIT_SCALE )) "$PY" -m ddpp_bench.bench env --task FlipCloth-v0 --sim-backend cpu --num-envs 1 --steps 1 --repeats 1 \
-  --anchor none --out-dir "$(mktemp -d)" > "$RESULTS/cloth_warmup.log" 2>&1 &
+# alongside). It has ended, or timed out, before the benchmarks, which it would disturb.
+WARMUP_LIMIT=$(( 150 * LIMIT_SCALE )) WARMUP_START=$SECONDS
+timeout "$WARMUP_LIMIT" "$PY" -m ddpp_bench.bench env --task FlipCloth-v0 --sim-backend cpu --num-envs 1 --steps 1 \
+  --repeats 1 --anchor none --out-dir "$(mktemp -d)" > "$RESULTS/cloth_warmup.log" 2>&1 &
+WARMUP=$!
 
 stage kinematics_cuda 25 bash -c "$PYTEST_STAGE" "$PY" tests/test_gpu.py -k kinematics
 stage run_and_evaluate_cuda 50 bash -c '
   set -e; out=$(mktemp -d)
   "$0" -m ddpp_bench.run --task PlanarReach6-v1 --algo duel_ddpp --iterations 1 --device "$1" --sim-backend cpu --out-root "$out"
   "$0" -m ddpp_bench.evaluate --run "$out"/PlanarReach6-v1/duel_ddpp/seed_0 --episodes 1' "$PY" "$DEVICE"
-stage reach_torch_path 25 "$PY" -m ddpp_bench.bench env --task PlanarReach6-v1 --sim-backend torch \
-  --num-envs $REACH_ENVS --steps 20 --repeats 3 --out-dir "$RESULTS"
 stage cloth_cuda_agent_cpu_sim 60 bash -c "$PYTEST_STAGE" "$PY" tests/test_gpu.py -k cuda_agent
 # exits 0 where PhysX's GPU library is installed, 3 where not
 export PHYSX_GPU='from ddpp_bench.task_env import physx_gpu_library as p; import sys; sys.exit(0 if p().exists() else 3)'
 stage test_gpu 50 bash -c 'bash -c "$PYTEST_STAGE" "$0" tests/test_gpu.py -k "not kinematics and not cuda_agent" || exit $?
   "$0" -c "$PHYSX_GPU" || echo "passed; the gpu_sim cases skipped: no PhysX GPU library"' "$PY"
 
+wait $WARMUP; rc=$?
+status=$([[ $rc -eq 0 ]] && echo PASS || echo FAIL)
+detail=$(tail -n 1 "$RESULTS/cloth_warmup.log" | tr -d '\r' | tr ',' ';' | cut -c1-200)
+[[ $rc -eq 124 || $rc -eq 137 ]] && detail="timed out after ${WARMUP_LIMIT}s"
+echo "$status cloth_warmup: $detail"
+echo "cloth_warmup,$status,$((SECONDS - WARMUP_START)),$detail" >> "$CHECK"
+
+stage reach_torch_path 25 "$PY" -m ddpp_bench.bench env --task PlanarReach6-v1 --sim-backend torch \
+  --num-envs $REACH_ENVS --steps 20 --repeats 3 --out-dir "$RESULTS"
 stage bench_learner 30 "$PY" -m ddpp_bench.bench learner --device "$DEVICE" --algos duel_ddpp dqn $LEARNER \
   --out-dir "$RESULTS"
 stage bench_cloth 40 "$PY" -m ddpp_bench.bench cloth --device "$DEVICE" --envs $CLOTH_ENVS --reps 3 \
   --out "$RESULTS/cloth_$DEVICE.csv"
-stage bench_render 45 "$PY" -m ddpp_bench.bench env --task FlipCloth-v0 --sim-backend cpu --num-envs 1 --steps 5 --repeats 3 \
+stage bench_render 35 "$PY" -m ddpp_bench.bench env --task FlipCloth-v0 --sim-backend cpu --num-envs 1 --steps 5 --repeats 3 \
   --anchor none --out-dir "$RESULTS"
 # whether compiling the network or bf16 pays (one network: its compile is what takes the time)
 stage bench_learner_variants 40 "$PY" -m ddpp_bench.bench learner --device "$DEVICE" --algos dqn $LEARNER \
@@ -111,5 +122,6 @@ stage bench_gpu_sim 20 bash -c '"$0" -c "$PHYSX_GPU" || { echo "ManiSkill GPU si
     --out-dir "$1"' "$PY" "$RESULTS"
 echo "=== summary"
 cat "$CHECK"
+exec >&- 2>&-; [[ -n $TEE ]] && wait "$TEE"  # the log complete before it is copied
 [[ -n "${OUT:-}" ]] && cp "$RESULTS"/*.csv "$RESULTS"/*.log "$OUT"/ 2>/dev/null
 exit 0

@@ -24,15 +24,20 @@ def test_check_stages_fit_seven_minutes():
     assert len(limits) >= 10 and sum(limits) <= 7 * 60
 
 
-def test_check_refuses_an_unknown_device_before_it_writes(tmp_path):
+@pytest.mark.parametrize("settings, message", [({"DEVICE": "tpu"}, "DEVICE must be cuda or cpu, not 'tpu'"),
+                                               ({"LIMIT_SCALE": "1.5"}, "LIMIT_SCALE must be a positive integer"),
+                                               ({"LIMIT_SCALE": "0"}, "LIMIT_SCALE must be a positive integer")])
+def test_check_refuses_bad_settings_before_it_writes(tmp_path, settings, message):
     done = subprocess.run(["bash", str(REPO / "scripts/gpu_check.sh")], capture_output=True, text=True, timeout=60,
-                          env={"PATH": "/usr/bin:/bin", "DEVICE": "tpu", "RESULTS": str(tmp_path / "out")})
-    assert done.returncode == 2 and "DEVICE must be cuda or cpu, not 'tpu'" in done.stderr
+                          env={"PATH": "/usr/bin:/bin", "RESULTS": str(tmp_path / "out")} | settings)
+    assert done.returncode == 2 and message in done.stderr
     assert not (tmp_path / "out").exists()
 
 
 def test_the_stand_in_takes_only_what_the_image_holds():
-    """scripts/gpu_rehearsal.sh installs these beside the bundle: none may be one the GPU image lacks."""
+    """scripts/gpu_rehearsal.sh installs these beside the bundle: none may be one the GPU image lacks
+    (what the check adds by hand, CHECK_USES_FROM_IMAGE, included), and the roots' requirements
+    that the image holds (torch, numpy) are found."""
     printed = subprocess.run([sys.executable, str(REPO / "scripts/gpu_bundle.py"), "--image-packages"], check=True,
                              capture_output=True, text=True, timeout=60).stdout.split()
     assert set(map(canonicalize_name, printed)) <= gpu_bundle.THERE
