@@ -28,6 +28,7 @@ from ddpp_bench.claims import CLAIMS
 from ddpp_bench.config import PROTOCOLS, Schedule
 from ddpp_bench.experiments import STAGES, TUNED_ON
 from ddpp_bench.io import atomic_write_text, read_csv
+from ddpp_bench.run_record import read_run_record
 
 # (folder under the root, what its runs are) for the verdicts: the tuned agents' reported runs.
 VERDICT_FOLDERS = (("final/planner_demos", "`planner_demos`"), ("final/paper", "`paper`"),
@@ -90,18 +91,20 @@ def untuned(folder: str, task: str) -> bool:
     return any(stage.tuned_under is None for stage in stages_of(folder, task))
 
 
-def rests_on(folder: str, task: str) -> str:
+def rests_on(folder: str, task: str, root: Path) -> str:
     """What a verdict row rests on besides the agents' own samples of an instance they were not
     tuned on: the studies' instance (PlanarReach6-v1 is deterministic, with one start state),
     demonstrations outside the sample count, and fewer greedy episodes per evaluation than the
-    task's default."""
+    task's default (as the runs under ``root`` recorded it)."""
     stages = stages_of(folder, task)
     notes = []
     default_episodes = Schedule.task_defaults(task)["eval_episodes"]
-    fewer = sorted({stage.eval_episodes for stage in stages
-                    if stage.eval_episodes is not None and stage.eval_episodes < default_episodes})
+    recorded = {read_run_record(path.parent).get("eval_episodes", default_episodes)
+                for path in (root / folder / task).glob("*/seed_*/config.json")}
+    fewer = sorted(n for n in recorded if n < default_episodes)
     if fewer:
-        notes.append(f"{fewer[0]} greedy episodes per evaluation point (the task's default: {default_episodes})")
+        counts = f"{fewer[0]}" if len(fewer) == 1 else f"{fewer[0]}–{fewer[-1]}"
+        notes.append(f"{counts} greedy episodes per evaluation point (the task's default: {default_episodes})")
     if task == TUNED_ON and any(stage.tuned_under is not None for stage in stages):
         notes.append("tuned on this instance")
     outside = [PROTOCOLS[stage.protocol] for stage in stages if PROTOCOLS[stage.protocol].demos.episodes_per_iteration
@@ -137,7 +140,7 @@ def verdicts_markdown(root: Path) -> str:
             cells = [_interval(by_score[score]) if score in by_score else "" for score in SCORE_LABELS]
             lines.append(f"| {f'{_label(name)} ({claim.source})' if i == 0 else ''} | {task}, {where} | {seeds} | "
                          + " | ".join(cells) + f" | {_verdict(by_score, 'verdict')} | {_verdict(by_score, 'verdict_holm')} "
-                         f"| {rests_on(VERDICT_FOLDERS[folder_index][0], task)} |")
+                         f"| {rests_on(VERDICT_FOLDERS[folder_index][0], task, root)} |")
     return "\n".join(lines) + "\n"
 
 

@@ -24,6 +24,8 @@ from ddpp_bench.reference_table import REFERENCE_RETURNS, load_reference, planne
 from ddpp_bench.training import train
 from ddpp_bench.tasks.planar_reach import TARGET_XY, planar_fk
 
+ARCHIVE = REPO_ROOT / "results"  # the committed runs
+
 torch.set_num_threads(1)
 
 TINY = dict(task="PlanarReach6-v1", episodes_per_iteration=2, steps_per_episode=10, sim_backend="cpu", device="cpu",
@@ -256,19 +258,23 @@ def test_demonstrations_counted_in_the_budget_take_the_place_of_own_episodes(tmp
     assert RunConfig(protocol="planner_demos_in_budget", episodes_per_iteration=4).episodes_per_iteration == 4
     with pytest.raises(ValueError, match="sets episodes_per_iteration=4; pass --protocol custom"):
         RunConfig(protocol="planner_demos_in_budget", episodes_per_iteration=3)
-    assert rests_on("final/planner_demos", "PlanarReach15-v1") == (
+    assert rests_on("final/planner_demos", "PlanarReach15-v1", ARCHIVE) == (
         "420 transitions of the planner (whose return is 1.0) beside the samples")
-    assert rests_on("final/planner_demos", "PlanarReach6-v1").startswith("tuned on this instance; 420 transitions")
-    assert rests_on("final/planner_demos_in_budget", "PlanarReach6-v1") == "tuned on this instance"
-    assert rests_on("final/paper", "PlanarReach15-v1") == "–"
+    assert rests_on("final/planner_demos", "PlanarReach6-v1", ARCHIVE).startswith("tuned on this instance; 420 transitions")
+    assert rests_on("final/planner_demos_in_budget", "PlanarReach6-v1", ARCHIVE) == "tuned on this instance"
+    assert rests_on("final/paper", "PlanarReach15-v1", ARCHIVE) == "–"
 
 
-def test_a_verdict_names_fewer_evaluation_episodes_than_its_tasks_default():
+def test_a_verdict_names_fewer_evaluation_episodes_than_its_tasks_default(tmp_path):
     from ddpp_bench.results import rests_on
 
-    assert rests_on("final/cloth_transfer", "FlipCloth-v0") == (
-        "3 greedy episodes per evaluation point (the task's default: 10)")
-    assert rests_on("final/paper", "FlipCloth-v0") == "–"
+    assert rests_on("final/paper", "FlipCloth-v0", ARCHIVE) == "–"  # its runs record the default, 10
+    for seed, episodes in enumerate([3, 5, 10]):
+        run = tmp_path / "final/cloth_transfer/FlipCloth-v0/dqn" / f"seed_{seed}"
+        atomic_write_json(run / "config.json", {"task": "FlipCloth-v0", "algo": "dqn", "iterations": 16,
+                                                "eval_episodes": episodes})
+    assert rests_on("final/cloth_transfer", "FlipCloth-v0", tmp_path) == (
+        "3–5 greedy episodes per evaluation point (the task's default: 10)")
 
 
 def test_a_demonstration_episode_leaves_the_envs_n_step_windows_alone():
