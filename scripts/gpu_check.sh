@@ -39,20 +39,28 @@ code=$(git rev-parse --short HEAD 2>/dev/null) && { git diff --quiet HEAD -- . '
 echo "gpu_check at $code on $(uname -n): $(nproc) CPUs, $(grep -m1 'model name' /proc/cpuinfo | cut -d: -f2 | xargs), DEVICE=$DEVICE"
 echo "stage,status,seconds,detail" > "$CHECK"
 
-# stage NAME SECONDS CMD...: exit 0 PASS, 3 SKIP (the command's last line says why), else FAIL.
-stage() {
-  local name=$1 limit=$(( $2 * LIMIT_SCALE )); shift 2
-  local start=$SECONDS out rc status
-  echo "=== $name (at most ${limit}s)"
-  out=$(timeout --kill-after=10 "$limit" "$@" 2>&1); rc=$?
-  echo "$out" | tail -n 40
+# record NAME RC OUTPUT START LIMIT: the row of a command that exited RC after starting at START
+# (0 PASS, 3 SKIP, else FAIL; the detail is the output's last line, or the timeout).
+record() {
+  local name=$1 rc=$2 out=$3 start=$4 limit=$5 status detail
   case $rc in 0) status=PASS ;; 3) status=SKIP ;; 124|137) status=FAIL; out="$out
 timed out after ${limit}s" ;; *) status=FAIL ;; esac
-  local detail; detail=$(echo "$out" | tail -n 1 | tr -d '\r' | tr ',' ';' | cut -c1-200)
+  detail=$(echo "$out" | tail -n 1 | tr -d '\r' | tr ',' ';' | cut -c1-200)
   echo "$status $name: $detail"
   echo "$name,$status,$((SECONDS - start)),$detail" >> "$CHECK"
   [[ -n "${OUT:-}" ]] && cp "$RESULTS"/*.csv "$RESULTS"/*.log "$OUT"/ 2>/dev/null
   return 0
+}
+
+# stage NAME SECONDS CMD...: CMD under its time limit, then its row (the command's last line says
+# why where it exits 3, SKIP).
+stage() {
+  local name=$1 limit=$(( $2 * LIMIT_SCALE )); shift 2
+  local start=$SECONDS out rc
+  echo "=== $name (at most ${limit}s)"
+  out=$(timeout --kill-after=10 "$limit" "$@" 2>&1); rc=$?
+  echo "$out" | tail -n 40
+  record "$name" $rc "$out" $start $limit
 }
 
 # pytest, with a run whose every test skipped reported as SKIP (pytest says 0 for it)
@@ -99,12 +107,7 @@ export PHYSX_GPU='from ddpp_bench.task_env import physx_gpu_library as p; import
 stage test_gpu 50 bash -c 'bash -c "$PYTEST_STAGE" "$0" tests/test_gpu.py -k "not kinematics and not cuda_agent" || exit $?
   "$0" -c "$PHYSX_GPU" || echo "passed; the gpu_sim cases skipped: no PhysX GPU library"' "$PY"
 
-wait $WARMUP; rc=$?
-status=$([[ $rc -eq 0 ]] && echo PASS || echo FAIL)
-detail=$(tail -n 1 "$RESULTS/cloth_warmup.log" | tr -d '\r' | tr ',' ';' | cut -c1-200)
-[[ $rc -eq 124 || $rc -eq 137 ]] && detail="timed out after ${WARMUP_LIMIT}s"
-echo "$status cloth_warmup: $detail"
-echo "cloth_warmup,$status,$((SECONDS - WARMUP_START)),$detail" >> "$CHECK"
+wait $WARMUP; record cloth_warmup $? "$(cat "$RESULTS/cloth_warmup.log")" $WARMUP_START $WARMUP_LIMIT
 
 stage reach_torch_path 25 "$PY" -m ddpp_bench.bench env --task PlanarReach6-v1 --sim-backend torch \
   --num-envs $REACH_ENVS --steps 20 --repeats 3 --out-dir "$RESULTS"

@@ -34,6 +34,20 @@ def test_check_refuses_bad_settings_before_it_writes(tmp_path, settings, message
     assert not (tmp_path / "out").exists()
 
 
+def test_every_stage_and_the_warm_up_get_a_row_when_nothing_can_run(tmp_path):
+    """No bundle and an interpreter that fails: each stage FAILs fast with its row, install naming
+    what is missing, and the check still ends with its summary."""
+    done = subprocess.run(["bash", str(REPO / "scripts/gpu_check.sh")], capture_output=True, text=True, timeout=120,
+                          env={"PATH": "/usr/bin:/bin", "PY": "/bin/false", "BUNDLE": str(tmp_path / "none"),
+                               "DEVICE": "cpu", "RESULTS": str(tmp_path / "out")})
+    assert done.returncode == 0 and "=== summary" in done.stdout
+    rows = {row.split(",")[0]: row.split(",")[1] for row in (tmp_path / "out/check.csv").read_text().splitlines()[1:]}
+    stages = re.findall(r"^stage (\w+) \d+ ", (REPO / "scripts/gpu_check.sh").read_text(), re.M)
+    assert list(rows) == [*stages[:6], "cloth_warmup", *stages[6:]]
+    assert set(rows.values()) <= {"FAIL", "SKIP"} and rows["install"] == rows["cloth_warmup"] == "FAIL"
+    assert f"no bundle at {tmp_path / 'none'}" in (tmp_path / "out/check.csv").read_text()
+
+
 def test_the_stand_in_takes_only_what_the_image_holds():
     """scripts/gpu_rehearsal.sh installs these beside the bundle: none may be one the GPU image lacks
     (what the check adds by hand, CHECK_USES_FROM_IMAGE, included), and the roots' requirements
