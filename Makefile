@@ -16,10 +16,12 @@ demo: setup
 	$(PY) -m ddpp_bench.leaderboard --runs runs/demo
 
 # pytest exits 5 when it collects no test: that is a failure here, never a silent pass. The test
-# files are spread over the cores (pytest-xdist; one file stays in one process, for its fixtures).
+# files are spread over the cores (pytest-xdist; one file stays in one process, for its fixtures),
+# the longest first (tests/conftest.py: LONGEST_FIRST).
+XDIST := -n auto --dist loadfile --no-loadscope-reorder
 test: setup
-	$(PY) -m pytest -q -n auto --dist loadfile
+	$(PY) -m pytest -q $(XDIST)
 
 # The inner loop's tier: every test not marked slow.
 test-quick: setup
-	$(PY) -m pytest -q -n auto --dist loadfile -m "not slow"
+	$(PY) -m pytest -q $(XDIST) -m "not slow"

@@ -1,4 +1,5 @@
 import os
+from pathlib import Path
 
 import pytest
 import torch
@@ -19,10 +20,30 @@ def one_torch_thread():
     torch.set_num_threads(1)
 
 
+# The files whose tests take longest (`pytest --durations=0` on 2 cores), in that order. `make
+# test` hands whole files to its workers in collection order (`--dist loadfile
+# --no-loadscope-reorder`), so these start first: started last, as xdist's default order by test
+# count had them, they ran alone at the end while the other worker idled. A file missing here
+# only starts later; a name that is no longer a file fails the suite (below).
+LONGEST_FIRST = ("test_run.py", "test_ray_sweep.py", "test_deep_exploration.py", "test_agents_training.py",
+                 "test_diagnosis.py", "test_flip_cloth.py", "test_planar_reach.py", "test_tune.py")
+
+
+def start_longest_files_first(items):
+    missing = [name for name in LONGEST_FIRST if not (Path(__file__).parent / name).is_file()]
+    if missing:
+        raise pytest.UsageError(f"conftest.LONGEST_FIRST names test files that do not exist: {missing}")
+    rank = {name: i for i, name in enumerate(LONGEST_FIRST)}
+    items.sort(key=lambda item: rank.get(item.path.name, len(rank)))  # stable: the rest keep their order
+
+
 def pytest_collection_modifyitems(config, items):
-    """Tests marked gpu need a CUDA device; those also marked gpu_sim need ManiSkill's GPU
-    simulation, hence PhysX's GPU library, which SAPIEN otherwise downloads at first use."""
+    """Longest files first (above). Tests marked gpu need a CUDA device; those also marked
+    gpu_sim need ManiSkill's GPU simulation, hence PhysX's GPU library, which SAPIEN otherwise
+    downloads at first use."""
     from ddpp_bench.task_env import physx_gpu_library
+
+    start_longest_files_first(items)
 
     if not torch.cuda.is_available():
         reason = "needs a CUDA device; none found"
