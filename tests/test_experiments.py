@@ -59,3 +59,16 @@ def test_a_stage_without_its_study_is_refused_before_anything_trains(tmp_path):
         plan(ExperimentsConfig(stages=["explore_reach6"], tuning_root=tmp_path))
     with pytest.raises(SystemExit):
         tyro.cli(ExperimentsConfig, args=["--stages", "bogus"])
+
+
+@pytest.mark.parametrize("name", REPORTED)
+def test_the_published_runs_are_what_their_stage_trains(name):
+    """Every run of a reported stage is in results/final/, finished, and made with the settings
+    its stage's sweep gives, so `python -m ddpp_bench.experiments` has nothing left to train."""
+    from ddpp_bench.run_folder import finished_iterations
+    from ddpp_bench.sweep import made_otherwise
+
+    cfg = ExperimentsConfig(tuning_root=REPO / "results/tuning", out_root=REPO / "results/final")
+    jobs = [job for sweep_cfg in stage_sweeps(STAGES[name], cfg) for job in sweep_cfg.jobs()]
+    assert jobs and made_otherwise(jobs) == []
+    assert [job.run_dir for job in jobs if finished_iterations(job.run_dir) < job.iterations] == []
