@@ -46,8 +46,6 @@ class Stage:
     tuned_under: ProtocolName | None
     """The protocol of the studies whose best settings the algorithms run with; None: the config
     defaults."""
-    eval_episodes: int | None = None
-    """Greedy episodes per evaluation; None: the task's default."""
 
 
 StageName = Literal["reach6_demos", "reach6_paper", "cloth", "reach15_demos", "reach15_paper", "cloth_transfer",
@@ -63,8 +61,7 @@ STAGES: dict[str, Stage] = {
     "cloth": Stage("FlipCloth-v0", "paper", "0-4", "paper", PAPER_AGENTS, None),
     "reach15_demos": Stage("PlanarReach15-v1", "planner_demos", "0-9", "planner_demos", PAPER_AGENTS, "planner_demos"),
     "reach15_paper": Stage("PlanarReach15-v1", "paper", "0-9", "paper", PAPER_AGENTS, "planner_demos"),
-    # made with 3 evaluation episodes before 10 became the cloth's default: kept comparable
-    "cloth_transfer": Stage("FlipCloth-v0", "paper", "0-4", "cloth_transfer", PAPER_AGENTS, "planner_demos", 3),
+    "cloth_transfer": Stage("FlipCloth-v0", "paper", "0-4", "cloth_transfer", PAPER_AGENTS, "planner_demos"),
     # planner_demos at an equal number of transitions: the demonstrations take the place of own samples
     "reach6_demos_in_budget": Stage("PlanarReach6-v1", "planner_demos_in_budget", "0-9", "planner_demos_in_budget",
                                     PAPER_AGENTS, "planner_demos"),
@@ -101,7 +98,7 @@ def stage_sweeps(stage: Stage, cfg: ExperimentsConfig) -> list[SweepConfig]:
     if not algos:
         return []
     common = dict(tasks=[stage.task], seeds=stage.seeds, workers=cfg.workers, protocol=stage.protocol,
-                  out_root=cfg.out_root / stage.folder, eval_episodes=stage.eval_episodes)
+                  out_root=cfg.out_root / stage.folder)
     if stage.tuned_under is None:
         return [SweepConfig(algos=algos, **common)]
     return [SweepConfig(algos=[algo], **common,

@@ -40,8 +40,6 @@ def test_tuned_stages_equal_the_sweeps_their_flags_give(name):
         flags = tuned_flags(algo, stage.tuned_under)
         args = ["--tasks", stage.task, "--seeds", stage.seeds, "--workers", "2", "--protocol", stage.protocol,
                 "--out-root", f"results/final/{stage.folder}", *shlex.split(flags)]
-        if stage.eval_episodes is not None:
-            args += ["--eval-episodes", str(stage.eval_episodes)]
         assert sweep_cfg == tyro.cli(SweepConfig, args=args), algo
 
 
