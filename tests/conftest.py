@@ -20,11 +20,11 @@ def one_torch_thread():
     torch.set_num_threads(1)
 
 
-# The files whose tests take longest (`pytest --durations=0` on 2 cores), in that order. `make
+# The files whose tests take longest (`pytest --durations=60` on 2 cores), in that order. `make
 # test` hands whole files to its workers in collection order (`--dist loadfile
-# --no-loadscope-reorder`), so these start first: started last, as xdist's default order by test
-# count had them, they ran alone at the end while the other worker idled. A file missing here
-# only starts later; a name that is no longer a file fails the suite (below).
+# --no-loadscope-reorder`), so these start first. xdist's default order, by test count, started
+# them last, and they ran alone at the end while the other worker idled. A file missing here only
+# starts later; a name that is no longer a file stops the suite (below).
 LONGEST_FIRST = ("test_run.py", "test_ray_sweep.py", "test_deep_exploration.py", "test_agents_training.py",
                  "test_diagnosis.py", "test_flip_cloth.py", "test_planar_reach.py", "test_tune.py")
 
