@@ -59,14 +59,22 @@ def test_a_stage_without_its_study_is_refused_before_anything_trains(tmp_path):
         tyro.cli(ExperimentsConfig, args=["--stages", "bogus"])
 
 
-@pytest.mark.parametrize("name", REPORTED)
+@pytest.mark.parametrize("name", list(STAGES))
 def test_the_published_runs_are_what_their_stage_trains(name):
     """Every run of a reported stage is in results/final/, finished, and made with the settings
-    its stage's sweep gives, so `python -m ddpp_bench.experiments` has nothing left to train."""
+    its stage's sweep gives, so `python -m ddpp_bench.experiments` has nothing left to train. A
+    stage still being trained (the exploration stages) is held to that for each algorithm it
+    has published."""
     from ddpp_bench.run_folder import finished_iterations
     from ddpp_bench.sweep import made_otherwise
 
-    cfg = ExperimentsConfig(tuning_root=REPO / "results/tuning", out_root=REPO / "results/final")
-    jobs = [job for sweep_cfg in stage_sweeps(STAGES[name], cfg) for job in sweep_cfg.jobs()]
+    stage = STAGES[name]
+    published = [a for a in stage.algos if (REPO / "results/final" / stage.folder / stage.task / a).is_dir()]
+    if name in REPORTED:
+        assert published == list(stage.algos)
+    elif not published:
+        pytest.skip(f"{name}: nothing published yet")
+    cfg = ExperimentsConfig(algos=published, tuning_root=REPO / "results/tuning", out_root=REPO / "results/final")
+    jobs = [job for sweep_cfg in stage_sweeps(stage, cfg) for job in sweep_cfg.jobs()]
     assert jobs and made_otherwise(jobs) == []
     assert [job.run_dir for job in jobs if finished_iterations(job.run_dir) < job.iterations] == []
