@@ -4,7 +4,9 @@
 
 - every folder of ``FOLDERS``: its leaderboard (``leaderboard.csv``, ``claims.csv``,
   ``leaderboard.md``, ``plots/``), as ``python -m ddpp_bench.leaderboard --runs <folder>`` writes it;
-- ``diagnosis/summary.csv``, as ``python -m ddpp_bench.diagnosis`` writes it;
+- ``diagnosis/summary.csv``, as ``python -m ddpp_bench.diagnosis`` writes it, and the same
+  columns (closest approach, start-state entropy, seeds beating never-move, ...) for the
+  reported runs: ``final/diagnosis.csv``, a row per (folder, task, algo);
 - ``verdicts.md``: every claim of the reported folders (``VERDICT_FOLDERS``) in one table, with
   the folder's condition named, read from their ``claims.csv``;
 - the generated blocks of ``DOCS`` (the README and its docs pages): each quotes a Markdown file
@@ -50,6 +52,9 @@ BLOCK_END = "<!-- END {name} -->"
 BLOCK_PATTERN = re.compile(r"<!-- BEGIN (\S+): python -m ddpp_bench.results writes this block -->\n(.*?)<!-- END \1 -->",
                            re.DOTALL)
 DOCS = ("README.md", "docs/results.md", "docs/history.md")
+# The diagnosis of the reported runs: their folders (protocols) take the place of experiments.
+REPORTED_RUNS = "final"
+REPORTED_DIAGNOSIS = "final/diagnosis.csv"
 
 
 @dataclass
@@ -172,6 +177,7 @@ def regenerate(cfg: ResultsConfig) -> None:
         build(LeaderboardConfig(runs=cfg.root / folder, plots=cfg.plots, bootstrap_reps=cfg.bootstrap_reps))
     if (cfg.root / "diagnosis").is_dir():
         summarize(DiagnosisConfig(runs=cfg.root / "diagnosis"))
+    summarize(DiagnosisConfig(runs=cfg.root / REPORTED_RUNS, out=cfg.root / REPORTED_DIAGNOSIS))
     table = verdicts_markdown(cfg.root)
     atomic_write_text(cfg.root / "verdicts.md", table)
     print(f"wrote {cfg.root / 'verdicts.md'}")

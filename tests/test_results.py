@@ -5,14 +5,22 @@ from pathlib import Path
 import pytest
 
 from ddpp_bench.io import atomic_write_csv, check_replaceable, read_csv
-from ddpp_bench.results import (BLOCK_BEGIN, BLOCK_END, DOCS, generated_blocks, verdicts_markdown,
-                                with_blocks_filled)
+from ddpp_bench.diagnosis import DiagnosisConfig, summarize
+from ddpp_bench.results import (BLOCK_BEGIN, BLOCK_END, DOCS, REPORTED_DIAGNOSIS, REPORTED_RUNS, generated_blocks,
+                                verdicts_markdown, with_blocks_filled)
 
 REPO = Path(__file__).resolve().parents[1]
 
 
 def test_the_verdicts_table_is_what_the_committed_claims_give():
     assert (REPO / "results" / "verdicts.md").read_text() == verdicts_markdown(REPO / "results")
+
+
+def test_the_reported_runs_diagnosis_is_what_their_metrics_give(tmp_path):
+    summarize(DiagnosisConfig(runs=REPO / "results" / REPORTED_RUNS, out=tmp_path / "diagnosis.csv"))
+    committed = read_csv(REPO / "results" / REPORTED_DIAGNOSIS)
+    assert committed == read_csv(tmp_path / "diagnosis.csv"), "stale: run python -m ddpp_bench.results"
+    assert {"paper", "planner_demos", "cloth_transfer"} <= {row["experiment"] for row in committed}
 
 
 @pytest.mark.parametrize("doc", DOCS)
