@@ -31,6 +31,7 @@ from ddpp_bench.config import PROTOCOLS, Schedule
 from ddpp_bench.experiments import STAGES, TUNED_ON
 from ddpp_bench.io import atomic_write_text, read_csv
 from ddpp_bench.run_record import read_run_record
+from ddpp_bench.sweep import parse_seeds
 
 # (folder under the root, what its runs are) for the verdicts: the tuned agents' reported runs.
 VERDICT_FOLDERS = (("final/planner_demos", "`planner_demos`"), ("final/paper", "`paper`"),
@@ -121,6 +122,26 @@ def rests_on(folder: str, task: str, root: Path) -> str:
     return "; ".join(notes) or "–"
 
 
+def checked_elsewhere(folder: str, task: str, claim: str, seeds: str, root: Path) -> str | None:
+    """What the cross-machine checks (``root``/verdict_check.csv, ``python -m
+    ddpp_bench.verdict_check``) that retrained all of a verdict's seeds say of it: on which
+    machine and code, and which scores' verdicts moved."""
+    path = root / "verdict_check.csv"
+    if not path.exists():
+        return None
+    by_rerun: dict[tuple[str, str], list[dict]] = defaultdict(list)
+    for row in read_csv(path):
+        n = len(parse_seeds(row["seeds"]))
+        if (row["runs"], row["task"], row["claim"], f"{n}+{n}") == (folder, task, claim, seeds):
+            by_rerun[(row["cpu"], row["commit"])].append(row)
+    notes = []
+    for (cpu, commit), rows in by_rerun.items():
+        moved = [f"{SCORE_LABELS[r['score']]} {r['committed_verdict'].split(' at ')[0]} → "
+                 f"{r['rerun_verdict'].split(' at ')[0]}" for r in rows if r["match"] != "True"]
+        notes.append(f"rerun on {cpu} at {commit}: {', '.join(moved) or 'same verdicts'}")
+    return "; ".join(notes) or None
+
+
 def verdicts_markdown(root: Path) -> str:
     """The claims of VERDICT_FOLDERS as one Markdown table, from their claims.csv: P(A > B)
     [95% CI] for each score and the verdicts read from the intervals. Claims in CLAIMS' order,
@@ -145,8 +166,14 @@ def verdicts_markdown(root: Path) -> str:
             cells = [_interval(by_score[score]) if score in by_score else "" for score in SCORE_LABELS]
             lines.append(f"| {f'{_label(name)} ({claim.source})' if i == 0 else ''} | {task}, {where} | {seeds} | "
                          + " | ".join(cells) + f" | {_verdict(by_score, 'verdict')} | {_verdict(by_score, 'verdict_holm')} "
-                         f"| {rests_on(VERDICT_FOLDERS[folder_index][0], task, root)} |")
+                         f"| {_rests_on_with_checks(VERDICT_FOLDERS[folder_index][0], task, name, seeds, root)} |")
     return "\n".join(lines) + "\n"
+
+
+def _rests_on_with_checks(folder: str, task: str, claim: str, seeds: str, root: Path) -> str:
+    notes = [note for note in (rests_on(folder, task, root), checked_elsewhere(folder, task, claim, seeds, root))
+             if note not in (None, "–")]
+    return "; ".join(notes) or "–"
 
 
 def generated_blocks(text: str) -> dict[str, str]:

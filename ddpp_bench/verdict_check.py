@@ -30,7 +30,7 @@ from ddpp_bench.stats import improvement_interval
 from ddpp_bench.sweep import parse_seeds
 from ddpp_bench.choices import TaskId
 
-FIELDS = ["task", "claim", "seeds", "score", "committed", "committed_verdict", "rerun", "rerun_verdict", "match",
+FIELDS = ["task", "runs", "claim", "seeds", "score", "committed", "committed_verdict", "rerun", "rerun_verdict", "match",
           "cpu", "commit"]
 
 
@@ -49,6 +49,15 @@ class VerdictCheckConfig:
     bootstrap_reps: int = 50_000
     """Bootstrap draws per interval (the leaderboard's)."""
     bootstrap_seed: int = 0
+
+
+def published_folder(runs: Path) -> str:
+    """The runs folder as the verdict tables name it: relative to the archive (a folder named
+    ``results``) that holds it, e.g. ``final/paper``; a folder outside any archive, as given."""
+    parts = runs.resolve().parts
+    if "results" not in parts:
+        return str(runs)
+    return "/".join(parts[len(parts) - parts[::-1].index("results"):])
 
 
 def _seeds(folder: Path, algo: str, seeds: list[int]) -> list[Path]:
@@ -72,7 +81,8 @@ def check(cfg: VerdictCheckConfig) -> list[dict]:
     seeds = parse_seeds(cfg.seeds)
     out = cfg.out_root / "verdict_check.csv"
     claim = f"{cfg.better} > {cfg.worse}"
-    keys = [dict(task=cfg.task, claim=claim, seeds=cfg.seeds, score=score) for score in SCORES]
+    keys = [dict(task=cfg.task, runs=published_folder(cfg.runs), claim=claim, seeds=cfg.seeds, score=score)
+            for score in SCORES]
     committed = {algo: _seeds(cfg.runs / cfg.task, algo, seeds) for algo in (cfg.better, cfg.worse)}
     again = {algo: [d for d, _ in rerun(RerunConfig(runs=tuple(dirs), out_root=cfg.out_root))]
              for algo, dirs in committed.items()}
@@ -91,7 +101,7 @@ def check(cfg: VerdictCheckConfig) -> list[dict]:
               f"rerun here {new} {new_verdict}: {'same verdict' if rows[-1]['match'] else 'VERDICT CHANGES'}")
     # the file keeps the other checks' rows: a check replaces its own only
     kept = [r for r in (read_csv(out) if out.exists() else [])
-            if (r["task"], r["claim"], r["seeds"], r["score"]) not in {tuple(k.values()) for k in keys}]
+            if tuple(r.get(k) for k in keys[0]) not in {tuple(k.values()) for k in keys}]
     atomic_write_csv(out, kept + rows, FIELDS)
     print(f"wrote {out}")
     return rows

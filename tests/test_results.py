@@ -6,8 +6,8 @@ import pytest
 
 from ddpp_bench.io import atomic_write_csv, check_replaceable, read_csv
 from ddpp_bench.diagnosis import DiagnosisConfig, summarize
-from ddpp_bench.results import (BLOCK_BEGIN, BLOCK_END, DOCS, REPORTED_DIAGNOSIS, REPORTED_RUNS, generated_blocks,
-                                verdicts_markdown, with_blocks_filled)
+from ddpp_bench.results import (BLOCK_BEGIN, BLOCK_END, DOCS, REPORTED_DIAGNOSIS, REPORTED_RUNS, checked_elsewhere,
+                                generated_blocks, verdicts_markdown, with_blocks_filled)
 
 REPO = Path(__file__).resolve().parents[1]
 
@@ -51,3 +51,23 @@ def test_a_table_is_replaced_only_by_a_superset_of_its_rows(tmp_path):
     with pytest.raises(SystemExit, match=r"t.csv holds 1 row\(s\) this command did not compute \(the first: task=b\)"):
         check_replaceable(path, [dict(task="a")], ("task",))
     assert read_csv(path) == [dict(task="a", x="1"), dict(task="b", x="2")]
+
+
+def test_a_verdict_names_the_cross_machine_checks_of_all_its_seeds(tmp_path):
+    row = dict(task="PlanarReach6-v1", runs="final/paper", claim="ddpp > dqn", seeds="0-9", committed="0.91 [0.74, 1.00]",
+               committed_verdict="holds", rerun="0.65 [0.39, 0.88]", rerun_verdict="undecided at 10+10 seeds",
+               match="False", cpu="AMD EPYC (2 cores)", commit="abc1234")
+    rows = [dict(row, score="last3_greedy_return"),
+            dict(row, score="final_greedy_return", rerun_verdict="holds", match="True"),
+            dict(row, seeds="2-4", score="final_greedy_return"),  # a subset's check speaks of its 3 + 3 seeds
+            dict(row, runs="final/cloth_transfer", score="final_greedy_return")]
+    assert checked_elsewhere("final/paper", "PlanarReach6-v1", "ddpp > dqn", "10+10", tmp_path) is None  # no file
+    atomic_write_csv(tmp_path / "verdict_check.csv", rows, list(rows[0]))
+    assert checked_elsewhere("final/paper", "PlanarReach6-v1", "ddpp > dqn", "10+10", tmp_path) == (
+        "rerun on AMD EPYC (2 cores) at abc1234: last-3 mean holds → undecided")
+    assert checked_elsewhere("final/paper", "PlanarReach6-v1", "ddpp > dqn", "3+3", tmp_path) == (
+        "rerun on AMD EPYC (2 cores) at abc1234: final holds → undecided")
+    assert checked_elsewhere("final/paper", "PlanarReach15-v1", "ddpp > dqn", "10+10", tmp_path) is None
+    atomic_write_csv(tmp_path / "verdict_check.csv", rows[1:2], list(rows[0]))
+    assert checked_elsewhere("final/paper", "PlanarReach6-v1", "ddpp > dqn", "10+10", tmp_path) == (
+        "rerun on AMD EPYC (2 cores) at abc1234: same verdicts")

@@ -8,7 +8,7 @@ from ddpp_bench.agents import DDPPConfig, DQNConfig
 from ddpp_bench.config import RunConfig
 from ddpp_bench.leaderboard import SCORES
 from ddpp_bench.training import train
-from ddpp_bench.verdict_check import VerdictCheckConfig, check
+from ddpp_bench.verdict_check import VerdictCheckConfig, check, published_folder
 
 
 def test_verdict_check_on_this_machine(tmp_path):
@@ -24,6 +24,7 @@ def test_verdict_check_on_this_machine(tmp_path):
     assert [r["score"] for r in rows] == list(SCORES)
     # the same machine and code: the reruns are the runs, so every estimate and verdict agrees
     assert all(r["committed"] == r["rerun"] and r["match"] for r in rows)
+    assert {r["runs"] for r in rows} == {str(published)}  # outside an archive: the folder as given
     assert (tmp_path / "check" / "PlanarReach6-v1" / "dqn" / "seed_0" / "metrics.csv").exists()
     # another check's rows stay; rerunning this one replaces its own
     table = tmp_path / "check" / "verdict_check.csv"
@@ -38,3 +39,9 @@ def test_verdict_check_on_this_machine(tmp_path):
     assert [r["claim"] for r in written] == ["mdqn > dqn"] + ["ddpp > dqn"] * len(SCORES)
     with pytest.raises(SystemExit, match="no finished run"):
         check(VerdictCheckConfig(runs=published, seeds="5", out_root=tmp_path / "check"))
+
+
+def test_a_published_folder_is_named_as_the_verdict_tables_name_it(tmp_path):
+    assert published_folder(tmp_path / "results" / "final" / "paper") == "final/paper"
+    assert published_folder(tmp_path / "results" / "old" / "results" / "final" / "cloth_transfer") == "final/cloth_transfer"
+    assert published_folder(tmp_path / "mine") == str(tmp_path / "mine")
