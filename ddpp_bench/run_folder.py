@@ -45,18 +45,24 @@ def metric_fields(task: str) -> list[str]:
 
 
 def finished_iterations(run_dir: Path) -> int:
-    """Iterations a run folder has done: what its checkpoint says, where metrics.csv agrees (it
-    may lag one iteration, the checkpoint being written first), else metrics.csv's rows (a
-    committed run keeps no checkpoint); SystemExit naming the files and both counts otherwise."""
+    """Iterations a run folder has done: what its checkpoint says, where metrics.csv agrees, else
+    metrics.csv's rows (a committed run keeps no checkpoint); SystemExit naming the files and
+    both counts otherwise. metrics.csv may lag the checkpoint by one iteration (a kill between
+    the two writes, see RunFolder.save); it is then rewritten from the checkpoint's rows, as the
+    next iteration would, so that a run whose last iteration was cut so is skipped as finished
+    with all its rows on disk."""
     run_dir = Path(run_dir)
     path, checkpoint = run_dir / "metrics.csv", run_dir / "checkpoint.pt"
     rows = len(read_metrics(path)) if path.exists() else 0
     if not checkpoint.exists():
         return rows
-    done = read_checkpoint(checkpoint)["iteration"]
+    state = read_checkpoint(checkpoint)
+    done = state["iteration"]
     if rows not in (done, done - 1):
         raise SystemExit(f"{run_dir}: checkpoint.pt has done {done} iteration(s) and metrics.csv records {rows}; "
                          "one of them is not this run's: move the folder away to train it again")
+    if rows < done:
+        atomic_write_csv(path, state["metrics"], metric_fields(state["identity"]["task"]))
     return done
 
 

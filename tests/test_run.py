@@ -399,6 +399,8 @@ def test_progress_is_what_the_checkpoint_and_the_metrics_agree_on(tmp_path):
         finished_iterations(cfg.run_dir)
     metrics.write_text("\n".join(good.splitlines()[:2]) + "\n")  # killed between checkpoint and metrics
     assert finished_iterations(cfg.run_dir) == 2
+    assert metrics.read_text() == good  # the cut row restored from the checkpoint: a finished run is whole
+    metrics.write_text("\n".join(good.splitlines()[:2]) + "\n")
     (cfg.run_dir / "checkpoint.pt").unlink()  # a committed run: its metrics alone
     assert finished_iterations(cfg.run_dir) == 1
     for value in ("nan?", "nan", "inf"):
