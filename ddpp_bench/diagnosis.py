@@ -8,9 +8,10 @@ Reads every ``<runs>/<experiment>/<task>/<algo>/seed_<k>/metrics.csv`` (the swee
 never moving (the return of holding the start pose, the reference table's never_move row), the
 mean greedy return of the last 5 iterations and how many seeds beat never moving on it (the
 tuner's objective: a greedy policy can jump between iterations), the best greedy return of
-any iteration, the closest any training episode came to the target, and
-the final start-state value against the planner's return-to-go. Runs still in progress are
-left out (``seeds_running``).
+any iteration, the closest any training episode came to the target,
+the final start-state value against the planner's return-to-go, and for the DDPP family the
+last sub-problem loss average (median and largest over seeds: a diverging fit shows there first).
+Runs still in progress are left out (``seeds_running``).
 """
 
 from __future__ import annotations
@@ -30,7 +31,8 @@ FIELDS = ["experiment", "task", "algo", "seeds", "seeds_running", "samples", "gr
           "greedy_final_min", "greedy_final_max", "seeds_beating_never_move", "greedy_last5_mean",
           "seeds_last5_beating_never_move", "greedy_best_iteration_mean",
           "train_return_final_mean", "closest_l1_dist_mean", "start_value_final_mean", "planner_start_value",
-          "start_policy_entropy_final_mean", "gradient_steps", "wall_seconds_mean", "commits"]
+          "start_policy_entropy_final_mean", "subproblem_end_loss_final_median",
+          "subproblem_end_loss_final_max", "gradient_steps", "wall_seconds_mean", "commits"]
 
 
 @dataclass
@@ -78,6 +80,10 @@ def summarize(cfg: DiagnosisConfig) -> list[dict]:
                    gradient_steps=_mean([float(r["gradient_steps"]) for r in final]),
                    wall_seconds_mean=_mean([float(r["wall_seconds"]) for r in final]),
                    commits=" ".join(sorted({c["commit"] for _, c in done})))
+        if final[0].get("subproblem_end_loss"):  # the DDPP family's sub-problems
+            losses = [float(r["subproblem_end_loss"]) for r in final]
+            row["subproblem_end_loss_final_median"] = round(statistics.median(losses), 4)
+            row["subproblem_end_loss_final_max"] = round(max(losses), 4)
         never_move = reference.get((task, "never_move"))
         if never_move is not None:  # the tasks where standing still is a policy to beat
             row["seeds_beating_never_move"] = sum(g > never_move + 1e-6 for g in greedy)

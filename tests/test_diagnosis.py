@@ -296,13 +296,15 @@ def test_a_demonstration_episode_leaves_the_envs_n_step_windows_alone():
 
 
 # --- the summary of results/DIAGNOSIS.md -------------------------------------------------------
-def _diagnosis_run(root: Path, seed: int, greedy: list[float], iterations: int | None = None):
-    folder = root / "expt" / "PlanarReach6-v1" / "dqn" / f"seed_{seed}"
+def _diagnosis_run(root: Path, seed: int, greedy: list[float], iterations: int | None = None, algo: str = "dqn",
+                   end_loss: list[float] | None = None):
+    folder = root / "expt" / "PlanarReach6-v1" / algo / f"seed_{seed}"
     rows = [dict(iteration=i + 1, samples=150 * (i + 1), greedy_return=g, train_return_mean=-10.0, start_value=-3.0,
-                 planner_start_value=-3.9, start_policy_entropy=0.6, gradient_steps=10 * (i + 1), wall_seconds=1.0,
+                 planner_start_value=-3.9, start_policy_entropy=0.6, gradient_steps=10 * (i + 1),
+                 subproblem_end_loss="" if end_loss is None else end_loss[i], wall_seconds=1.0,
                  train_min_l1_dist=0.3 - 0.01 * i) for i, g in enumerate(greedy)]
     atomic_write_csv(folder / "metrics.csv", rows, list(rows[0]))
-    atomic_write_json(folder / "config.json", dict(task="PlanarReach6-v1", algo="dqn", iterations=iterations or len(greedy),
+    atomic_write_json(folder / "config.json", dict(task="PlanarReach6-v1", algo=algo, iterations=iterations or len(greedy),
                                                    commit="abc1234"))
 
 
@@ -319,6 +321,18 @@ def test_summary_counts_seeds_beating_never_move_at_the_end_and_over_the_last_fi
     assert row["seeds_last5_beating_never_move"] == 1
     assert row["closest_l1_dist_mean"] == pytest.approx(0.25) and row["commits"] == "abc1234"
     assert read_rows(tmp_path / "summary.csv")[0]["seeds_last5_beating_never_move"] == "1"
+
+
+def test_summary_gives_the_ddpp_family_s_last_sub_problem_loss_over_seeds(tmp_path):
+    """Median and largest of each seed's last-iteration loss; a diverging seed shows in the
+    largest without moving the median; a DQN row (no sub-problems) leaves both blank."""
+    for seed, last in enumerate([0.5, 2.0, 900.0]):
+        _diagnosis_run(tmp_path, seed, [-9.0, -9.0], algo="ddpp", end_loss=[1.0, last])
+    _diagnosis_run(tmp_path, 0, [-9.0, -9.0])
+    ddpp, dqn = sorted(summarize(DiagnosisConfig(runs=tmp_path)), key=lambda r: r["algo"])
+    assert (ddpp["subproblem_end_loss_final_median"], ddpp["subproblem_end_loss_final_max"]) == (2.0, 900.0)
+    written = {r["algo"]: r for r in read_rows(tmp_path / "summary.csv")}
+    assert written["dqn"]["subproblem_end_loss_final_median"] == "" and written["ddpp"]["subproblem_end_loss_final_max"] == "900.0"
 
 
 def test_exploration_probe_takes_each_episodes_closest_approach(monkeypatch):
