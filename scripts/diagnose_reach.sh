@@ -1,20 +1,12 @@
 #!/usr/bin/env bash
 # The reaching diagnosis behind results/DIAGNOSIS.md: every experiment on PlanarReach6-v1, tuning
 # seeds only (100-104; reported seeds are 0-9), the paper's 14 iterations (2,100 own samples)
-# unless the experiment is about more samples. Each experiment is a resumable sweep under
-# results/diagnosis/<name>/ (finished runs are skipped, partial ones resumed), so the script can be
-# killed and rerun; SEEDS=103-104 adds seeds to the same folders, ONLY="gamma99 paper" runs only the
-# experiments named, WORKERS sets the parallel runs.
+# unless the experiment is about more samples. SEEDS=103-104 adds seeds to the same folders;
+# ONLY, WORKERS, PY, OUT and how a rerun resumes: scripts/diagnosis_sweeps.sh.
 set -euo pipefail
-cd "$(dirname "$0")/.."
-PY=${PY:-.venv/bin/python}
-OUT=${OUT:-results/diagnosis}
 SEEDS=${SEEDS:-100-102}
-WORKERS=${WORKERS:-2}
-run() { name=$1; shift
-        if [[ -n "${ONLY:-}" && " $ONLY " != *" $name "* ]]; then return; fi
-        $PY -m ddpp_bench.sweep --tasks PlanarReach6-v1 --seeds "$SEEDS" --workers "$WORKERS" --protocol custom \
-          --out-root "$OUT/$name" "$@"; }
+TASK_ARGS="--tasks PlanarReach6-v1 --protocol custom"
+source "$(dirname "$0")/diagnosis_sweeps.sh"
 ALL="--algos ddpp duel_ddpp dqn duel_dqn mdqn"
 DDPP="--algos ddpp duel_ddpp"
 REPLAY="--algos dqn duel_dqn mdqn"
