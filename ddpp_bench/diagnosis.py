@@ -1,17 +1,19 @@
-"""Summary of the reaching diagnosis (results/DIAGNOSIS.md): one row per (experiment, algo).
+"""Summary of the diagnosis runs (results/DIAGNOSIS.md, docs/results.md): a row per
+(experiment, task, algo).
 
 ``python -m ddpp_bench.diagnosis [--runs runs/diagnosis]``
 
 Reads every ``<runs>/<experiment>/<task>/<algo>/seed_<k>/metrics.csv`` (the sweeps of
-``scripts/diagnose_reach.sh``) and writes ``<runs>/summary.csv``: over the finished seeds of each
-(experiment, task, algo), the final greedy return (mean, std, min, max), how many seeds beat
-never moving (the return of holding the start pose, the reference table's never_move row), the
-mean greedy return of the last 5 iterations and how many seeds beat never moving on it (the
-tuner's objective: a greedy policy can jump between iterations), the best greedy return of
-any iteration, the closest any training episode came to the target,
-the final start-state value against the planner's return-to-go, and for the DDPP family the
-last sub-problem loss average (median and largest over seeds: a diverging fit shows there first).
-Runs still in progress are left out (``seeds_running``).
+``scripts/diagnose_reach.sh`` and ``scripts/diagnose_cloth.sh``) and writes
+``<runs>/summary.csv``: over the finished seeds of each (experiment, task, algo), the final
+greedy return (mean, std, min, max), how many seeds beat never moving (the return of holding
+the start pose, the reference table's never_move row), the mean greedy return of the last 5
+iterations and how many seeds beat never moving on it (the tuner's objective: a greedy policy
+can jump between iterations), the best greedy return of any iteration, the closest any
+training episode came to the target, the final start-state value against the planner's
+return-to-go, and for the DDPP family the last sub-problem loss average (median and largest
+over seeds: a diverging fit shows there first). Runs still in progress are left out
+(``seeds_running``).
 """
 
 from __future__ import annotations
@@ -51,7 +53,8 @@ def _mean(values: list[float]) -> float:
 
 def summarize(cfg: DiagnosisConfig) -> list[dict]:
     if not cfg.runs.is_dir():
-        raise SystemExit(f"no diagnosis folder {cfg.runs}; run scripts/diagnose_reach.sh first")
+        raise SystemExit(f"no diagnosis folder {cfg.runs}; run scripts/diagnose_reach.sh or "
+                         "scripts/diagnose_cloth.sh first")
     groups: dict[tuple[str, str, str], list[Path]] = {}
     for metrics in sorted(cfg.runs.glob("*/*/*/seed_*/metrics.csv")):
         seed_dir = metrics.parent
