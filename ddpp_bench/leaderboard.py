@@ -36,6 +36,9 @@ Leaderboard columns:
   training episodes' AUC (what the paper's curves plot), and each normalized.
 - ``random_return``, ``never_move_return``, ``planner_return``, ``ceiling_return``: the reference
   returns (the ceiling: the task's solved state at every step, where it has one).
+- ``made_on``: how many runs each machine trained at each commit (their config.json's
+  ``hardware`` and ``commit``, the first start's code): runs repeat bit for bit only on the same
+  CPU instruction set (docs/reproducing.md).
 
 Claims: the probability of improvement P(better > worse) over seeds (rliable's
 ``probability_of_improvement``, i.e. the Mann-Whitney U statistic / (n_better·n_worse)) with
@@ -44,13 +47,15 @@ its 95% bootstrap interval, resampling the two algorithms' seeds independently. 
 "undecided at n+m seeds". ``verdict_holm`` is the verdict with the family-wise error held at 5%
 over the family of every claim tested in the folder (every claim, task and score: Holm's
 procedure on the bootstrap p-values). Every bootstrap is seeded (``bootstrap_seed``), so the
-CSVs are reproducible.
+CSVs are reproducible. Each claim's row says what it rests on: its seeds, ``bootstrap_draws``,
+and both algorithms' ``made_on``.
 """
 
 from __future__ import annotations
 
 import statistics
 import sys
+from collections import Counter
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -72,11 +77,12 @@ FIELDS = (["task", "algo", "protocol", "seeds", "samples", "final_train_return_m
            "normalized_score_std", "auc_train_return_mean", "auc_train_return_std"]
           + [f"{name}_iqm{end}" for pair in SCORES.items() for name in pair for end in ("", "_ci_low", "_ci_high")]
           + [f"{policy}_return" for policy in REFERENCE_POLICIES]
-          + ["gradient_steps_mean", "wall_seconds_mean", "device", "commit"])
+          + ["gradient_steps_mean", "wall_seconds_mean", "made_on"])
 
 
 CLAIM_FIELDS = ["claim", "task", "protocol", "score", "seeds_better", "seeds_worse", "probability_of_improvement",
-                "ci_low", "ci_high", "p_value", "verdict", "verdict_holm", "source"]
+                "ci_low", "ci_high", "p_value", "verdict", "verdict_holm", "source", "bootstrap_draws",
+                "made_on_better", "made_on_worse"]
 
 
 @dataclass
@@ -119,6 +125,14 @@ def verdict(low: float, high: float, n_better: int, n_worse: int) -> str:
     return f"undecided at {n_better}+{n_worse} seeds (CI contains 0.5)"
 
 
+def made_on(seeds: list[dict]) -> str:
+    """Where and from which code runs were trained: "<n> on <machine> at <commit>" for each
+    (machine, commit) their config.json records, the most runs first."""
+    pairs = Counter((s["config"].get("hardware", "?"), s["config"].get("commit", "?")) for s in seeds)
+    return "; ".join(f"{n} on {hardware} at {commit}"
+                     for (hardware, commit), n in sorted(pairs.items(), key=lambda item: (-item[1], item[0])))
+
+
 def summarize(found, scores: dict[tuple[str, str], dict[str, np.ndarray]], reference: dict,
               cfg: LeaderboardConfig) -> list[dict]:
     table = []
@@ -149,25 +163,25 @@ def summarize(found, scores: dict[tuple[str, str], dict[str, np.ndarray]], refer
             row[f"{policy}_return"] = reference.get((task, policy), "")
         row["gradient_steps_mean"] = statistics.mean(float(r["gradient_steps"]) for r in finals)
         row["wall_seconds_mean"] = statistics.mean(float(r["wall_seconds"]) for r in finals)
-        row["device"] = "; ".join(sorted({s["config"].get("hardware", "?") for s in seeds}))
-        row["commit"] = "; ".join(sorted({s["config"].get("commit", "?") for s in seeds}))
+        row["made_on"] = made_on(seeds)
         table.append({k: round(v, 4) if isinstance(v, float) else v for k, v in row.items()})
     return table
 
 
 def claim_rows(scores: dict[tuple[str, str], dict[str, np.ndarray]], protocols: dict[str, str],
-               samples: dict[tuple[str, str], int], cfg: LeaderboardConfig) -> list[dict]:
+               table: dict[tuple[str, str], dict], cfg: LeaderboardConfig) -> list[dict]:
     """Each of CLAIMS on each of its tasks where both algorithms have
     evaluated seeds of the same sample budget (``protocols``: each task's protocol, see collect;
-    ``samples``: each (task, algo)'s)."""
+    ``table``: each (task, algo)'s leaderboard row, for its samples and where its runs were made)."""
     rows = []
     for claim in CLAIMS:
         for task in claim.tasks:
             if (task, claim.better) not in scores or (task, claim.worse) not in scores:
                 continue
-            if samples[(task, claim.better)] != samples[(task, claim.worse)]:
+            better_row, worse_row = table[(task, claim.better)], table[(task, claim.worse)]
+            if better_row["samples"] != worse_row["samples"]:
                 print(f"leaderboard: {task}: {claim.better} > {claim.worse} not tested: their runs have "
-                      f"{samples[(task, claim.better)]} and {samples[(task, claim.worse)]} samples", file=sys.stderr)
+                      f"{better_row['samples']} and {worse_row['samples']} samples", file=sys.stderr)
                 continue
             for name in SCORES:
                 better, worse = scores[(task, claim.better)][name], scores[(task, claim.worse)][name]
@@ -178,7 +192,8 @@ def claim_rows(scores: dict[tuple[str, str], dict[str, np.ndarray]], protocols: 
                                  seeds_better=len(better), seeds_worse=len(worse),
                                  probability_of_improvement=round(p, 4), ci_low=round(low, 4), ci_high=round(high, 4),
                                  p_value=round(p_value, 5), verdict=verdict(low, high, len(better), len(worse)),
-                                 source=claim.source))
+                                 source=claim.source, bootstrap_draws=cfg.bootstrap_reps,
+                                 made_on_better=better_row["made_on"], made_on_worse=worse_row["made_on"]))
     # The family: every claim tested on every task and score of this folder.
     for row, rejected in zip(rows, stats.holm([r["p_value"] for r in rows])):
         row["verdict_holm"] = (("holds" if row["probability_of_improvement"] > 0.5 else "refuted") if rejected
@@ -192,8 +207,7 @@ def build(cfg: LeaderboardConfig) -> list[dict]:
     scores = {pair: seed_scores(seeds) for pair, seeds in found.items()}
     table = summarize(found, scores, reference, cfg)
     protocols = {task: seeds[0]["protocol"] for (task, _), seeds in found.items()}
-    claims = claim_rows(scores, protocols, {pair: row["samples"] for pair, row in
-                                            (((r["task"], r["algo"]), r) for r in table)}, cfg)
+    claims = claim_rows(scores, protocols, {(row["task"], row["algo"]): row for row in table}, cfg)
     out_dir = cfg.runs if cfg.out is None else cfg.out
     out, claims_path = out_dir / "leaderboard.csv", out_dir / "claims.csv"
     check_replaceable(out, table, ("task", "algo"))  # both checked before either is written

@@ -8,7 +8,9 @@
   columns (closest approach, start-state entropy, seeds beating never-move, ...) for the
   reported runs: ``final/diagnosis.csv``, a row per (folder, task, algo);
 - ``verdicts.md``: every claim of the reported folders (``VERDICT_FOLDERS``) in one table, with
-  the folder's condition named, read from their ``claims.csv``;
+  the folder's condition named, read from their ``claims.csv``, and the cross-machine checks of
+  ``verdict_check.csv``: a decided verdict that a rerun of all its seeds elsewhere did not repeat
+  is published as undecided;
 - the generated blocks of ``DOCS`` (the README and its docs pages): each quotes a Markdown file
   of ``results/`` whole, between ``BLOCK_BEGIN`` and ``BLOCK_END`` lines naming it.
 
@@ -78,13 +80,36 @@ def _interval(row: dict) -> str:
     return f"{float(row['probability_of_improvement']):.2f} [{float(row['ci_low']):.2f}, {float(row['ci_high']):.2f}]"
 
 
-def _verdict(by_score: dict[str, dict], column: str) -> str:
-    """One word where every score's verdict in ``column`` agrees (bold when decided), else each score's."""
+# The published word for a decided score whose verdict a cross-machine check did not repeat:
+# holds or refuted stands only where every machine that trained all of its seeds gives it.
+NOT_REPEATED = "undecided (machines differ)"
+DECIDED = ("holds", "refuted")
+
+
+def _verdict(by_score: dict[str, dict], column: str, not_repeated: frozenset[str] = frozenset()) -> str:
+    """One word where every score's verdict in ``column`` agrees (bold when decided), else each
+    score's; a decided score in ``not_repeated`` reads NOT_REPEATED."""
     words = {name: row[column].split(" ")[0] for name, row in by_score.items()}
+    words = {name: NOT_REPEATED if name in not_repeated and word in DECIDED else word for name, word in words.items()}
     if len(set(words.values())) == 1:
         word = next(iter(words.values()))
-        return f"**{word}**" if word != "undecided" else "undecided"
+        return f"**{word}**" if word in DECIDED else word
     return "; ".join(f"{SCORE_LABELS[name]}: {word}" for name, word in words.items())
+
+
+def _short_machine(hardware: str) -> str:
+    """A machine as the verdict table names it: "Intel(R) Xeon(R) Processor (2 cores)" -> "Xeon"."""
+    name = re.sub(r"\((R|TM)\)|\(\d+ cores\)|\b(Processor|CPU|Intel|AMD)\b", "", hardware)
+    return " ".join(name.split()) or hardware
+
+
+def _made_on(algo: str, made_on: str) -> str:
+    """An algorithm's runs as the verdict table names them, from claims.csv's ``made_on_*``
+    (leaderboard.made_on): "DQN: 10 Xeon 2a3fc32"."""
+    parts = [re.fullmatch(r"(\d+) on (.+) at (\S+)", part) for part in made_on.split("; ")] if made_on else [None]
+    if None in parts:
+        return f"{ALGO_LABELS.get(algo, algo)}: ?"
+    return f"{ALGO_LABELS.get(algo, algo)}: " + ", ".join(f"{m[1]} {_short_machine(m[2])} {m[3]}" for m in parts)
 
 
 def stages_of(folder: str, task: str) -> list:
@@ -122,30 +147,41 @@ def rests_on(folder: str, task: str, root: Path) -> str:
     return "; ".join(notes) or "–"
 
 
-def checked_elsewhere(folder: str, task: str, claim: str, seeds: str, root: Path) -> str | None:
-    """What the cross-machine checks (``root``/verdict_check.csv, ``python -m
-    ddpp_bench.verdict_check``) that retrained all of a verdict's seeds say of it: on which
-    machine and code, and which scores' verdicts moved."""
+def cross_machine_checks(folder: str, task: str, claim: str, seeds: str, root: Path) -> dict[tuple[str, str], list[dict]]:
+    """The rows of the cross-machine checks (``root``/verdict_check.csv, ``python -m
+    ddpp_bench.verdict_check``) that retrained all of a verdict's seeds, by (CPU, commit) of the
+    check: a check of a subset speaks of fewer seeds than the verdict's."""
     path = root / "verdict_check.csv"
-    if not path.exists():
-        return None
     by_rerun: dict[tuple[str, str], list[dict]] = defaultdict(list)
-    for row in read_csv(path):
+    for row in read_csv(path) if path.exists() else []:
         n = len(parse_seeds(row["seeds"]))
         if (row["runs"], row["task"], row["claim"], f"{n}+{n}") == (folder, task, claim, seeds):
             by_rerun[(row["cpu"], row["commit"])].append(row)
+    return by_rerun
+
+
+def checked_elsewhere(checks: dict[tuple[str, str], list[dict]]) -> str | None:
+    """What the checks of a verdict (cross_machine_checks) say of it: on which machine and code,
+    and which scores' verdicts moved."""
     notes = []
-    for (cpu, commit), rows in by_rerun.items():
+    for (cpu, commit), rows in checks.items():
         moved = [f"{SCORE_LABELS[r['score']]} {r['committed_verdict'].split(' at ')[0]} → "
                  f"{r['rerun_verdict'].split(' at ')[0]}" for r in rows if r["match"] != "True"]
         notes.append(f"rerun on {cpu} at {commit}: {', '.join(moved) or 'same verdicts'}")
     return "; ".join(notes) or None
 
 
+def not_repeated(checks: dict[tuple[str, str], list[dict]]) -> frozenset[str]:
+    """The scores whose verdict some check of it (cross_machine_checks) did not repeat."""
+    return frozenset(row["score"] for rows in checks.values() for row in rows if row["match"] != "True")
+
+
 def verdicts_markdown(root: Path) -> str:
     """The claims of VERDICT_FOLDERS as one Markdown table, from their claims.csv: P(A > B)
-    [95% CI] for each score and the verdicts read from the intervals. Claims in CLAIMS' order,
-    each on its tasks in that claim's order, then in the folders' order."""
+    [95% CI] for each score, the verdicts read from the intervals (NOT_REPEATED where a
+    cross-machine check moved a decided one), what each row rests on and where its runs were
+    made. Claims in CLAIMS' order, each on its tasks in that claim's order, then in the folders'
+    order."""
     grouped: dict[tuple, dict[str, dict]] = defaultdict(dict)
     for folder_index, (folder, condition) in enumerate(VERDICT_FOLDERS):
         path = root / folder / "claims.csv"
@@ -155,25 +191,35 @@ def verdicts_markdown(root: Path) -> str:
             where = AT_DEFAULTS if untuned(folder, row["task"]) else condition
             grouped[(row["claim"], row["task"], folder_index, where,
                      f"{row['seeds_better']}+{row['seeds_worse']}")][row["score"]] = row
-    lines = ["| claim | task, condition | seeds | " + " | ".join(f"P, {label} [CI]" for label in SCORE_LABELS.values())
-             + " | verdict | over the family (Holm) | rests on |", "|---|---|---|" + "---|" * len(SCORE_LABELS) + "---|---|---|"]
+    draws = sorted({row.get("bootstrap_draws") or "?" for rows in grouped.values() for row in rows.values()})
+    lines = [f"P(A > B) over seeds with its 95% interval from {' or '.join(_draws(d) for d in draws)} bootstrap draws; "
+             f"a decided score reads \"{NOT_REPEATED}\" where a rerun of all its seeds on another machine gave "
+             "another verdict.", "",
+             "| claim | task, condition | seeds | " + " | ".join(f"P, {label} [CI]" for label in SCORE_LABELS.values())
+             + " | verdict | over the family (Holm) | rests on | runs: machine, commit |",
+             "|---|---|---|" + "---|" * len(SCORE_LABELS) + "---|---|---|---|"]
     for claim in CLAIMS:
         name = f"{claim.better} > {claim.worse}"
         keys = sorted((k for k in grouped if k[0] == name and k[1] in claim.tasks),
                       key=lambda k: (claim.tasks.index(k[1]), k[2]))
         for i, (_, task, folder_index, where, seeds) in enumerate(keys):
             by_score = grouped[keys[i]]
+            checks = cross_machine_checks(VERDICT_FOLDERS[folder_index][0], task, name, seeds, root)
+            moved = not_repeated(checks)
+            notes = [note for note in (rests_on(VERDICT_FOLDERS[folder_index][0], task, root), checked_elsewhere(checks))
+                     if note not in (None, "–")]
+            any_row = next(iter(by_score.values()))
+            runs = "; ".join(_made_on(algo, any_row.get(f"made_on_{side}", ""))
+                             for algo, side in ((claim.better, "better"), (claim.worse, "worse")))
             cells = [_interval(by_score[score]) if score in by_score else "" for score in SCORE_LABELS]
             lines.append(f"| {f'{_label(name)} ({claim.source})' if i == 0 else ''} | {task}, {where} | {seeds} | "
-                         + " | ".join(cells) + f" | {_verdict(by_score, 'verdict')} | {_verdict(by_score, 'verdict_holm')} "
-                         f"| {_rests_on_with_checks(VERDICT_FOLDERS[folder_index][0], task, name, seeds, root)} |")
+                         + " | ".join(cells) + f" | {_verdict(by_score, 'verdict', moved)} "
+                         f"| {_verdict(by_score, 'verdict_holm', moved)} | {'; '.join(notes) or '–'} | {runs} |")
     return "\n".join(lines) + "\n"
 
 
-def _rests_on_with_checks(folder: str, task: str, claim: str, seeds: str, root: Path) -> str:
-    notes = [note for note in (rests_on(folder, task, root), checked_elsewhere(folder, task, claim, seeds, root))
-             if note not in (None, "–")]
-    return "; ".join(notes) or "–"
+def _draws(count: str) -> str:
+    return f"{int(count):,}" if count.isdigit() else count
 
 
 def generated_blocks(text: str) -> dict[str, str]:

@@ -6,8 +6,9 @@ import pytest
 
 from ddpp_bench.io import atomic_write_csv, check_replaceable, read_csv
 from ddpp_bench.diagnosis import DiagnosisConfig, summarize
-from ddpp_bench.results import (BLOCK_BEGIN, BLOCK_END, DOCS, REPORTED_DIAGNOSIS, REPORTED_RUNS, checked_elsewhere,
-                                generated_blocks, verdicts_markdown, with_blocks_filled)
+from ddpp_bench.results import (BLOCK_BEGIN, BLOCK_END, DOCS, NOT_REPEATED, REPORTED_DIAGNOSIS, REPORTED_RUNS,
+                                SCORE_LABELS, VERDICT_FOLDERS, checked_elsewhere, cross_machine_checks,
+                                generated_blocks, not_repeated, verdicts_markdown, with_blocks_filled)
 
 REPO = Path(__file__).resolve().parents[1]
 
@@ -61,13 +62,48 @@ def test_a_verdict_names_the_cross_machine_checks_of_all_its_seeds(tmp_path):
             dict(row, score="final_greedy_return", rerun_verdict="holds", match="True"),
             dict(row, seeds="2-4", score="final_greedy_return"),  # a subset's check speaks of its 3 + 3 seeds
             dict(row, runs="final/cloth_transfer", score="final_greedy_return")]
-    assert checked_elsewhere("final/paper", "PlanarReach6-v1", "ddpp > dqn", "10+10", tmp_path) is None  # no file
+
+    def checks(task="PlanarReach6-v1", seeds="10+10"):
+        return cross_machine_checks("final/paper", task, "ddpp > dqn", seeds, tmp_path)
+
+    assert checks() == {} and checked_elsewhere(checks()) is None and not_repeated(checks()) == frozenset()  # no file
     atomic_write_csv(tmp_path / "verdict_check.csv", rows, list(rows[0]))
-    assert checked_elsewhere("final/paper", "PlanarReach6-v1", "ddpp > dqn", "10+10", tmp_path) == (
-        "rerun on AMD EPYC (2 cores) at abc1234: last-3 mean holds → undecided")
-    assert checked_elsewhere("final/paper", "PlanarReach6-v1", "ddpp > dqn", "3+3", tmp_path) == (
-        "rerun on AMD EPYC (2 cores) at abc1234: final holds → undecided")
-    assert checked_elsewhere("final/paper", "PlanarReach15-v1", "ddpp > dqn", "10+10", tmp_path) is None
+    assert checked_elsewhere(checks()) == "rerun on AMD EPYC (2 cores) at abc1234: last-3 mean holds → undecided"
+    assert not_repeated(checks()) == {"last3_greedy_return"}
+    assert checked_elsewhere(checks(seeds="3+3")) == "rerun on AMD EPYC (2 cores) at abc1234: final holds → undecided"
+    assert checks(task="PlanarReach15-v1") == {}
     atomic_write_csv(tmp_path / "verdict_check.csv", rows[1:2], list(rows[0]))
-    assert checked_elsewhere("final/paper", "PlanarReach6-v1", "ddpp > dqn", "10+10", tmp_path) == (
-        "rerun on AMD EPYC (2 cores) at abc1234: same verdicts")
+    assert checked_elsewhere(checks()) == "rerun on AMD EPYC (2 cores) at abc1234: same verdicts"
+    assert not_repeated(checks()) == frozenset()
+
+
+def _claims(tmp_path, claims_row):
+    for folder, _ in VERDICT_FOLDERS:
+        rows = [dict(claims_row, score=score) for score in SCORE_LABELS] if folder == "final/paper" else []
+        atomic_write_csv(tmp_path / folder / "claims.csv", rows, list(claims_row) + ["score"])
+
+
+def test_a_decided_verdict_stands_only_where_every_machine_gives_it(tmp_path):
+    claims_row = dict(claim="ddpp > dqn", task="PlanarReach6-v1", protocol="paper", seeds_better=2, seeds_worse=2,
+                      probability_of_improvement=1.0, ci_low=1.0, ci_high=1.0, p_value=0.0, verdict="holds (CI above 0.5)",
+                      verdict_holm="holds", source="Figs. 5-6", bootstrap_draws=50000,
+                      made_on_better="1 on AMD EPYC (2 cores) at cca8636; 1 on Intel(R) Xeon(R) Processor (2 cores) at ba0c956",
+                      made_on_worse="2 on Intel(R) Xeon(R) Processor (2 cores) at 2a3fc32")
+    _claims(tmp_path, claims_row)
+    [row] = [line for line in verdicts_markdown(tmp_path).splitlines() if line.startswith("| DDPP > DQN")]
+    assert "| **holds** | **holds** |" in row
+    assert row.endswith("| DDPP: 1 EPYC cca8636, 1 Xeon ba0c956; DQN: 2 Xeon 2a3fc32 |")
+    assert verdicts_markdown(tmp_path).startswith("P(A > B) over seeds with its 95% interval from 50,000 bootstrap draws")
+    check = dict(task="PlanarReach6-v1", runs="final/paper", claim="ddpp > dqn", seeds="0-1", committed="1.00 [1.00, 1.00]",
+                 committed_verdict="holds", rerun="0.50 [0.00, 1.00]", rerun_verdict="undecided at 2+2 seeds",
+                 match="False", cpu="AMD EPYC (2 cores)", commit="abc1234")
+    atomic_write_csv(tmp_path / "verdict_check.csv", [dict(check, score="final_greedy_return"),
+                                                      dict(check, score="last3_greedy_return", match="True",
+                                                           rerun_verdict="holds")], list(check) + ["score"])
+    [row] = [line for line in verdicts_markdown(tmp_path).splitlines() if line.startswith("| DDPP > DQN")]
+    moved = f"final: {NOT_REPEATED}; last-3 mean: holds; greedy AUC: holds; training AUC: holds"
+    assert f"| {moved} | {moved} | tuned on this instance; rerun on AMD EPYC (2 cores) at abc1234: final holds → undecided |" in row
+    # an undecided verdict stays undecided whatever a rerun gives
+    _claims(tmp_path, dict(claims_row, ci_low=0.2, verdict="undecided at 2+2 seeds (CI contains 0.5)", verdict_holm="undecided"))
+    [row] = [line for line in verdicts_markdown(tmp_path).splitlines() if line.startswith("| DDPP > DQN")]
+    assert "| undecided | undecided |" in row
