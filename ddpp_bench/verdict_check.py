@@ -1,6 +1,7 @@
 """Does a published verdict survive a rerun on this machine? Retrain a small fixed subset of its
 runs here and compare the verdict those seeds give with the one the committed runs give.
 
+``python -m ddpp_bench.verdict_check``   the fixed subset (FIXED_SUBSET: a reaching and a cloth claim)
 ``python -m ddpp_bench.verdict_check --runs results/final/paper --task PlanarReach6-v1 --better ddpp --worse dqn --seeds 2-4``
 
 Each seed of both algorithms is trained again from its config.json (``ddpp_bench.rerun``:
@@ -34,21 +35,46 @@ FIELDS = ["task", "runs", "claim", "seeds", "score", "committed", "committed_ver
           "cpu", "commit"]
 
 
+@dataclass(frozen=True)
+class CheckedClaim:
+    task: TaskId
+    better: AlgoName
+    worse: AlgoName
+    seeds: str
+
+
+# the paper's first reaching claim and its cloth claim (Fig. 9), 3 seeds of each algorithm
+FIXED_SUBSET = (CheckedClaim("PlanarReach6-v1", "ddpp", "dqn", "2-4"),
+                CheckedClaim("FlipCloth-v0", "duel_ddpp", "duel_dqn", "0-2"))
+
+
 @dataclass
 class VerdictCheckConfig:
     runs: Path = Path("results/final/paper")
     """The published runs folder (<runs>/<task>/<algo>/seed_<k>/)."""
-    task: TaskId = "PlanarReach6-v1"
-    better: AlgoName = "ddpp"
+    task: TaskId | None = None
+    """The claim's task. A claim is named whole (task, better, worse, seeds) or not at all: then
+    every claim of the fixed subset is checked."""
+    better: AlgoName | None = None
     """The claim's better algorithm."""
-    worse: AlgoName = "dqn"
-    seeds: str = "2-4"
+    worse: AlgoName | None = None
+    seeds: str | None = None
     """The seeds of both algorithms to retrain, a range '2-4' or a list '0,5,7'."""
     out_root: Path = Path("runs/verdict_check")
     """Where the reruns and verdict_check.csv go."""
     bootstrap_reps: int = 50_000
     """Bootstrap draws per interval (the leaderboard's)."""
     bootstrap_seed: int = 0
+
+    def claims(self) -> tuple[CheckedClaim, ...]:
+        named = dict(task=self.task, better=self.better, worse=self.worse, seeds=self.seeds)
+        if all(value is None for value in named.values()):
+            return FIXED_SUBSET
+        missing = [f"--{key}" for key, value in named.items() if value is None]
+        if missing:
+            raise SystemExit(f"name the claim whole or not at all (then the fixed subset is checked): "
+                             f"{', '.join(missing)} missing")
+        return (CheckedClaim(**named),)
 
 
 def published_folder(runs: Path) -> str:
@@ -60,12 +86,15 @@ def published_folder(runs: Path) -> str:
     return "/".join(parts[len(parts) - parts[::-1].index("results"):])
 
 
-def _seeds(folder: Path, algo: str, seeds: list[int]) -> list[Path]:
-    dirs = [folder / algo / f"seed_{s}" for s in seeds]
+def _committed_runs(runs: Path, claim: CheckedClaim) -> dict[str, list[Path]]:
+    return {algo: [runs / claim.task / algo / f"seed_{s}" for s in parse_seeds(claim.seeds)]
+            for algo in (claim.better, claim.worse)}
+
+
+def _require_finished(dirs: list[Path]) -> None:
     missing = [str(d) for d in dirs if not (d / "metrics.csv").exists()]
     if missing:
         raise SystemExit(f"no finished run in {', '.join(missing)}")
-    return dirs
 
 
 def _scores(dirs: list[Path]) -> dict:
@@ -77,13 +106,14 @@ def _estimate(better: dict, worse: dict, score: str, cfg: VerdictCheckConfig) ->
     return f"{p:.2f} [{low:.2f}, {high:.2f}]", verdict(low, high, len(better[score]), len(worse[score])).split(" (")[0]
 
 
-def check(cfg: VerdictCheckConfig) -> list[dict]:
-    seeds = parse_seeds(cfg.seeds)
+def check_claim(cfg: VerdictCheckConfig, claim: CheckedClaim) -> list[dict]:
+    """Retrain one claim's seeds here; a row per score, also written to <out-root>/verdict_check.csv."""
     out = cfg.out_root / "verdict_check.csv"
-    claim = f"{cfg.better} > {cfg.worse}"
-    keys = [dict(task=cfg.task, runs=published_folder(cfg.runs), claim=claim, seeds=cfg.seeds, score=score)
+    name = f"{claim.better} > {claim.worse}"
+    keys = [dict(task=claim.task, runs=published_folder(cfg.runs), claim=name, seeds=claim.seeds, score=score)
             for score in SCORES]
-    committed = {algo: _seeds(cfg.runs / cfg.task, algo, seeds) for algo in (cfg.better, cfg.worse)}
+    committed = _committed_runs(cfg.runs, claim)
+    _require_finished([d for dirs in committed.values() for d in dirs])
     again = {algo: [d for d, _ in rerun(RerunConfig(runs=tuple(dirs), out_root=cfg.out_root))]
              for algo, dirs in committed.items()}
     before = {algo: _scores(dirs) for algo, dirs in committed.items()}
@@ -92,12 +122,12 @@ def check(cfg: VerdictCheckConfig) -> list[dict]:
     rows = []
     for key in keys:
         score = key["score"]
-        old, old_verdict = _estimate(before[cfg.better], before[cfg.worse], score, cfg)
-        new, new_verdict = _estimate(after[cfg.better], after[cfg.worse], score, cfg)
+        old, old_verdict = _estimate(before[claim.better], before[claim.worse], score, cfg)
+        new, new_verdict = _estimate(after[claim.better], after[claim.worse], score, cfg)
         rows.append(key | dict(committed=old, committed_verdict=old_verdict, rerun=new, rerun_verdict=new_verdict,
                                match=old_verdict == new_verdict, cpu=here,
                                commit=code["commit"] + ("-dirty" if code["dirty"] else "")))
-        print(f"{cfg.task} {claim} on seeds {cfg.seeds}, {score}: committed {old} {old_verdict}; "
+        print(f"{claim.task} {name} on seeds {claim.seeds}, {score}: committed {old} {old_verdict}; "
               f"rerun here {new} {new_verdict}: {'same verdict' if rows[-1]['match'] else 'VERDICT CHANGES'}")
     # the file keeps the other checks' rows: a check replaces its own only
     kept = [r for r in (read_csv(out) if out.exists() else [])
@@ -105,6 +135,13 @@ def check(cfg: VerdictCheckConfig) -> list[dict]:
     atomic_write_csv(out, kept + rows, FIELDS)
     print(f"wrote {out}")
     return rows
+
+
+def check(cfg: VerdictCheckConfig) -> list[dict]:
+    """Check every claim of the configuration (cfg.claims()), one after another."""
+    claims = cfg.claims()
+    _require_finished([d for claim in claims for dirs in _committed_runs(cfg.runs, claim).values() for d in dirs])
+    return [row for claim in claims for row in check_claim(cfg, claim)]
 
 
 def main() -> None:

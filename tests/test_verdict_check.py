@@ -8,7 +8,7 @@ from ddpp_bench.agents import DDPPConfig, DQNConfig
 from ddpp_bench.config import RunConfig
 from ddpp_bench.leaderboard import SCORES
 from ddpp_bench.training import train
-from ddpp_bench.verdict_check import VerdictCheckConfig, check, published_folder
+from ddpp_bench.verdict_check import FIXED_SUBSET, CheckedClaim, VerdictCheckConfig, check, published_folder
 
 
 def test_verdict_check_on_this_machine(tmp_path):
@@ -19,7 +19,8 @@ def test_verdict_check_on_this_machine(tmp_path):
                             steps_per_episode=8, sim_backend="cpu", device="cpu", out_root=published,
                             dqn=DQNConfig(learning_starts=8, batch_size=8),
                             ddpp=DDPPConfig(batch_size=8, min_steps=2, max_steps=3)), progress=False)
-    cfg = VerdictCheckConfig(runs=published, seeds="0", out_root=tmp_path / "check", bootstrap_reps=2_000)
+    cfg = VerdictCheckConfig(runs=published, task="PlanarReach6-v1", better="ddpp", worse="dqn", seeds="0",
+                             out_root=tmp_path / "check", bootstrap_reps=2_000)
     rows = check(cfg)
     assert [r["score"] for r in rows] == list(SCORES)
     # the same machine and code: the reruns are the runs, so every estimate and verdict agrees
@@ -38,7 +39,21 @@ def test_verdict_check_on_this_machine(tmp_path):
         written = list(csv.DictReader(f))
     assert [r["claim"] for r in written] == ["mdqn > dqn"] + ["ddpp > dqn"] * len(SCORES)
     with pytest.raises(SystemExit, match="no finished run"):
-        check(VerdictCheckConfig(runs=published, seeds="5", out_root=tmp_path / "check"))
+        check(VerdictCheckConfig(runs=published, task="PlanarReach6-v1", better="ddpp", worse="dqn", seeds="5",
+                                 out_root=tmp_path / "check"))
+    # the fixed subset's cloth runs are not in this folder: nothing is trained before that is said
+    with pytest.raises(SystemExit, match="no finished run.*FlipCloth-v0"):
+        check(VerdictCheckConfig(runs=published, out_root=tmp_path / "subset"))
+    assert not (tmp_path / "subset").exists()
+
+
+def test_a_claim_is_named_whole_or_the_fixed_subset_is_checked():
+    assert VerdictCheckConfig().claims() == FIXED_SUBSET
+    assert {c.task for c in FIXED_SUBSET} == {"PlanarReach6-v1", "FlipCloth-v0"}
+    named = VerdictCheckConfig(task="FlipCloth-v0", better="drq", worse="ddpp", seeds="0-4")
+    assert named.claims() == (CheckedClaim("FlipCloth-v0", "drq", "ddpp", "0-4"),)
+    with pytest.raises(SystemExit, match="--worse, --seeds missing"):
+        VerdictCheckConfig(task="FlipCloth-v0", better="drq").claims()
 
 
 def test_a_published_folder_is_named_as_the_verdict_tables_name_it(tmp_path):
