@@ -98,8 +98,9 @@ def _verdict(by_score: dict[str, dict], column: str, not_repeated: frozenset[str
 
 
 def _short_machine(hardware: str) -> str:
-    """A machine as the verdict table names it: "Intel(R) Xeon(R) Processor (2 cores)" -> "Xeon"."""
-    name = re.sub(r"\((R|TM)\)|\(\d+ cores\)|\b(Processor|CPU|Intel|AMD)\b", "", hardware)
+    """A machine as the verdict table names it (machine_label): "AMD EPYC (2 cores), AVX2" -> "EPYC
+    AVX2", "Intel(R) Xeon(R) Processor (2 cores)" (a run that recorded no instruction set) -> "Xeon"."""
+    name = re.sub(r"\((R|TM)\)|\(\d+ cores\)|\b(Processor|CPU|Intel|AMD)\b|,", "", hardware)
     return " ".join(name.split()) or hardware
 
 

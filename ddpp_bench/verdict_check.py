@@ -23,7 +23,7 @@ import tyro
 
 from ddpp_bench.agents import AlgoName
 from ddpp_bench.io import atomic_write_csv, code_state, read_csv
-from ddpp_bench.machine import machine
+from ddpp_bench.machine import machine, machine_label
 from ddpp_bench.leaderboard import SCORES, seed_scores, verdict
 from ddpp_bench.rerun import RerunConfig, rerun
 from ddpp_bench.run_record import read_metrics
@@ -118,7 +118,7 @@ def check_claim(cfg: VerdictCheckConfig, claim: CheckedClaim) -> list[dict]:
              for algo, dirs in committed.items()}
     before = {algo: _scores(dirs) for algo, dirs in committed.items()}
     after = {algo: _scores(dirs) for algo, dirs in again.items()}
-    here, code = machine()["cpu"], code_state()
+    here, code = machine_label(machine()), code_state()
     rows = []
     for key in keys:
         score = key["score"]

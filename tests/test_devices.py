@@ -200,3 +200,16 @@ def test_the_machine_is_named_without_proc_cpuinfo(monkeypatch):
     monkeypatch.setattr(machine_module.Path, "read_text", unreadable)
     assert machine_module.device_name("cpu").endswith("cores)")
     assert machine_module.machine("cpu")["cpu_isa_flags"] == []
+
+
+def test_a_machine_is_labelled_with_the_instruction_set_its_kernels_ran():
+    from ddpp_bench.machine import machine, machine_label
+
+    # one model name, two instruction sets: the runs of each repeat bit for bit only among themselves
+    epyc = dict(device="AMD EPYC (2 cores)", cpu="AMD EPYC (2 cores)")
+    assert machine_label(epyc | dict(torch_cpu_capability="AVX2")) == "AMD EPYC (2 cores), AVX2"
+    assert machine_label(epyc | dict(torch_cpu_capability="AVX512")) == "AMD EPYC (2 cores), AVX512"
+    assert machine_label(epyc) == "AMD EPYC (2 cores)"  # a record without it names the device only
+    assert machine_label(dict(epyc, device="NVIDIA H100 80GB HBM3", torch_cpu_capability="AVX512")) == "NVIDIA H100 80GB HBM3"
+    here = machine("cpu")
+    assert machine_label(here) == f"{here['cpu']}, {here['torch_cpu_capability']}"

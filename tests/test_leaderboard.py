@@ -43,7 +43,10 @@ def board(tmp_path_factory):
         write_run(runs, REACH, "duel_ddpp", seed, [-10.0, -9.0])
     for seed, final in enumerate(SKEWED):  # ddpp far above dqn; duel_ddpp's finals all -9
         write_run(runs, REACH, "ddpp", seed, [-11.0, -8.0 + final / 1000], commit="abc1234",
-                  hardware="AMD EPYC (2 cores)" if seed < 6 else "Intel(R) Xeon(R) Processor (2 cores)")
+                  **(dict(hardware="AMD EPYC (2 cores)", machine=dict(
+                      device="AMD EPYC (2 cores)", cpu="AMD EPYC (2 cores)",
+                      torch_cpu_capability="AVX2" if seed < 3 else "AVX512")) if seed < 6
+                     else dict(hardware="Intel(R) Xeon(R) Processor (2 cores)")))
         write_run(runs, REACH, "dqn", seed, [-11.0, -11.0 + final / 1000])
     for seed in range(3):  # duel_ddpp's finals below duel_dqn's, its AUCs (13, 13.5, 14) above (12.5, 13, 13.5),
         # its training AUCs (10 + seed) all below duel_dqn's (12 + seed / 2)
@@ -96,7 +99,8 @@ def test_claims_and_their_verdicts(board):
     assert better["verdict"].startswith("holds") and better["seeds_better"] == "8"
     # what it rests on: the draws, and where each algorithm's runs were made
     assert better["bootstrap_draws"] == "500"
-    assert better["made_on_better"] == ("6 on AMD EPYC (2 cores) at abc1234; "
+    # one model name with two instruction sets is two machines; a run without a machine record names its device
+    assert better["made_on_better"] == ("3 on AMD EPYC (2 cores), AVX2 at abc1234; 3 on AMD EPYC (2 cores), AVX512 at abc1234; "
                                         "2 on Intel(R) Xeon(R) Processor (2 cores) at abc1234")
     assert better["made_on_worse"] == "8 on ? at ?"  # runs whose record names neither
     # duel_ddpp's AUC (-9.5 every seed) beats only ddpp's lowest, -9.5 - 100/2000: P = 1/8

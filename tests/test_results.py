@@ -87,12 +87,12 @@ def test_a_decided_verdict_stands_only_where_every_machine_gives_it(tmp_path):
     claims_row = dict(claim="ddpp > dqn", task="PlanarReach6-v1", protocol="paper", seeds_better=2, seeds_worse=2,
                       probability_of_improvement=1.0, ci_low=1.0, ci_high=1.0, p_value=0.0, verdict="holds (CI above 0.5)",
                       verdict_holm="holds", source="Figs. 5-6", bootstrap_draws=50000,
-                      made_on_better="1 on AMD EPYC (2 cores) at cca8636; 1 on Intel(R) Xeon(R) Processor (2 cores) at ba0c956",
+                      made_on_better="1 on AMD EPYC (2 cores), AVX2 at cca8636; 1 on Intel(R) Xeon(R) Processor (2 cores) at ba0c956",
                       made_on_worse="2 on Intel(R) Xeon(R) Processor (2 cores) at 2a3fc32")
     _claims(tmp_path, claims_row)
     [row] = [line for line in verdicts_markdown(tmp_path).splitlines() if line.startswith("| DDPP > DQN")]
     assert "| **holds** | **holds** |" in row
-    assert row.endswith("| DDPP: 1 EPYC cca8636, 1 Xeon ba0c956; DQN: 2 Xeon 2a3fc32 |")
+    assert row.endswith("| DDPP: 1 EPYC AVX2 cca8636, 1 Xeon ba0c956; DQN: 2 Xeon 2a3fc32 |")
     assert verdicts_markdown(tmp_path).startswith("P(A > B) over seeds with its 95% interval from 50,000 bootstrap draws")
     check = dict(task="PlanarReach6-v1", runs="final/paper", claim="ddpp > dqn", seeds="0-1", committed="1.00 [1.00, 1.00]",
                  committed_verdict="holds", rerun="0.50 [0.00, 1.00]", rerun_verdict="undecided at 2+2 seeds",
