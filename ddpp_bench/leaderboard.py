@@ -37,8 +37,8 @@ Leaderboard columns:
 - ``random_return``, ``never_move_return``, ``planner_return``, ``ceiling_return``: the reference
   returns (the ceiling: the task's solved state at every step, where it has one).
 - ``made_on``: how many runs each machine trained at each commit (their config.json's
-  ``machine``, the latest start's, named with its instruction set by ``machine_label``, or its
-  ``hardware`` where a run recorded no machine; and ``commit``, the first start's code): runs
+  ``machine``, the latest start's, named with its instruction set: ``recorded_machine``; and
+  ``commit``, the first start's code): runs
   repeat bit for bit only on the same CPU instruction set (docs/reproducing.md).
 
 Claims: the probability of improvement P(better > worse) over seeds (rliable's
@@ -69,8 +69,8 @@ from ddpp_bench.agents import AlgoName
 from ddpp_bench.claims import CLAIMS
 from ddpp_bench.collect import SCORES, collect, seed_scores
 from ddpp_bench.io import atomic_write_csv, atomic_write_text, check_replaceable
-from ddpp_bench.machine import machine_label
 from ddpp_bench.reference_table import REFERENCE_POLICIES, load_reference
+from ddpp_bench.run_record import recorded_machine
 from ddpp_bench.report import markdown_tables, plot_profile, plot_task
 from ddpp_bench.choices import TaskId
 
@@ -130,9 +130,7 @@ def verdict(low: float, high: float, n_better: int, n_worse: int) -> str:
 def made_on(seeds: list[dict]) -> str:
     """Where and from which code runs were trained: "<n> on <machine> at <commit>" for each
     (machine, commit) their config.json records, the most runs first."""
-    def trained_on(config: dict) -> str:  # runs made before the machine was recorded name its device only
-        return machine_label(config["machine"]) if "machine" in config else config.get("hardware", "?")
-    pairs = Counter((trained_on(s["config"]), s["config"].get("commit", "?")) for s in seeds)
+    pairs = Counter((recorded_machine(s["config"]), s["config"].get("commit", "?")) for s in seeds)
     return "; ".join(f"{n} on {hardware} at {commit}"
                      for (hardware, commit), n in sorted(pairs.items(), key=lambda item: (-item[1], item[0])))
 

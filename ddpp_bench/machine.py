@@ -33,15 +33,6 @@ def machine(device: str | torch.device = "cpu") -> dict[str, Any]:
     return info
 
 
-def machine_label(info: dict[str, Any]) -> str:
-    """A machine as provenance names it (a machine() record): the device and, on the CPU, the
-    instruction set torch runs its kernels for, e.g. "AMD EPYC (2 cores), AVX2". Two machines of
-    one model name may differ there, and runs repeat bit for bit only within one."""
-    if info.get("device") != info.get("cpu") or not info.get("torch_cpu_capability"):
-        return info.get("device", "?")
-    return f"{info['device']}, {info['torch_cpu_capability']}"
-
-
 def device_name(device: str | torch.device = "cpu") -> str:
     """A human-readable name of the compute device, e.g. the CPU model or the GPU's name."""
     device = torch.device(device)

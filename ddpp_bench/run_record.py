@@ -105,6 +105,21 @@ def load_run_config(run_dir: Path) -> RunConfig:
                          f"({type(err).__name__}: {err})") from None
 
 
+def machine_label(info: dict) -> str:
+    """A machine as provenance names it (a ``machine.machine()`` record): the device and, on the
+    CPU, the instruction set torch ran its kernels for, e.g. "AMD EPYC (2 cores), AVX2". Two
+    machines of one model name may differ there, and runs repeat bit for bit only within one."""
+    if info.get("device") != info.get("cpu") or not info.get("torch_cpu_capability"):
+        return info.get("device", "?")
+    return f"{info['device']}, {info['torch_cpu_capability']}"
+
+
+def recorded_machine(record: dict) -> str:
+    """The machine that trained a run (its config.json's, the latest start's): machine_label, or
+    the device's name alone for a run made before the machine was recorded."""
+    return machine_label(record["machine"]) if "machine" in record else record.get("hardware", "?")
+
+
 def recorded_protocol(record: dict) -> str:
     """The protocol a config.json records; runs made before protocols were named are "paper"
     unless they had demonstrations or another observation ("custom")."""

@@ -23,13 +23,14 @@ import tyro
 
 from ddpp_bench.agents import AlgoName
 from ddpp_bench.io import atomic_write_csv, code_state, read_csv
-from ddpp_bench.machine import machine, machine_label
+from ddpp_bench.machine import machine
 from ddpp_bench.leaderboard import SCORES, seed_scores, verdict
 from ddpp_bench.rerun import RerunConfig, rerun
-from ddpp_bench.run_record import read_metrics
+from ddpp_bench.run_record import machine_label, read_metrics
 from ddpp_bench.stats import improvement_interval
 from ddpp_bench.sweep import parse_seeds
 from ddpp_bench.choices import TaskId
+from ddpp_bench.experiments import STAGES
 
 FIELDS = ["task", "runs", "claim", "seeds", "score", "committed", "committed_verdict", "rerun", "rerun_verdict", "match",
           "cpu", "commit"]
@@ -43,9 +44,10 @@ class CheckedClaim:
     seeds: str
 
 
-# the paper's first reaching claim and its cloth claim (Fig. 9), 3 seeds of each algorithm
-FIXED_SUBSET = (CheckedClaim("PlanarReach6-v1", "ddpp", "dqn", "2-4"),
-                CheckedClaim("FlipCloth-v0", "duel_ddpp", "duel_dqn", "0-2"))
+# the paper's first reaching claim and its cloth claim (Fig. 9), on 3 seeds of each algorithm
+# of their stages under the paper's protocol (the runs folder's default)
+FIXED_SUBSET = (CheckedClaim(STAGES["reach6_paper"].task, "ddpp", "dqn", "2-4"),
+                CheckedClaim(STAGES["cloth"].task, "duel_ddpp", "duel_dqn", "0-2"))
 
 
 @dataclass
