@@ -38,8 +38,8 @@ Leaderboard columns:
   returns (the ceiling: the task's solved state at every step, where it has one).
 - ``made_on``: how many runs each machine trained at each commit (their config.json's
   ``machine``, the latest start's, named with its instruction set: ``recorded_machine``; and
-  ``commit``, the first start's code): runs
-  repeat bit for bit only on the same CPU instruction set (docs/reproducing.md).
+  ``commit``, the first start's code): runs repeat bit for bit only on the same CPU instruction
+  set (docs/reproducing.md).
 
 Claims: the probability of improvement P(better > worse) over seeds (rliable's
 ``probability_of_improvement``, i.e. the Mann-Whitney U statistic / (n_better·n_worse)) with

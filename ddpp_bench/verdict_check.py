@@ -109,13 +109,13 @@ def _estimate(better: dict, worse: dict, score: str, cfg: VerdictCheckConfig) ->
 
 
 def check_claim(cfg: VerdictCheckConfig, claim: CheckedClaim) -> list[dict]:
-    """Retrain one claim's seeds here; a row per score, also written to <out-root>/verdict_check.csv."""
+    """Retrain one claim's seeds here (their committed runs finished: check() makes sure of it
+    first); a row per score, also written to <out-root>/verdict_check.csv."""
     out = cfg.out_root / "verdict_check.csv"
     name = f"{claim.better} > {claim.worse}"
     keys = [dict(task=claim.task, runs=published_folder(cfg.runs), claim=name, seeds=claim.seeds, score=score)
             for score in SCORES]
     committed = _committed_runs(cfg.runs, claim)
-    _require_finished([d for dirs in committed.values() for d in dirs])
     again = {algo: [d for d, _ in rerun(RerunConfig(runs=tuple(dirs), out_root=cfg.out_root))]
              for algo, dirs in committed.items()}
     before = {algo: _scores(dirs) for algo, dirs in committed.items()}
