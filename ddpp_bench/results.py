@@ -126,7 +126,8 @@ def untuned(folder: str, task: str) -> bool:
 def rests_on(folder: str, task: str, root: Path) -> str:
     """What a verdict row rests on besides the agents' own samples of an instance they were not
     tuned on: the studies' instance (PlanarReach6-v1 is deterministic, with one start state),
-    demonstrations outside the sample count, and fewer greedy episodes per evaluation than the
+    the planner's demonstrations (whose return is the score's 1.0), outside the sample count or
+    counted in it, and fewer greedy episodes per evaluation than the
     task's default (as the runs under ``root`` recorded it)."""
     stages = stages_of(folder, task)
     notes = []
@@ -139,12 +140,18 @@ def rests_on(folder: str, task: str, root: Path) -> str:
         notes.append(f"{counts} greedy episodes per evaluation point (the task's default: {default_episodes})")
     if task == TUNED_ON and any(stage.tuned_under is not None for stage in stages):
         notes.append("tuned on this instance")
-    outside = [PROTOCOLS[stage.protocol] for stage in stages if PROTOCOLS[stage.protocol].demos.episodes_per_iteration
-               and PROTOCOLS[stage.protocol].episodes_per_iteration is None]  # demonstrations not in the budget
-    if outside:
-        demos = (outside[0].demos.episodes_per_iteration * Schedule().steps_per_episode
-                 * Schedule.task_defaults(task)["iterations"])
-        notes.append(f"{demos} transitions of the planner (whose return is 1.0) beside the samples")
+    demonstrated = [PROTOCOLS[stage.protocol] for stage in stages
+                    if PROTOCOLS[stage.protocol].demos.episodes_per_iteration]
+    if demonstrated:
+        protocol = demonstrated[0]
+        # the transitions of one episode per iteration, over the run
+        one_per_iteration = Schedule().steps_per_episode * Schedule.task_defaults(task)["iterations"]
+        demos = protocol.demos.episodes_per_iteration * one_per_iteration
+        if protocol.episodes_per_iteration is None:  # the demonstrations are not in the budget
+            notes.append(f"{demos} transitions of the planner (whose return is 1.0) beside the samples")
+        else:
+            budget = (protocol.episodes_per_iteration + protocol.demos.episodes_per_iteration) * one_per_iteration
+            notes.append(f"{demos} of the {budget:,} transitions the planner's (whose return is 1.0)")
     return "; ".join(notes) or "–"
 
 

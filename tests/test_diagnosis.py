@@ -261,7 +261,8 @@ def test_demonstrations_counted_in_the_budget_take_the_place_of_own_episodes(tmp
     assert rests_on("final/planner_demos", "PlanarReach15-v1", ARCHIVE) == (
         "420 transitions of the planner (whose return is 1.0) beside the samples")
     assert rests_on("final/planner_demos", "PlanarReach6-v1", ARCHIVE).startswith("tuned on this instance; 420 transitions")
-    assert rests_on("final/planner_demos_in_budget", "PlanarReach6-v1", ARCHIVE) == "tuned on this instance"
+    assert rests_on("final/planner_demos_in_budget", "PlanarReach6-v1", ARCHIVE) == (
+        "tuned on this instance; 420 of the 2,100 transitions the planner's (whose return is 1.0)")
     assert rests_on("final/paper", "PlanarReach15-v1", ARCHIVE) == "–"
 
 
