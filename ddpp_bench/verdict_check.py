@@ -8,8 +8,8 @@ Each seed of both algorithms is trained again from its config.json (``ddpp_bench
 resumable, so a killed check continues), then, for every score of the leaderboard, the
 probability of improvement P(better > worse) over those seeds and its interval are computed
 from the committed runs and from the reruns, with the same bootstrap. A row per score says
-whether the two verdicts (holds, refuted, undecided) match, on which machine and at which
-commit; the rows go to ``<out-root>/verdict_check.csv``. Bit-identical reruns need the same
+whether the two verdicts (holds, refuted, undecided) match, and which machines and commits
+trained the reruns (their records' starts); the rows go to ``<out-root>/verdict_check.csv``. Bit-identical reruns need the same
 commit, CPU instruction set and torch build (docs/reproducing.md); what this check asks is
 whether the conclusion survives when they differ.
 """
@@ -22,11 +22,10 @@ from pathlib import Path
 import tyro
 
 from ddpp_bench.agents import AlgoName
-from ddpp_bench.io import atomic_write_csv, code_state, read_csv
-from ddpp_bench.machine import machine
+from ddpp_bench.io import atomic_write_csv, read_csv
 from ddpp_bench.leaderboard import SCORES, seed_scores, verdict
 from ddpp_bench.rerun import RerunConfig, rerun
-from ddpp_bench.run_record import machine_label, read_metrics
+from ddpp_bench.run_record import machine_label, read_metrics, read_run_record
 from ddpp_bench.stats import improvement_interval
 from ddpp_bench.sweep import parse_seeds
 from ddpp_bench.choices import TaskId
@@ -99,6 +98,16 @@ def _require_finished(dirs: list[Path]) -> None:
         raise SystemExit(f"no finished run in {', '.join(missing)}")
 
 
+def trained_by(dirs: list[Path]) -> tuple[str, str]:
+    """The machines and the code that trained runs, from every start their config.json records,
+    in the order they started: a rerun finished by an earlier check, or resumed at another
+    commit, is named by what trained it, not by the checkout that compares it."""
+    starts = sorted((start for d in dirs for start in read_run_record(d)["starts"]), key=lambda s: s["time"])
+    machines = dict.fromkeys(machine_label(s["machine"]) for s in starts)
+    commits = dict.fromkeys(s["commit"] + ("-dirty" if s["dirty"] else "") for s in starts)
+    return "; ".join(machines), " and ".join(commits)
+
+
 def _scores(dirs: list[Path]) -> dict:
     return seed_scores([{"rows": read_metrics(d / "metrics.csv")} for d in dirs])
 
@@ -120,15 +129,14 @@ def check_claim(cfg: VerdictCheckConfig, claim: CheckedClaim) -> list[dict]:
              for algo, dirs in committed.items()}
     before = {algo: _scores(dirs) for algo, dirs in committed.items()}
     after = {algo: _scores(dirs) for algo, dirs in again.items()}
-    here, code = machine_label(machine()), code_state()
+    cpu, commit = trained_by([d for dirs in again.values() for d in dirs])
     rows = []
     for key in keys:
         score = key["score"]
         old, old_verdict = _estimate(before[claim.better], before[claim.worse], score, cfg)
         new, new_verdict = _estimate(after[claim.better], after[claim.worse], score, cfg)
         rows.append(key | dict(committed=old, committed_verdict=old_verdict, rerun=new, rerun_verdict=new_verdict,
-                               match=old_verdict == new_verdict, cpu=here,
-                               commit=code["commit"] + ("-dirty" if code["dirty"] else "")))
+                               match=old_verdict == new_verdict, cpu=cpu, commit=commit))
         print(f"{claim.task} {name} on seeds {claim.seeds}, {score}: committed {old} {old_verdict}; "
               f"rerun here {new} {new_verdict}: {'same verdict' if rows[-1]['match'] else 'VERDICT CHANGES'}")
     # the file keeps the other checks' rows: a check replaces its own only

@@ -8,7 +8,11 @@ from ddpp_bench.agents import DDPPConfig, DQNConfig
 from ddpp_bench.config import RunConfig
 from ddpp_bench.leaderboard import SCORES
 from ddpp_bench.training import train
-from ddpp_bench.verdict_check import FIXED_SUBSET, CheckedClaim, VerdictCheckConfig, check, published_folder
+from ddpp_bench.io import atomic_write_json, code_state
+from ddpp_bench.machine import machine
+from ddpp_bench.run_record import machine_label
+from ddpp_bench.verdict_check import (FIXED_SUBSET, CheckedClaim, VerdictCheckConfig, check, published_folder,
+                                      trained_by)
 
 
 def test_verdict_check_on_this_machine(tmp_path):
@@ -26,6 +30,9 @@ def test_verdict_check_on_this_machine(tmp_path):
     # the same machine and code: the reruns are the runs, so every estimate and verdict agrees
     assert all(r["committed"] == r["rerun"] and r["match"] for r in rows)
     assert {r["runs"] for r in rows} == {str(published)}  # outside an archive: the folder as given
+    code = code_state()
+    assert {(r["cpu"], r["commit"]) for r in rows} == {
+        (machine_label(machine()), code["commit"] + ("-dirty" if code["dirty"] else ""))}
     assert (tmp_path / "check" / "PlanarReach6-v1" / "dqn" / "seed_0" / "metrics.csv").exists()
     # another check's rows stay; rerunning this one replaces its own
     table = tmp_path / "check" / "verdict_check.csv"
@@ -60,3 +67,17 @@ def test_a_published_folder_is_named_as_the_verdict_tables_name_it(tmp_path):
     assert published_folder(tmp_path / "results" / "final" / "paper") == "final/paper"
     assert published_folder(tmp_path / "results" / "old" / "results" / "final" / "cloth_transfer") == "final/cloth_transfer"
     assert published_folder(tmp_path / "mine") == str(tmp_path / "mine")
+
+
+def test_a_check_names_what_trained_its_reruns_not_the_checkout(tmp_path):
+    avx2 = dict(cpu="AMD EPYC (2 cores)", device="AMD EPYC (2 cores)", torch_cpu_capability="AVX2")
+    avx512 = dict(avx2, torch_cpu_capability="AVX512")
+    runs = {"seed_0": [("aaa1111", False, avx512, "2026-12-24T01:00:00+00:00"),
+                       ("bbb2222", True, avx512, "2026-12-25T01:00:00+00:00")],  # resumed at other code
+            "seed_1": [("ccc3333", False, avx2, "2026-12-23T01:00:00+00:00")]}
+    for name, starts in runs.items():
+        atomic_write_json(tmp_path / name / "config.json", {
+            "task": "PlanarReach6-v1", "algo": "dqn", "iterations": 2,
+            "starts": [dict(commit=c, dirty=d, machine=m, time=t, iteration=0) for c, d, m, t in starts]})
+    assert trained_by([tmp_path / "seed_0", tmp_path / "seed_1"]) == (
+        "AMD EPYC (2 cores), AVX2; AMD EPYC (2 cores), AVX512", "ccc3333 and aaa1111 and bbb2222-dirty")
