@@ -84,6 +84,8 @@ def _interval(row: dict) -> str:
 # holds or refuted stands only where every machine that trained all of its seeds gives it.
 NOT_REPEATED = "undecided (machines differ)"
 DECIDED = ("holds", "refuted")
+# What a decided verdict rests on while no check has retrained all of its seeds on another machine.
+NOT_RERUN = "not yet rerun on another machine"
 
 
 def _verdict(by_score: dict[str, dict], column: str, not_repeated: frozenset[str] = frozenset()) -> str:
@@ -187,8 +189,8 @@ def not_repeated(checks: dict[tuple[str, str], list[dict]]) -> frozenset[str]:
 def verdicts_markdown(root: Path) -> str:
     """The claims of VERDICT_FOLDERS as one Markdown table, from their claims.csv: P(A > B)
     [95% CI] for each score, the verdicts read from the intervals (NOT_REPEATED where a
-    cross-machine check moved a decided one), what each row rests on and where its runs were
-    made. Claims in CLAIMS' order, each on its tasks in that claim's order, then in the folders'
+    cross-machine check moved a decided one), what each row rests on (NOT_RERUN for a decided
+    verdict that no check has retrained) and where its runs were made. Claims in CLAIMS' order, each on its tasks in that claim's order, then in the folders'
     order."""
     grouped: dict[tuple, dict[str, dict]] = defaultdict(dict)
     for folder_index, (folder, condition) in enumerate(VERDICT_FOLDERS):
@@ -214,7 +216,9 @@ def verdicts_markdown(root: Path) -> str:
             by_score = grouped[keys[i]]
             checks = cross_machine_checks(VERDICT_FOLDERS[folder_index][0], task, name, seeds, root)
             moved = not_repeated(checks)
-            notes = [note for note in (rests_on(VERDICT_FOLDERS[folder_index][0], task, root), checked_elsewhere(checks))
+            decided = any(row["verdict"].split(" ")[0] in DECIDED for row in by_score.values())
+            notes = [note for note in (rests_on(VERDICT_FOLDERS[folder_index][0], task, root), checked_elsewhere(checks),
+                                       NOT_RERUN if decided and not checks else None)
                      if note not in (None, "–")]
             any_row = next(iter(by_score.values()))
             runs = "; ".join(_made_on(algo, any_row.get(f"made_on_{side}", ""))

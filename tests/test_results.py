@@ -91,7 +91,7 @@ def test_a_decided_verdict_stands_only_where_every_machine_gives_it(tmp_path):
                       made_on_worse="2 on Intel(R) Xeon(R) Processor (2 cores) at 2a3fc32")
     _claims(tmp_path, claims_row)
     [row] = [line for line in verdicts_markdown(tmp_path).splitlines() if line.startswith("| DDPP > DQN")]
-    assert "| **holds** | **holds** |" in row
+    assert "| **holds** | **holds** | tuned on this instance; not yet rerun on another machine |" in row
     assert row.endswith("| DDPP: 1 EPYC AVX2 cca8636, 1 Xeon ba0c956; DQN: 2 Xeon 2a3fc32 |")
     assert verdicts_markdown(tmp_path).startswith("P(A > B) over seeds with its 95% interval from 50,000 bootstrap draws")
     check = dict(task="PlanarReach6-v1", runs="final/paper", claim="ddpp > dqn", seeds="0-1", committed="1.00 [1.00, 1.00]",
@@ -107,3 +107,7 @@ def test_a_decided_verdict_stands_only_where_every_machine_gives_it(tmp_path):
     _claims(tmp_path, dict(claims_row, ci_low=0.2, verdict="undecided at 2+2 seeds (CI contains 0.5)", verdict_holm="undecided"))
     [row] = [line for line in verdicts_markdown(tmp_path).splitlines() if line.startswith("| DDPP > DQN")]
     assert "| undecided | undecided |" in row
+    # with no check, an undecided verdict has nothing a rerun could move
+    (tmp_path / "verdict_check.csv").unlink()
+    [row] = [line for line in verdicts_markdown(tmp_path).splitlines() if line.startswith("| DDPP > DQN")]
+    assert "| undecided | undecided | tuned on this instance |" in row
