@@ -118,10 +118,15 @@ def code_state(root: Path = REPO_ROOT) -> dict[str, Any]:
             "diff_sha256": hashlib.sha256(diff.stdout).hexdigest() if dirty else ""}
 
 
+def commit_label(state: dict[str, Any]) -> str:
+    """A code state (code_state's, or a run's recorded start) as one word: its commit, with
+    "-dirty" for uncommitted code."""
+    return state["commit"] + ("-dirty" if state["dirty"] else "")
+
+
 def git_commit(root: Path = REPO_ROOT) -> str:
     """The code's commit, with "-dirty" for uncommitted code (see code_state)."""
-    state = code_state(root)
-    return state["commit"] + ("-dirty" if state["dirty"] else "")
+    return commit_label(code_state(root))
 
 
 def publishes(out_root: Path, root: Path = REPO_ROOT) -> bool:

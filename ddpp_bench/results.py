@@ -88,10 +88,15 @@ DECIDED = ("holds", "refuted")
 NOT_RERUN = "not yet rerun on another machine"
 
 
+def _word(verdict: str) -> str:
+    """A claims.csv verdict's word: "holds (CI above 0.5)" -> "holds"."""
+    return verdict.split(" ")[0]
+
+
 def _verdict(by_score: dict[str, dict], column: str, not_repeated: frozenset[str] = frozenset()) -> str:
     """One word where every score's verdict in ``column`` agrees (bold when decided), else each
     score's; a decided score in ``not_repeated`` reads NOT_REPEATED."""
-    words = {name: row[column].split(" ")[0] for name, row in by_score.items()}
+    words = {name: _word(row[column]) for name, row in by_score.items()}
     words = {name: NOT_REPEATED if name in not_repeated and word in DECIDED else word for name, word in words.items()}
     if len(set(words.values())) == 1:
         word = next(iter(words.values()))
@@ -129,8 +134,8 @@ def rests_on(folder: str, task: str, root: Path) -> str:
     """What a verdict row rests on besides the agents' own samples of an instance they were not
     tuned on: the studies' instance (PlanarReach6-v1 is deterministic, with one start state),
     the planner's demonstrations (whose return is the score's 1.0), outside the sample count or
-    counted in it, and fewer greedy episodes per evaluation than the
-    task's default (as the runs under ``root`` recorded it)."""
+    counted in it, and fewer greedy episodes per evaluation than the task's default (as the runs
+    under ``root`` recorded it)."""
     stages = stages_of(folder, task)
     notes = []
     default_episodes = Schedule.task_defaults(task)["eval_episodes"]
@@ -190,8 +195,8 @@ def verdicts_markdown(root: Path) -> str:
     """The claims of VERDICT_FOLDERS as one Markdown table, from their claims.csv: P(A > B)
     [95% CI] for each score, the verdicts read from the intervals (NOT_REPEATED where a
     cross-machine check moved a decided one), what each row rests on (NOT_RERUN for a decided
-    verdict that no check has retrained) and where its runs were made. Claims in CLAIMS' order, each on its tasks in that claim's order, then in the folders'
-    order."""
+    verdict that no check has retrained) and where its runs were made. Claims in CLAIMS' order,
+    each on its tasks in that claim's order, then in the folders' order."""
     grouped: dict[tuple, dict[str, dict]] = defaultdict(dict)
     for folder_index, (folder, condition) in enumerate(VERDICT_FOLDERS):
         path = root / folder / "claims.csv"
@@ -216,7 +221,7 @@ def verdicts_markdown(root: Path) -> str:
             by_score = grouped[keys[i]]
             checks = cross_machine_checks(VERDICT_FOLDERS[folder_index][0], task, name, seeds, root)
             moved = not_repeated(checks)
-            decided = any(row["verdict"].split(" ")[0] in DECIDED for row in by_score.values())
+            decided = any(_word(row["verdict"]) in DECIDED for row in by_score.values())
             notes = [note for note in (rests_on(VERDICT_FOLDERS[folder_index][0], task, root), checked_elsewhere(checks),
                                        NOT_RERUN if decided and not checks else None)
                      if note not in (None, "–")]

@@ -21,8 +21,8 @@ from torch.utils.tensorboard import SummaryWriter
 from ddpp_bench.agents import config_type
 from ddpp_bench.agents.configs import completed_config
 from ddpp_bench.config import CONFIG_FIELDS, DemoConfig, RunConfig
-from ddpp_bench.io import (atomic_write_bytes, atomic_write_csv, atomic_write_json, code_state, package_versions,
-                           publishes, read_csv)
+from ddpp_bench.io import (atomic_write_bytes, atomic_write_csv, atomic_write_json, code_state, commit_label,
+                           package_versions, publishes, read_csv)
 from ddpp_bench.machine import device_name, machine
 from ddpp_bench.run_record import differing_settings, read_metrics, read_run_record
 from ddpp_bench.tasks import task_class
@@ -160,7 +160,7 @@ class RunFolder:
         record = dataclasses.asdict(self.cfg) | {
             "agent_config": dataclasses.asdict(self.cfg.agent_config()),
             "versions": package_versions(),
-            "commit": previous.get("commit", code["commit"] + ("-dirty" if code["dirty"] else "")),
+            "commit": previous.get("commit", commit_label(code)),
             "hardware": device_name(device), "torch_device": str(device), "machine": here, "starts": starts,
         }
         atomic_write_json(self.dir / "config.json", record)

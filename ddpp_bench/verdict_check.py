@@ -9,9 +9,9 @@ resumable, so a killed check continues), then, for every score of the leaderboar
 probability of improvement P(better > worse) over those seeds and its interval are computed
 from the committed runs and from the reruns, with the same bootstrap. A row per score says
 whether the two verdicts (holds, refuted, undecided) match, and which machines and commits
-trained the reruns (their records' starts); the rows go to ``<out-root>/verdict_check.csv``. Bit-identical reruns need the same
-commit, CPU instruction set and torch build (docs/reproducing.md); what this check asks is
-whether the conclusion survives when they differ.
+trained the reruns (their records' starts); the rows go to ``<out-root>/verdict_check.csv``.
+Bit-identical reruns need the same commit, CPU instruction set and torch build
+(docs/reproducing.md); what this check asks is whether the conclusion survives when they differ.
 """
 
 from __future__ import annotations
@@ -22,7 +22,7 @@ from pathlib import Path
 import tyro
 
 from ddpp_bench.agents import AlgoName
-from ddpp_bench.io import atomic_write_csv, read_csv
+from ddpp_bench.io import atomic_write_csv, commit_label, read_csv
 from ddpp_bench.leaderboard import SCORES, seed_scores, verdict
 from ddpp_bench.rerun import RerunConfig, rerun
 from ddpp_bench.run_record import machine_label, read_metrics, read_run_record
@@ -102,9 +102,10 @@ def trained_by(dirs: list[Path]) -> tuple[str, str]:
     """The machines and the code that trained runs, from every start their config.json records,
     in the order they started: a rerun finished by an earlier check, or resumed at another
     commit, is named by what trained it, not by the checkout that compares it."""
-    starts = sorted((start for d in dirs for start in read_run_record(d)["starts"]), key=lambda s: s["time"])
+    starts = sorted((start for d in dirs for start in read_run_record(d)["starts"]),
+                    key=lambda start: start["time"])
     machines = dict.fromkeys(machine_label(s["machine"]) for s in starts)
-    commits = dict.fromkeys(s["commit"] + ("-dirty" if s["dirty"] else "") for s in starts)
+    commits = dict.fromkeys(commit_label(s) for s in starts)
     return "; ".join(machines), " and ".join(commits)
 
 

@@ -8,7 +8,7 @@ from ddpp_bench.agents import DDPPConfig, DQNConfig
 from ddpp_bench.config import RunConfig
 from ddpp_bench.leaderboard import SCORES
 from ddpp_bench.training import train
-from ddpp_bench.io import atomic_write_json, code_state
+from ddpp_bench.io import atomic_write_json, git_commit
 from ddpp_bench.machine import machine
 from ddpp_bench.run_record import machine_label
 from ddpp_bench.verdict_check import (FIXED_SUBSET, CheckedClaim, VerdictCheckConfig, check, published_folder,
@@ -30,9 +30,7 @@ def test_verdict_check_on_this_machine(tmp_path):
     # the same machine and code: the reruns are the runs, so every estimate and verdict agrees
     assert all(r["committed"] == r["rerun"] and r["match"] for r in rows)
     assert {r["runs"] for r in rows} == {str(published)}  # outside an archive: the folder as given
-    code = code_state()
-    assert {(r["cpu"], r["commit"]) for r in rows} == {
-        (machine_label(machine()), code["commit"] + ("-dirty" if code["dirty"] else ""))}
+    assert {(r["cpu"], r["commit"]) for r in rows} == {(machine_label(machine()), git_commit())}
     assert (tmp_path / "check" / "PlanarReach6-v1" / "dqn" / "seed_0" / "metrics.csv").exists()
     # another check's rows stay; rerunning this one replaces its own
     table = tmp_path / "check" / "verdict_check.csv"
