@@ -14,7 +14,8 @@ AgentObs = Literal["pixels", "joint_angles"]
 SimBackend = Literal["auto", "cpu", "gpu", "torch"]
 # Every registered task (ddpp_bench.tasks registers them). v0 reaching ids: the same tasks seen
 # through SAPIEN's top camera (the results under results/*-v0/).
-TaskId = Literal["PlanarReach6-v1", "PlanarReach15-v1", "PlanarReach-v1",
+# The Printed ids: the reaching tasks under the paper's reward as printed (ddpp_bench.tasks.planar_reach).
+TaskId = Literal["PlanarReach6-v1", "PlanarReach15-v1", "PlanarReach-v1", "PlanarReach6Printed-v1", "PlanarReach15Printed-v1",
                  "PlanarReach6-v0", "PlanarReach15-v0", "PlanarReach-v0", "FlipCloth-v0"]
 
 

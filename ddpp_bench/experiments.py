@@ -49,7 +49,7 @@ class Stage:
 
 
 StageName = Literal["reach6_demos", "reach6_paper", "cloth", "reach15_demos", "reach15_paper", "cloth_transfer",
-                    "reach6_demos_in_budget",
+                    "reach6_demos_in_budget", "reach6_printed", "reach15_printed",
                     "explore_reach6", "explore_reach15", "explore_cloth", "explore_reach6_demos"]
 STAGES: dict[str, Stage] = {
     # the paper's agents with the settings tuned under planner_demos (docs/tuning.md), under each protocol;
@@ -65,6 +65,11 @@ STAGES: dict[str, Stage] = {
     # planner_demos at an equal number of transitions: the demonstrations take the place of own samples
     "reach6_demos_in_budget": Stage("PlanarReach6-v1", "planner_demos_in_budget", "0-9", "planner_demos_in_budget",
                                     PAPER_AGENTS, "planner_demos"),
+    # the paper's experiment under its reward as printed (the PlanarReach*Printed-v1 tasks), at the
+    # settings tuned under the other reading: no study of its own
+    "reach6_printed": Stage("PlanarReach6Printed-v1", "paper", "0-9", "printed_reward", PAPER_AGENTS, "planner_demos"),
+    "reach15_printed": Stage("PlanarReach15Printed-v1", "paper", "0-9", "printed_reward", PAPER_AGENTS,
+                             "planner_demos"),
     # deep exploration (beyond the paper), tuned under the paper's protocol, the one it is for
     "explore_reach6": Stage("PlanarReach6-v1", "paper", "0-9", "paper", EXPLORERS, "paper"),
     "explore_reach15": Stage("PlanarReach15-v1", "paper", "0-9", "paper", EXPLORERS, "paper"),

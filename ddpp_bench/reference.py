@@ -6,15 +6,18 @@
 - random: uniform random actions for ``random_episodes`` episodes in the task itself; mean
   and std of the episode return.
 - never_move (reaching tasks): the return of holding the arm in its start pose all episode,
-  exactly T x -l1(start) by the kinematics (what a one-step-greedy policy gets, since no single
-  action lowers the distance from the straight start pose).
+  exactly T x r(start) by the kinematics.
 - planner (the reaching tasks, deterministic): beam search over the exact kinematics
-  (``planar_fk``, which the tests check against the simulated arm). Partial sequences are
+  (``planar_fk``, which the tests check against the simulated arm), for the task's own reading
+  of the reward (``paper_reward``). Partial sequences are
   ranked by the return they would get if the arm stopped where it is (return so far minus the
   current distance times the steps left: always achievable, with the 0-increment action);
   the ``beam_width`` best are kept, duplicates of the same joint state merged. The best
   sequence is then refined by local search (replace any one action by any other while that
   raises the return). The result is a lower bound on the optimal return.
+- greedy_planner (reaching): the action of the best next reward at every step (ties: the
+  lowest action). Under the distance reading it never moves, since no single action raises
+  the reward from the straight start pose.
 - planner (FlipCloth): lookahead in the simulator itself. Before every action it tries each
   candidate action on a copy of the env's state (``get_state_dict`` / ``set_state_dict``,
   which carry the cloth and restore it exactly) and takes the one with the highest true
@@ -57,7 +60,8 @@ from ddpp_bench.envs import make_env
 from ddpp_bench.io import atomic_write_csv, atomic_write_json, read_csv
 from ddpp_bench.reference_table import FIELDS, Policy, planner_plan
 from ddpp_bench.tasks import TaskId, flip_cloth, task_class
-from ddpp_bench.tasks.planar_reach import EPISODE_STEPS, INCREMENTS, TARGET_XY, planar_fk
+from ddpp_bench.tasks.planar_reach import (EPISODE_STEPS, INCREMENTS, action_deltas, paper_reward, plan_return_to_go,
+                                           planar_fk, sequence_rewards)
 
 
 @dataclass
@@ -118,11 +122,10 @@ def random_returns(task: str, episodes: int, seed: int) -> list[float]:
 
 
 def beam_search_reach(n_links: int, beam_width: int, steps: int = EPISODE_STEPS, stop_weight: float = 1.0,
-                      joint_stride: int = 1) -> tuple[float, list[int]]:
-    """Best return found, and its action sequence, for the n-link reaching task. The beam
-    moves only every ``joint_stride``-th joint (a smaller tree, so a wider search for long
-    arms); the local-search refinement then uses every action."""
-    target = torch.tensor(TARGET_XY, dtype=torch.float64)
+                      joint_stride: int = 1, reading: str = "parenthesised") -> tuple[float, list[int]]:
+    """Best return found, and its action sequence, for the n-link reaching task under the
+    reward ``reading``. The beam moves only every ``joint_stride``-th joint (a smaller tree, so
+    a wider search for long arms); the local-search refinement then uses every action."""
     all_deltas = action_deltas(n_links)
     actions = torch.arange(len(all_deltas))
     allowed = actions[(actions // len(INCREMENTS)) % joint_stride == 0]
@@ -135,53 +138,45 @@ def beam_search_reach(n_links: int, beam_width: int, steps: int = EPISODE_STEPS,
     hash_weights = torch.randint(1, 2**40, (n_links,), generator=torch.Generator().manual_seed(0))
     for t in range(steps):
         cand_q = (qpos[:, None, :] + deltas[None]).reshape(-1, n_links)
-        dist = (planar_fk(cand_q) - target).abs().sum(-1)
-        cand_r = returns.repeat_interleave(num_actions) - dist
-        score = cand_r - stop_weight * dist * (steps - t - 1)  # 1: the return if the arm stopped here
+        reward = paper_reward(planar_fk(cand_q), reading)
+        cand_r = returns.repeat_interleave(num_actions) + reward
+        score = cand_r + stop_weight * reward * (steps - t - 1)  # 1: the return if the arm stopped here
         order = torch.argsort(score, descending=True)
         keys = (torch.round(cand_q[order] / 0.0175).long() * hash_weights).sum(-1)
         keep = order[_first_occurrences(keys)][:beam_width]
         qpos, returns = cand_q[keep], cand_r[keep]
         history = torch.cat([history[keep // num_actions], (keep % num_actions)[:, None]], dim=1)
     best = int(torch.argmax(returns))
-    return refine_plan(allowed[history[best]], all_deltas, target)
+    return refine_plan(allowed[history[best]], n_links, reading)
 
 
-def never_move_return(n_links: int, steps: int = EPISODE_STEPS) -> float:
+def greedy_reach(n_links: int, reading: str, steps: int = EPISODE_STEPS) -> tuple[float, list[int]]:
+    """Return and actions of taking the best next reward at every step (ties: the lowest action)."""
+    deltas = action_deltas(n_links)
+    qpos = torch.zeros(n_links, dtype=torch.float64)
+    plan, total = [], 0.0
+    for _ in range(steps):
+        rewards = paper_reward(planar_fk(qpos + deltas), reading)
+        action = int(torch.argmax(rewards))  # the first of equal maxima
+        qpos, total = qpos + deltas[action], total + float(rewards[action])
+        plan.append(action)
+    return total, plan
+
+
+def never_move_return(n_links: int, reading: str = "parenthesised", steps: int = EPISODE_STEPS) -> float:
     """The return of holding all n joints at their start angle 0 for ``steps`` steps."""
-    start = planar_fk(torch.zeros(1, n_links, dtype=torch.float64))[0]
-    return -steps * float((start - torch.tensor(TARGET_XY, dtype=torch.float64)).abs().sum())
+    return steps * float(paper_reward(planar_fk(torch.zeros(1, n_links, dtype=torch.float64)), reading)[0])
 
 
-def sequence_rewards(plans: torch.Tensor, deltas: torch.Tensor, target: torch.Tensor) -> torch.Tensor:
-    """Rewards (P, T) of action sequences (P, T) from the all-zero start, by the exact kinematics."""
-    qpos = torch.cumsum(deltas[plans], dim=1)  # (P, T, n) joint angles after each step
-    return -(planar_fk(qpos) - target).abs().sum(-1)
-
-
-def sequence_returns(plans: torch.Tensor, deltas: torch.Tensor, target: torch.Tensor) -> torch.Tensor:
-    """Returns (P,) of action sequences (P, T) from the all-zero start."""
-    return sequence_rewards(plans, deltas, target).sum(-1)
-
-
-def action_deltas(n_links: int) -> torch.Tensor:
-    """Joint increments (5 n, n) of every action of the n-link reaching task."""
-    increments = torch.tensor(INCREMENTS, dtype=torch.float64)
-    actions = torch.arange(len(INCREMENTS) * n_links)
-    deltas = torch.zeros(len(actions), n_links, dtype=torch.float64)
-    deltas[actions, actions // len(INCREMENTS)] = increments[actions % len(INCREMENTS)]
-    return deltas
-
-
-def refine_plan(plan: torch.Tensor, deltas: torch.Tensor, target: torch.Tensor) -> tuple[float, list[int]]:
+def refine_plan(plan: torch.Tensor, n_links: int, reading: str) -> tuple[float, list[int]]:
     """Local search: apply the best single-action replacement until none raises the return."""
-    steps, num_actions = len(plan), len(deltas)
-    best = sequence_returns(plan[None], deltas, target)[0]
+    steps, num_actions = len(plan), len(INCREMENTS) * n_links
+    best = sequence_rewards(plan[None], n_links, reading).sum(-1)[0]
     while True:
         variants = plan.repeat(steps * num_actions, 1)
         rows = torch.arange(steps * num_actions)
         variants[rows, rows // num_actions] = rows % num_actions
-        returns = sequence_returns(variants, deltas, target)
+        returns = sequence_rewards(variants, n_links, reading).sum(-1)
         k = int(torch.argmax(returns))
         if returns[k] <= best + 1e-12:
             return float(best), plan.tolist()
@@ -300,7 +295,7 @@ def lookahead_planner_row(task: str, cfg: ReferenceConfig) -> dict:
                 return_std=round(statistics.pstdev(returns), 4), settings=settings)
 
 
-def greedy_planner_row(task: str, cfg: ReferenceConfig) -> dict:
+def greedy_lookahead_row(task: str, cfg: ReferenceConfig) -> dict:
     """The cloth planner at depth 1 (the action with the best next reward), kept as a row
     beside the deeper reference planner."""
     return lookahead_planner_row(task, replace(cfg, cloth_lookahead_depth=1)) | dict(policy="greedy_planner")
@@ -308,8 +303,10 @@ def greedy_planner_row(task: str, cfg: ReferenceConfig) -> dict:
 
 def beam_search_planner_row(task: str, cfg: ReferenceConfig) -> dict:
     """The reaching planner's reference row: the best beam-search variant's return and plan."""
-    n_links = task_class(task).default_n_links
-    variants = [(beam_search_reach(n_links, cfg.beam_width, stop_weight=w, joint_stride=s), s, w)
+    facts = task_class(task)
+    n_links = facts.default_n_links
+    variants = [(beam_search_reach(n_links, cfg.beam_width, stop_weight=w, joint_stride=s,
+                                   reading=facts.default_reward_reading), s, w)
                 for s in cfg.joint_strides if s < n_links for w in cfg.stop_weights]
     (best, plan), stride, weight = max(variants, key=lambda v: v[0][0])
     settings = f"beam_width={cfg.beam_width}; joint_stride={stride}; stop_weight={weight}; plan={' '.join(map(str, plan))}"
@@ -337,9 +334,18 @@ def random_row(task: str, cfg: ReferenceConfig) -> dict:
 
 
 def never_move_row(task: str, cfg: ReferenceConfig) -> dict:
-    n_links = task_class(task).default_n_links
-    return dict(task=task, policy="never_move", episodes=1, return_mean=round(never_move_return(n_links), 4),
+    facts = task_class(task)
+    return dict(task=task, policy="never_move", episodes=1,
+                return_mean=round(never_move_return(facts.default_n_links, facts.default_reward_reading), 4),
                 return_std=0.0, settings=f"steps={EPISODE_STEPS}")
+
+
+def greedy_reach_row(task: str, cfg: ReferenceConfig) -> dict:
+    """The reaching tasks' greedy planner row (:func:`greedy_reach`), with its plan."""
+    facts = task_class(task)
+    total, plan = greedy_reach(facts.default_n_links, facts.default_reward_reading)
+    return dict(task=task, policy="greedy_planner", episodes=1, return_mean=round(total, 4), return_std=0.0,
+                settings=f"best next reward; plan={' '.join(map(str, plan))}")
 
 
 def ceiling_row(task: str, cfg: ReferenceConfig) -> dict:
@@ -363,9 +369,10 @@ def ceiling_row(task: str, cfg: ReferenceConfig) -> dict:
                          f"returns={' '.join(f'{r:.4f}' for r in returns)}")
 
 
-# what computes each reference row: the policy, and for "planner" the task's reference_planner
-REFERENCE_ROWS = {"random": random_row, "never_move": never_move_row, "beam_search": beam_search_planner_row,
-                  "lookahead": lookahead_planner_row, "greedy_planner": greedy_planner_row, "ceiling": ceiling_row}
+# what computes each reference row: the policy, and for the planners the task's reference_planner
+REFERENCE_ROWS = {"random": random_row, "never_move": never_move_row, "ceiling": ceiling_row,
+                  ("planner", "beam_search"): beam_search_planner_row, ("greedy_planner", "beam_search"): greedy_reach_row,
+                  ("planner", "lookahead"): lookahead_planner_row, ("greedy_planner", "lookahead"): greedy_lookahead_row}
 
 
 def compute(cfg: ReferenceConfig) -> list[dict]:
@@ -377,7 +384,8 @@ def compute(cfg: ReferenceConfig) -> list[dict]:
         for policy in cfg.policies:
             if policy not in facts.reference_policies:
                 continue  # e.g. never_move on the cloth: no action holds its start state
-            row = REFERENCE_ROWS[facts.reference_planner if policy == "planner" else policy](task, cfg)
+            planner = policy in ("planner", "greedy_planner")
+            row = REFERENCE_ROWS[(policy, facts.reference_planner) if planner else policy](task, cfg)
             new_rows.append(row)
             print(f"{task}: {policy} {row['return_mean']} ± {row['return_std']} ({row['episodes']} episodes; "
                   f"{row['settings'][:60]})", flush=True)
@@ -399,20 +407,11 @@ def merged_rows(old: list[dict], new: list[dict]) -> list[dict]:
     return [pending.pop((r["task"], r["policy"]), r) for r in old] + list(pending.values())
 
 
-def plan_return_to_go(plan: list[int], n_links: int, gamma: float) -> float:
-    """The discounted return Σ_t γ^t r_t of following ``plan`` from the start pose and then
-    holding still forever (γ^T · r_last / (1 − γ)): what an agent's value of the start state
-    estimates, since a time-limit truncation bootstraps, had it learned the plan."""
-    rewards = sequence_rewards(torch.tensor([plan]), action_deltas(n_links), torch.tensor(TARGET_XY, dtype=torch.float64))[0]
-    discounts = gamma ** torch.arange(len(plan), dtype=torch.float64)
-    return float((discounts * rewards).sum() + gamma ** len(plan) * rewards[-1] / (1.0 - gamma))
-
-
 def planner_start_value(task: str, gamma: float, path: Path | None = None) -> float | None:
     """The planner's discounted return-to-go from the start state at discount ``gamma``
     (plan_return_to_go), for a task with one plan in the reference table; else None."""
-    plan = planner_plan(task, path)
-    return None if plan is None else plan_return_to_go(plan, task_class(task).default_n_links, gamma)
+    plan, facts = planner_plan(task, path), task_class(task)
+    return None if plan is None else plan_return_to_go(plan, facts.default_n_links, gamma, facts.default_reward_reading)
 
 
 def main() -> None:

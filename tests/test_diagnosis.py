@@ -19,7 +19,7 @@ from ddpp_bench.envs import make_env
 from ddpp_bench.config import DemoConfig, RunConfig
 from ddpp_bench.diagnosis import DiagnosisConfig, summarize
 from ddpp_bench.io import REPO_ROOT, atomic_write_csv, atomic_write_json
-from ddpp_bench.reference import plan_return_to_go
+from ddpp_bench.tasks.planar_reach import plan_return_to_go
 from ddpp_bench.reference_table import REFERENCE_RETURNS, load_reference, planner_plan
 from ddpp_bench.training import train
 from ddpp_bench.tasks.planar_reach import TARGET_XY, planar_fk
@@ -141,7 +141,7 @@ def test_planner_return_to_go_holds_the_last_pose():
         q[0, a // 5] += [-0.0875, -0.0175, 0.0, 0.0175, 0.0875][a % 5]
         rewards.append(-(planar_fk(q)[0] - torch.tensor(TARGET_XY, dtype=torch.float64)).abs().sum().item())
     expected = sum(gamma**t * r for t, r in enumerate(rewards)) + gamma**30 * rewards[-1] / (1 - gamma)
-    assert plan_return_to_go(plan, 6, gamma) == pytest.approx(expected, rel=1e-9)
+    assert plan_return_to_go(plan, 6, gamma, "parenthesised") == pytest.approx(expected, rel=1e-9)
     assert sum(rewards) == pytest.approx(-5.9668, abs=1e-3)  # the reference table's planner return
 
 
@@ -175,7 +175,7 @@ def test_metrics_report_beliefs_exploration_and_subproblems(tmp_path):
         assert 0.0 < float(row["start_policy_entropy"]) <= math.log(30) + 1e-6
         assert math.isfinite(float(row["start_value"]))
         assert float(row["planner_start_value"]) == pytest.approx(
-            plan_return_to_go(planner_plan("PlanarReach6-v1", REFERENCE_RETURNS), 6, gamma), abs=1e-5)
+            plan_return_to_go(planner_plan("PlanarReach6-v1", REFERENCE_RETURNS), 6, gamma, "parenthesised"), abs=1e-5)
         assert 0.0 < float(row["train_min_l1_dist"]) <= 0.317 + 0.05  # 10 steps: close to the start
     dqn = train(RunConfig(**TINY, algo="dqn", iterations=1, out_root=tmp_path), progress=False)
     assert dqn[0]["subproblems_converged"] == "" and dqn[0]["subproblem_end_loss"] == ""

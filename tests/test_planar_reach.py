@@ -286,7 +286,7 @@ def test_simulated_arm_is_where_the_joint_angles_put_it(env):
     torch.testing.assert_close(tip, planar_fk(task.arm.get_qpos())[0], atol=1e-5, rtol=0)
 
 
-@pytest.mark.parametrize("task", ["PlanarReach6-v1", "PlanarReach15-v1"])
+@pytest.mark.parametrize("task", ["PlanarReach6-v1", "PlanarReach15-v1", "PlanarReach6Printed-v1", "PlanarReach15Printed-v1"])
 def test_torch_path_is_the_maniskill_task_bit_for_bit(task):
     maniskill, batch = make_env(task, sim_backend="cpu"), make_env(task, num_envs=3, sim_backend="torch")
     assert batch.obs_shape == maniskill.obs_shape and batch.num_actions == maniskill.num_actions
@@ -406,3 +406,78 @@ def test_the_render_shows_target_and_floor_beside_the_agents_view():
         assert torch.equal(view[..., 0], view[..., 1])  # still grayscale: no colour reaches the agent
     finally:
         env.close()
+
+
+# --- the reward as printed (PlanarReach*Printed-v1) --------------------------------------------
+@pytest.mark.parametrize("n_links", [6, 15])
+def test_the_printed_reading_adds_the_y_term_and_the_named_tasks_fix_their_reading(n_links):
+    printed = make_env(f"PlanarReach{n_links}Printed-v1", seed=0, sim_backend="cpu")
+    assert printed.unwrapped.reward_reading == "printed" and printed.num_actions == 5 * n_links
+    assert make_env(f"PlanarReach{n_links}Printed-v1", sim_backend="torch").task.reward_reading == "printed"
+    assert make_env(f"PlanarReach{n_links}-v1", sim_backend="torch").task.reward_reading == "parenthesised"
+    rng = np.random.default_rng(1)
+    printed.reset()
+    q = np.zeros(n_links)
+    for _ in range(30):
+        a = int(rng.integers(printed.num_actions))
+        q[a // 5] += INCREMENTS[a % 5]
+        _, reward, _, _, info = printed.step(torch.tensor([a]))
+        x, y = analytic_tip(q)
+        assert reward.item() == pytest.approx(-abs(TARGET_XY[0] - x) + abs(TARGET_XY[1] - y), abs=1e-5)
+        assert info["l1_dist"].item() == pytest.approx(abs(TARGET_XY[0] - x) + abs(y), abs=1e-5)
+    printed.close()
+
+
+def test_the_printed_reward_is_best_at_the_disc_edge_above_the_target_and_success_is_near_it():
+    from ddpp_bench.tasks.planar_reach import REWARD_RANGE, paper_reward, reach_metrics
+
+    worst, best = REWARD_RANGE["printed"]
+    assert best == pytest.approx(0.7304, abs=1e-4) and worst == pytest.approx(-1.683)
+    angles = torch.linspace(-np.pi, np.pi, 20001, dtype=torch.float64)
+    edge = torch.stack([torch.cos(angles), torch.sin(angles)], -1)  # the reward's extremes lie on the edge
+    rewards = paper_reward(edge, "printed")
+    assert best - 1e-4 < float(rewards.max()) <= best and worst <= float(rewards.min()) < worst + 1e-6
+    assert float(paper_reward(torch.tensor([[TARGET_XY[0], -best]]), "printed")[0]) == pytest.approx(best)
+    # a 2-link arm (links of 1/2 m) with its tip at (X_t, 0.7304 - 0.04), then 0.06 lower
+    for drop, success in ((0.04, True), (0.06, False)):
+        x, y = TARGET_XY[0], best - drop
+        elbow = np.arctan2(y, x) - np.arccos(np.hypot(x, y))  # both links at equal angles to the chord
+        qpos = torch.tensor([[elbow, 2 * (np.arctan2(y, x) - elbow)]], dtype=torch.float32)
+        info = reach_metrics(qpos, 0.05, "printed")
+        torch.testing.assert_close(info["ee_pos"][0], torch.tensor([x, y], dtype=torch.float32), atol=1e-5, rtol=0)
+        assert bool(info["success"][0]) == success
+
+
+def test_an_unknown_reading_is_refused_with_the_valid_ones():
+    with pytest.raises(ValueError, match="unknown reward_reading 'literal'; valid: parenthesised, printed"):
+        gym.make("PlanarReach-v1", reward_reading="literal", render_backend="none")
+    with pytest.raises(ValueError, match="unknown reward_reading 'literal'; valid: parenthesised, printed"):
+        make_env("PlanarReach-v1", sim_backend="torch", reward_reading="literal")
+    env = gym.make("PlanarReach-v1", n_links=4, reward_reading="printed", obs_mode="state", render_backend="none")
+    assert env.unwrapped.reward_reading == "printed"
+    env.close()
+
+
+@pytest.mark.parametrize("reading", ["parenthesised", "printed"])
+@pytest.mark.parametrize("n_links", [6, 15])
+def test_the_beam_planner_finds_the_brute_force_optimum_of_a_short_horizon(reading, n_links):
+    """Every action sequence of 3 steps, enumerated, bounds what the planner can find; a beam
+    that keeps every joint state finds it exactly, and the task's own beam width does too."""
+    import itertools
+
+    from ddpp_bench.reference import beam_search_reach, greedy_reach, never_move_return
+    from ddpp_bench.tasks.planar_reach import sequence_rewards
+
+    steps, num_actions = 3, 5 * n_links
+    plans = torch.tensor(list(itertools.product(range(num_actions), repeat=steps)))
+    optimum = float(sequence_rewards(plans, n_links, reading).sum(-1).max())
+    for width in (num_actions**steps, 5000):
+        found, plan = beam_search_reach(n_links, width, steps=steps, reading=reading)
+        assert found == pytest.approx(optimum, abs=1e-12)
+        assert float(sequence_rewards(torch.tensor([plan]), n_links, reading).sum()) == pytest.approx(found, abs=1e-12)
+    greedy, _ = greedy_reach(n_links, reading, steps=steps)
+    assert never_move_return(n_links, reading, steps=steps) <= optimum and greedy <= optimum + 1e-12
+    if reading == "parenthesised":  # no single action raises the distance reward from the straight start
+        assert greedy == pytest.approx(never_move_return(n_links, reading, steps=steps), abs=1e-12)
+    else:  # every move pays at once: the greedy planner beats standing still
+        assert greedy > never_move_return(n_links, reading, steps=steps) + 0.1

@@ -190,4 +190,6 @@ def test_every_task_names_reference_policies_the_reference_computes():
     for task in get_args(TaskId):
         facts = task_class(task)
         assert "random" in facts.reference_policies and set(facts.reference_policies) <= set(REFERENCE_POLICIES)
-        assert ("planner" in facts.reference_policies) == (facts.reference_planner in REFERENCE_ROWS), task
+        for planner in ("planner", "greedy_planner"):
+            if planner in facts.reference_policies:
+                assert (planner, facts.reference_planner) in REFERENCE_ROWS, task

@@ -11,7 +11,8 @@ from mani_skill.utils.registration import REGISTERED_ENVS
 from ddpp_bench.choices import TaskId, check_choice
 from ddpp_bench.tasks.common import DiscreteTaskEnv
 from ddpp_bench.tasks.flip_cloth import FlipClothEnv
-from ddpp_bench.tasks.planar_reach import PlanarReach6Env, PlanarReach15Env, PlanarReachBatch, PlanarReachEnv
+from ddpp_bench.tasks.planar_reach import (PlanarReach6Env, PlanarReach6PrintedEnv, PlanarReach15Env,
+                                           PlanarReach15PrintedEnv, PlanarReachBatch, PlanarReachEnv)
 
 
 def task_class(task_id: str) -> type[DiscreteTaskEnv]:
@@ -19,5 +20,6 @@ def task_class(task_id: str) -> type[DiscreteTaskEnv]:
     return REGISTERED_ENVS[check_choice(task_id, TaskId, "task")].cls
 
 
-__all__ = ["DiscreteTaskEnv", "FlipClothEnv", "PlanarReachBatch", "PlanarReachEnv", "PlanarReach6Env", "PlanarReach15Env", "TaskId",
+__all__ = ["DiscreteTaskEnv", "FlipClothEnv", "PlanarReachBatch", "PlanarReachEnv", "PlanarReach6Env", "PlanarReach15Env",
+           "PlanarReach6PrintedEnv", "PlanarReach15PrintedEnv", "TaskId",
            "task_class"]

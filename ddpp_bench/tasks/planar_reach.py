@@ -16,6 +16,7 @@ from mani_skill.utils.building import actors
 from mani_skill.utils.registration import register_env
 from mani_skill.utils.structs.types import SimConfig
 
+from ddpp_bench.choices import check_choice
 from ddpp_bench.tasks.common import (DiscreteTaskEnv, push_qpos_to_gpu, validate_box_actions,
                                     validate_discrete_actions)
 
@@ -130,29 +131,79 @@ def draw_arm(qpos: torch.Tensor, image_size: int) -> torch.Tensor:
                          1.0 / qpos.shape[-1])
 
 
-def reach_metrics(qpos: torch.Tensor, success_threshold: float) -> dict[str, torch.Tensor]:
+# The paper's reward (Sec. III) is printed "r = − |Xtarget − X | + |Ytarget − Y |": read as printed,
+# the y-term is added; read as a distance, r = −(|Xtarget − X| + |Ytarget − Y|), the text's missing
+# parentheses are assumed. The paper gives no reward values that tell them apart (docs/method.md).
+RewardReading = Literal["parenthesised", "printed"]
+# Each reading's range of per-step rewards over the reachable (unit) disc, (worst, best):
+# parenthesised: 0 at the target, -MAX_L1_DIST at (-1/sqrt 2, +-1/sqrt 2) farthest from it;
+# printed: -|X_t - X| + |Y| is best at X = X_t, |Y| = sqrt(1 - X_t^2) (the disc's edge above and
+# below the target) and worst at (-1, 0).
+MAX_L1_DIST = TARGET_XY[0] + math.sqrt(2.0)
+REWARD_RANGE: dict[str, tuple[float, float]] = {
+    "parenthesised": (-MAX_L1_DIST, 0.0),
+    "printed": (-(TARGET_XY[0] + 1.0), math.sqrt(1.0 - TARGET_XY[0] ** 2)),
+}
+
+
+def paper_reward(ee_pos: torch.Tensor, reading: str) -> torch.Tensor:
+    """The paper's reward (..., ) of tip positions ``ee_pos`` (..., 2) under ``reading``: the
+    one home of the formula, for the ManiSkill task, the torch batch and the planners."""
+    offset = ee_pos - torch.tensor(TARGET_XY, dtype=ee_pos.dtype, device=ee_pos.device)
+    if reading == "parenthesised":
+        return -offset.abs().sum(-1)
+    if reading == "printed":
+        return -offset[..., 0].abs() + offset[..., 1].abs()
+    raise ValueError(f"unknown reward_reading {reading!r}; valid: {', '.join(get_args(RewardReading))}")
+
+
+def reach_metrics(qpos: torch.Tensor, success_threshold: float, reading: str) -> dict[str, torch.Tensor]:
     """The task's info for joint angles (B, n): tip ``ee_pos`` (B, 2), its L1 distance to the
-    target ``l1_dist`` and ``success`` (closer than ``success_threshold``)."""
+    target ``l1_dist``, the reading's ``paper_reward`` and ``success``: the reward within
+    ``success_threshold`` of the reading's best (parenthesised: ``l1_dist < success_threshold``)."""
     ee_pos = planar_fk(qpos)
     l1_dist = (ee_pos - torch.tensor(TARGET_XY, dtype=qpos.dtype, device=qpos.device)).abs().sum(-1)
-    return dict(ee_pos=ee_pos, l1_dist=l1_dist, success=l1_dist < success_threshold)
+    reward = paper_reward(ee_pos, reading)
+    return dict(ee_pos=ee_pos, l1_dist=l1_dist, paper_reward=reward,
+                success=reward > REWARD_RANGE[reading][1] - success_threshold)
 
 
-# The largest L1 distance from the target of a point in the reachable (unit) disc: at
-# (-1/sqrt 2, +-1/sqrt 2), TARGET_XY[0] + sqrt 2 away.
-MAX_L1_DIST = TARGET_XY[0] + math.sqrt(2.0)
-
-
-def reach_reward(info: dict[str, torch.Tensor], reward_mode: str) -> torch.Tensor:
-    """``-l1_dist`` ("dense"), ``1 - l1_dist / MAX_L1_DIST`` in [0, 1] ("normalized_dense",
-    ManiSkill's PPO baseline's), ``success`` as 0/1 ("sparse"), or zeros ("none")."""
+def reach_reward(info: dict[str, torch.Tensor], reward_mode: str, reading: str) -> torch.Tensor:
+    """The reading's ``paper_reward`` ("dense"), rescaled to [0, 1] over the reachable disc
+    ("normalized_dense", ManiSkill's PPO baseline's; parenthesised: ``1 - l1_dist / MAX_L1_DIST``),
+    ``success`` as 0/1 ("sparse"), or zeros ("none")."""
     if reward_mode == "dense":
-        return -info["l1_dist"]
+        return info["paper_reward"]
     if reward_mode == "normalized_dense":
-        return 1.0 - info["l1_dist"] / MAX_L1_DIST
+        worst, best = REWARD_RANGE[reading]
+        return 1.0 - (best - info["paper_reward"]) / (best - worst)
     if reward_mode == "sparse":
         return info["success"].float()
     return torch.zeros_like(info["l1_dist"])
+
+
+def action_deltas(n_links: int) -> torch.Tensor:
+    """Joint increments (5 n, n) float64 of every action of the n-link task."""
+    increments = torch.tensor(INCREMENTS, dtype=torch.float64)
+    actions = torch.arange(len(INCREMENTS) * n_links)
+    deltas = torch.zeros(len(actions), n_links, dtype=torch.float64)
+    deltas[actions, actions // len(INCREMENTS)] = increments[actions % len(INCREMENTS)]
+    return deltas
+
+
+def sequence_rewards(plans: torch.Tensor, n_links: int, reading: str) -> torch.Tensor:
+    """Rewards (P, T) of action sequences (P, T) from the straight start, by the exact kinematics."""
+    qpos = torch.cumsum(action_deltas(n_links)[plans], dim=1)  # (P, T, n) joint angles after each step
+    return paper_reward(planar_fk(qpos), reading)
+
+
+def plan_return_to_go(plan: list[int], n_links: int, gamma: float, reading: str) -> float:
+    """The discounted return Σ_t γ^t r_t of following ``plan`` from the start pose and then
+    holding still forever (γ^T · r_last / (1 − γ)): what an agent's value of the start state
+    estimates, since a time-limit truncation bootstraps, had it learned the plan."""
+    rewards = sequence_rewards(torch.tensor([plan]), n_links, reading)[0]
+    discounts = gamma ** torch.arange(len(plan), dtype=torch.float64)
+    return float((discounts * rewards).sum() + gamma ** len(plan) * rewards[-1] / (1.0 - gamma))
 
 
 Observation = Literal["drawn", "camera"]
@@ -188,12 +239,16 @@ class PlanarReachEnv(DiscreteTaskEnv):
 
     **Success Conditions:**
     - ``l1_dist = |X_t - X| + |Y_t - Y| < success_threshold`` (default 0.05 m) for the tip
-      position (X, Y). Success is reported in ``info`` only: an episode never terminates, it is
-      truncated after 30 steps.
+      position (X, Y); in general, the step's reward within ``success_threshold`` of the
+      reading's best (``reward_reading``, below). Success is reported in ``info`` only: an
+      episode never terminates, it is truncated after 30 steps.
 
-    **Reward:** ``-l1_dist`` after the action (``reward_mode="dense"``, the default);
-    ``"normalized_dense"`` gives ``1 - l1_dist / MAX_L1_DIST`` in [0, 1];
-    ``"sparse"`` gives ``success`` as 0/1.
+    **Reward:** ``-l1_dist`` after the action (``reward_mode="dense"``, the default): the paper's
+    reward read as a distance, ``reward_reading="parenthesised"``. The paper prints it without
+    the parentheses; ``reward_reading="printed"`` is that reading (the ``PlanarReach*Printed-v1``
+    tasks, :class:`PlanarReach6PrintedEnv`). ``"normalized_dense"`` rescales the reading's reward
+    to [0, 1] over the reachable disc (here ``1 - l1_dist / MAX_L1_DIST``); ``"sparse"`` gives
+    ``success`` as 0/1.
     """
 
     SUPPORTED_ROBOTS = ["none"]
@@ -209,15 +264,18 @@ class PlanarReachEnv(DiscreteTaskEnv):
     episode_metrics = ("l1_dist", "success")
     exploration_metric = ("l1_dist", "min")
     joint_angles_are_state = True
-    reference_policies = ("random", "never_move", "planner")
+    reference_policies = ("random", "never_move", "planner", "greedy_planner")
     reference_planner = "beam_search"
 
     default_n_links = 6  # PlanarReach-v0/v1; the 6- and 15-DOF tasks fix theirs
+    default_reward_reading: RewardReading = "parenthesised"  # PlanarReach-v0/v1; the named tasks fix theirs
 
-    def __init__(self, *args, n_links: int = default_n_links, observation: Observation = "drawn", robot_uids="none",
-                 **kwargs):
+    def __init__(self, *args, n_links: int = default_n_links, reward_reading: RewardReading = default_reward_reading,
+                 observation: Observation = "drawn", robot_uids="none", **kwargs):
         if not isinstance(n_links, (int, np.integer)) or n_links < 1:
             raise ValueError(f"n_links must be a positive integer, got {n_links!r}")
+        check_choice(reward_reading, RewardReading, "reward_reading")
+        self.reward_reading = reward_reading
         if observation not in get_args(Observation):
             raise ValueError(f"observation must be one of {get_args(Observation)}, got {observation!r}")
         control_mode = kwargs.get("control_mode") or self.CONTROL_MODES[0]
@@ -346,16 +404,16 @@ class PlanarReachEnv(DiscreteTaskEnv):
     def evaluate(self) -> dict[str, Any]:
         # from the joint angles, as the torch path computes it (PlanarReachBatch): the simulated
         # arm's link poses (PhysX's float32 quaternions) serve the videos and v0's camera only
-        return reach_metrics(self.arm.get_qpos(), self.success_threshold)
+        return reach_metrics(self.arm.get_qpos(), self.success_threshold, self.reward_reading)
 
     def compute_dense_reward(self, obs: Any, action: torch.Tensor, info: dict):
-        return reach_reward(info, "dense")
+        return reach_reward(info, "dense", self.reward_reading)
 
     def compute_sparse_reward(self, obs: Any, action: torch.Tensor, info: dict):
-        return reach_reward(info, "sparse")
+        return reach_reward(info, "sparse", self.reward_reading)
 
     def compute_normalized_dense_reward(self, obs: Any, action: torch.Tensor, info: dict):
-        return reach_reward(info, "normalized_dense")
+        return reach_reward(info, "normalized_dense", self.reward_reading)
 
     # ------------------------------------------------------------------ observations / state
     def _get_obs_sensor_data(self, apply_texture_transforms: bool = True) -> dict:
@@ -389,7 +447,7 @@ class PlanarReach6Env(PlanarReachEnv):
     default_n_links = 6
 
     def __init__(self, *args, **kwargs):
-        super().__init__(*args, n_links=self.default_n_links, **kwargs)
+        super().__init__(*args, n_links=self.default_n_links, reward_reading=self.default_reward_reading, **kwargs)
 
 
 @register_env("PlanarReach15-v1", max_episode_steps=EPISODE_STEPS)
@@ -400,7 +458,42 @@ class PlanarReach15Env(PlanarReachEnv):
     default_n_links = 15
 
     def __init__(self, *args, **kwargs):
-        super().__init__(*args, n_links=self.default_n_links, **kwargs)
+        super().__init__(*args, n_links=self.default_n_links, reward_reading=self.default_reward_reading, **kwargs)
+
+
+PRINTED_CARD = """
+    **Reward, as the paper prints it** (Sec. III, with no parentheses)::
+
+        r = − |Xtarget − X | + |Ytarget − Y |
+
+    read literally: ``r = -|X_t - X| + |Y_t - Y|`` (``reward_reading="printed"``), where the
+    other tasks read the distance ``r = -(|X_t - X| + |Y_t - Y|)``. The target is unchanged;
+    the best reward, ``sqrt(1 - X_t^2) = 0.7304``, is at the disc's edge straight above or below
+    it, (X_t, +-0.7304). From the straight start (1, 0) a joint's first-order motion moves the
+    tip sideways, by ``d theta`` times its lever arm: the printed reading gains ``|dY|`` at
+    once, so every move pays; the distance reading loses ``|dY|`` and gains only the second-order
+    ``|dX|``, so standing still is a local optimum (results/DIAGNOSIS.md).
+
+    **Success Conditions:**
+    - the step's reward within ``success_threshold`` (0.05) of the best, 0.7304. Reported in
+      ``info`` only; episodes are truncated after 30 steps.
+
+    Everything else (actions, observation, no randomization) is :class:`PlanarReachEnv`'s.
+    """
+
+
+@register_env("PlanarReach6Printed-v1", max_episode_steps=EPISODE_STEPS)
+class PlanarReach6PrintedEnv(PlanarReach6Env):
+    __doc__ = "The paper's 6-DOF reaching arm under its reward as printed.\n" + PRINTED_CARD
+
+    default_reward_reading = "printed"
+
+
+@register_env("PlanarReach15Printed-v1", max_episode_steps=EPISODE_STEPS)
+class PlanarReach15PrintedEnv(PlanarReach15Env):
+    __doc__ = "The paper's 15-DOF reaching arm under its reward as printed.\n" + PRINTED_CARD
+
+    default_reward_reading = "printed"
 
 
 class PlanarReachBatch:
@@ -409,10 +502,12 @@ class PlanarReachBatch:
     (whose methods call the same functions), bit for bit on the CPU. How thousands of reaching
     envs step on one GPU; ``ddpp_bench.envs.make_env(..., sim_backend="torch")`` wraps it."""
 
-    def __init__(self, n_links: int, num_envs: int, device: torch.device | str = "cpu", reward_mode: str = "dense"):
+    def __init__(self, n_links: int, num_envs: int, device: torch.device | str = "cpu", reward_mode: str = "dense",
+                 reward_reading: RewardReading = "parenthesised"):
         if reward_mode not in PlanarReachEnv.SUPPORTED_REWARD_MODES:
             raise ValueError(f"reward_mode must be one of {PlanarReachEnv.SUPPORTED_REWARD_MODES}, got {reward_mode!r}")
-        self.n_links, self.num_envs, self.reward_mode = n_links, num_envs, reward_mode
+        check_choice(reward_reading, RewardReading, "reward_reading")
+        self.n_links, self.num_envs, self.reward_mode, self.reward_reading = n_links, num_envs, reward_mode, reward_reading
         self.device = torch.device(device)
         self.num_actions = len(INCREMENTS) * n_links
         self.qpos = torch.zeros(num_envs, n_links, device=self.device)
@@ -425,15 +520,15 @@ class PlanarReachBatch:
         ValueError names what the torch path does not take."""
         if task_kwargs.get("observation", "drawn") != "drawn":
             raise ValueError("sim_backend='torch' draws the arm (the v1 tasks); SAPIEN's camera (v0) needs a scene")
-        unknown = set(task_kwargs) - {"observation", "n_links", "reward_mode"}
+        unknown = set(task_kwargs) - {"observation", "n_links", "reward_mode", "reward_reading"}
         if unknown:
             raise ValueError(f"sim_backend='torch' takes no {', '.join(sorted(unknown))} for the reaching tasks")
         return cls(task_kwargs.get("n_links", task.default_n_links), num_envs, device,
-                   task_kwargs.get("reward_mode", "dense"))
+                   task_kwargs.get("reward_mode", "dense"), task_kwargs.get("reward_reading", task.default_reward_reading))
 
     def _observe(self) -> tuple[torch.Tensor, dict[str, torch.Tensor]]:
         gray = draw_arm(self.qpos, PlanarReachEnv.image_size)[:, None]  # (B, 1, H, W)
-        return gray, reach_metrics(self.qpos, PlanarReachEnv.success_threshold)
+        return gray, reach_metrics(self.qpos, PlanarReachEnv.success_threshold, self.reward_reading)
 
     def reset(self, env_idx: torch.Tensor | None = None) -> tuple[torch.Tensor, dict[str, torch.Tensor]]:
         """Every env (or those of ``env_idx``) back to the straight arm; the observation and info."""
@@ -450,7 +545,7 @@ class PlanarReachBatch:
         self.elapsed_steps += 1
         obs, info = self._observe()
         truncated = self.elapsed_steps >= EPISODE_STEPS
-        return obs, reach_reward(info, self.reward_mode), torch.zeros_like(truncated), truncated, info
+        return obs, reach_reward(info, self.reward_mode, self.reward_reading), torch.zeros_like(truncated), truncated, info
 
 
 PlanarReachEnv.torch_batch = PlanarReachBatch  # defined after it: the batch reads the task's constants
