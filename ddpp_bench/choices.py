@@ -17,6 +17,9 @@ SimBackend = Literal["auto", "cpu", "gpu", "torch"]
 # The Printed ids: the reaching tasks under the paper's reward as printed (ddpp_bench.tasks.planar_reach).
 TaskId = Literal["PlanarReach6-v1", "PlanarReach15-v1", "PlanarReach-v1", "PlanarReach6Printed-v1", "PlanarReach15Printed-v1",
                  "PlanarReach6-v0", "PlanarReach15-v0", "PlanarReach-v0", "FlipCloth-v0"]
+# The tasks whose reward is the paper's as printed, for the layers that read results without the
+# simulator (their classes' default_reward_reading is "printed"; a test checks).
+PRINTED_REWARD_TASKS = ("PlanarReach6Printed-v1", "PlanarReach15Printed-v1")
 
 
 def check_choice(value, choices, what: str):

@@ -5,24 +5,44 @@ algorithms) and by the results' verdicts table (which shows them in this order).
 from __future__ import annotations
 
 from dataclasses import dataclass
+from typing import Literal
+
+
+
+# "Stably improved" (the paper's reaching claim), as a per-seed score (collect.seed_scores): minus
+# the largest drop of the greedy return from one iteration to the next (0: it never fell; higher
+# is more stable). It says nothing of how high a run got, so it is read beside the others.
+STABILITY = "greedy_stability"
+# A claim's verdict as claims.csv and verdict_check.csv store it (leaderboard.verdict): words
+# for people ("undecided at 10+10 seeds") are rendered from it and the seed counts, never stored.
+Verdict = Literal["holds", "refuted", "undecided"]
 
 
 @dataclass(frozen=True)
 class Claim:
-    """A claim to test: ``better`` beats ``worse`` on each of ``tasks``."""
+    """A claim to test: ``better`` beats ``worse`` on each of ``tasks``, by each of ``scores``."""
 
     better: str
     worse: str
     tasks: tuple[str, ...]
     source: str
     """Who makes it: the paper's figure, or the question it answers."""
+    scores: tuple[str, ...] | None = None
+    """The per-seed scores (collect.seed_scores) it is tested on, higher better on each; None:
+    the leaderboard's (collect.SCORES)."""
 
 
-# The paper makes its reaching claims for both arm lengths; v0 (the camera view) is history.
-REACHING_TASKS = ("PlanarReach6-v1", "PlanarReach15-v1", "PlanarReach6-v0", "PlanarReach15-v0")
+# The paper makes its reaching claims for both arm lengths, under its reward as the distance
+# (v1) and as printed (Printed-v1); v0 (the camera view) is history.
+REACHING_TASKS = ("PlanarReach6-v1", "PlanarReach15-v1", "PlanarReach6Printed-v1", "PlanarReach15Printed-v1",
+                  "PlanarReach6-v0", "PlanarReach15-v0")
+# Sec. IV-A: "both DDPP and Duel DDPP ... stably improved their performance with only around 2000
+# samples (14 iterations) while DQN and Duel DQN could not", and Duel DDPP "outperformed DDPP in
+# all simulations"; Fig. 9: Duel DDPP above Duel DQN on the cloth.
 PAPER_CLAIMS = (
-    Claim("ddpp", "dqn", REACHING_TASKS, "Figs. 5-6"),
+    *(Claim(better, worse, REACHING_TASKS, "Figs. 5-6") for better in ("ddpp", "duel_ddpp") for worse in ("dqn", "duel_dqn")),
     Claim("duel_ddpp", "ddpp", REACHING_TASKS, "Figs. 5-6"),
+    Claim("ddpp", "dqn", REACHING_TASKS, "Figs. 5-6, stably", scores=(STABILITY,)),
     Claim("duel_ddpp", "duel_dqn", ("FlipCloth-v0",), "Fig. 9"),
 )
 # Where DrQ(eps), what a user would pick today, stands against the paper's agents and M-DQN, and

@@ -12,6 +12,7 @@ import numpy as np
 
 from ddpp_bench.agents import AlgoName
 from ddpp_bench.choices import TaskId, check_choice
+from ddpp_bench.claims import STABILITY
 from ddpp_bench.run_record import read_metrics, read_run_record, recorded_protocol
 
 
@@ -21,6 +22,7 @@ from ddpp_bench.run_record import read_metrics, read_run_record, recorded_protoc
 SCORES = {"final_greedy_return": "normalized_score", "last3_greedy_return": "normalized_last3",
           "auc_greedy_return": "normalized_auc",
           "auc_train_return": "normalized_auc_train"}
+CLAIM_SCORES = (*SCORES, STABILITY)  # every score a claim may be tested on
 
 
 def finished_run(seed_dir: Path) -> dict | None:
@@ -89,11 +91,18 @@ def longest_runs(pair: tuple[str, str], seeds: list[dict]) -> list[dict]:
 def seed_scores(seeds: list[dict]) -> dict[str, np.ndarray]:
     """Per seed with greedy evaluations: the final greedy return, the mean greedy return of the
     last 3 iterations (rliable's advice for a noisy final score), the greedy AUC (the mean
-    greedy return over all iterations) and the training episodes' AUC, as arrays over seeds."""
+    greedy return over all iterations), the training episodes' AUC and STABILITY, as arrays over
+    seeds."""
     evaluated = [s["rows"] for s in seeds if s["rows"][-1]["greedy_return"] != ""]
     def auc(column):
         return np.array([statistics.mean(float(r[column]) for r in rows) for rows in evaluated])
     return {"final_greedy_return": np.array([float(rows[-1]["greedy_return"]) for rows in evaluated]),
             "last3_greedy_return": np.array([statistics.mean(float(r["greedy_return"]) for r in rows[-3:])
                                              for rows in evaluated]),
-            "auc_greedy_return": auc("greedy_return"), "auc_train_return": auc("train_return_mean")}
+            "auc_greedy_return": auc("greedy_return"), "auc_train_return": auc("train_return_mean"),
+            STABILITY: np.array([-largest_drop([float(r["greedy_return"]) for r in rows]) for rows in evaluated])}
+
+
+def largest_drop(curve: list[float]) -> float:
+    """The largest fall of ``curve`` from one point to the next (0 when it never falls)."""
+    return max([0.0] + [before - after for before, after in zip(curve, curve[1:])])

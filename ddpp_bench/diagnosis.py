@@ -29,6 +29,10 @@ from ddpp_bench.io import atomic_write_csv, check_replaceable
 from ddpp_bench.reference_table import load_reference
 from ddpp_bench.run_folder import exploration_field
 
+# How far above the never-move return a greedy return must be to beat it: a run that holds still
+# sums 30 float32 rewards, which lands up to about 1e-5 from the table's exact return (-9.509996
+# against -9.51 on PlanarReach), and any move that beats standing still gains far more than this.
+NEVER_MOVE_TOLERANCE = 1e-3
 FIELDS = ["experiment", "task", "algo", "seeds", "seeds_running", "samples", "greedy_final_mean", "greedy_final_std",
           "greedy_final_min", "greedy_final_max", "seeds_beating_never_move", "greedy_last5_mean",
           "seeds_last5_beating_never_move", "greedy_best_iteration_mean",
@@ -89,8 +93,8 @@ def summarize(cfg: DiagnosisConfig) -> list[dict]:
             row["subproblem_end_loss_final_max"] = round(max(losses), 4)
         never_move = reference.get((task, "never_move"))
         if never_move is not None:  # the tasks where standing still is a policy to beat
-            row["seeds_beating_never_move"] = sum(g > never_move + 1e-6 for g in greedy)
-            row["seeds_last5_beating_never_move"] = sum(g > never_move + 1e-6 for g in last5)
+            row["seeds_beating_never_move"] = sum(g > never_move + NEVER_MOVE_TOLERANCE for g in greedy)
+            row["seeds_last5_beating_never_move"] = sum(g > never_move + NEVER_MOVE_TOLERANCE for g in last5)
             row["closest_l1_dist_mean"] = _mean([min(float(r[exploration_field(task)]) for r in rows) for rows, _ in done])
         table.append(row)
     out = cfg.runs / "summary.csv" if cfg.out is None else cfg.out

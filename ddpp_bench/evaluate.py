@@ -81,8 +81,11 @@ def evaluate(cfg: EvalConfig) -> list[float]:
             folder.log_video(video, samples)
         folder.close()
     std = statistics.pstdev(returns)
+    # Named for what it measures: these episodes, not the run's own evaluation (metrics.csv's
+    # greedy_return, the mean of each iteration's eval_episodes, which the leaderboard reports).
     print(f"{run_cfg.task} {run_cfg.algo} seed {run_cfg.seed} after {iteration} iterations: greedy return "
-          f"{statistics.mean(returns):.3f} ± {std:.3f} over {len(returns)} episodes; "
+          f"{statistics.mean(returns):.3f} ± {std:.3f} over {len(returns)} episode(s) of episode seeds "
+          f"{first_seed}-{first_seed + len(returns) - 1}; "
           + ", ".join(f"final {m} {finals[m]:.4f}" for m in metrics), flush=True)  # before a write can fail
     if video_dir is not None:
         print(f"videos in {video_dir}/")

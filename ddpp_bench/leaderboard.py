@@ -45,7 +45,7 @@ Claims: the probability of improvement P(better > worse) over seeds (rliable's
 ``probability_of_improvement``, i.e. the Mann-Whitney U statistic / (n_better·n_worse)) with
 its 95% bootstrap interval, resampling the two algorithms' seeds independently. Verdict rule:
 "holds" when the interval lies above 0.5, "refuted" when it lies below 0.5, otherwise
-"undecided at n+m seeds". ``verdict_holm`` is the verdict with the family-wise error held at 5%
+"undecided" (``verdict``, one of ``Verdict``'s words; leaderboard.md says at how many seeds). ``verdict_holm`` is the verdict with the family-wise error held at 5%
 over the family of every claim tested in the folder (every claim, task and score: Holm's
 procedure on the bootstrap p-values). Every bootstrap is seeded (``bootstrap_seed``), so the
 CSVs are reproducible. Each claim's row says what it rests on: its seeds, ``bootstrap_draws``,
@@ -66,7 +66,7 @@ import tyro
 
 from ddpp_bench import stats
 from ddpp_bench.agents import AlgoName
-from ddpp_bench.claims import CLAIMS
+from ddpp_bench.claims import CLAIMS, Verdict
 from ddpp_bench.collect import SCORES, collect, seed_scores
 from ddpp_bench.io import atomic_write_csv, atomic_write_text, check_replaceable
 from ddpp_bench.reference_table import REFERENCE_POLICIES, load_reference
@@ -119,12 +119,13 @@ def _mean_std(values: list[float]) -> tuple[float, float]:
     return statistics.mean(values), statistics.pstdev(values)
 
 
-def verdict(low: float, high: float, n_better: int, n_worse: int) -> str:
+def verdict(low: float, high: float) -> Verdict:
+    """A claim's verdict from its interval: "holds" above 0.5, "refuted" below, else "undecided"."""
     if low > 0.5:
-        return "holds (CI above 0.5)"
+        return "holds"
     if high < 0.5:
-        return "refuted (CI below 0.5)"
-    return f"undecided at {n_better}+{n_worse} seeds (CI contains 0.5)"
+        return "refuted"
+    return "undecided"
 
 
 def made_on(seeds: list[dict]) -> str:
@@ -185,7 +186,7 @@ def claim_rows(scores: dict[tuple[str, str], dict[str, np.ndarray]], protocols: 
                 print(f"leaderboard: {task}: {claim.better} > {claim.worse} not tested: their runs have "
                       f"{better_row['samples']} and {worse_row['samples']} samples", file=sys.stderr)
                 continue
-            for name in SCORES:
+            for name in claim.scores or SCORES:
                 better, worse = scores[(task, claim.better)][name], scores[(task, claim.worse)][name]
                 if not len(better) or not len(worse):
                     continue
@@ -193,7 +194,7 @@ def claim_rows(scores: dict[tuple[str, str], dict[str, np.ndarray]], protocols: 
                 rows.append(dict(claim=f"{claim.better} > {claim.worse}", task=task, protocol=protocols[task], score=name,
                                  seeds_better=len(better), seeds_worse=len(worse),
                                  probability_of_improvement=round(p, 4), ci_low=round(low, 4), ci_high=round(high, 4),
-                                 p_value=round(p_value, 5), verdict=verdict(low, high, len(better), len(worse)),
+                                 p_value=round(p_value, 5), verdict=verdict(low, high),
                                  source=claim.source, bootstrap_draws=cfg.bootstrap_reps,
                                  made_on_better=better_row["made_on"], made_on_worse=worse_row["made_on"]))
     # The family: every claim tested on every task and score of this folder.
@@ -218,7 +219,7 @@ def build(cfg: LeaderboardConfig) -> list[dict]:
     print(f"wrote {out} ({len(table)} rows)")
     for row in table:
         score = row.get("normalized_score_iqm")
-        print(f"  {row['task']:<18} {row['algo']:<10} seeds {row['seeds']}  greedy "
+        print(f"  {row['task']:<18} {row['algo']:<10} seeds {row['seeds']}  last iteration's greedy evaluation "
               f"{row.get('final_greedy_return_mean', float('nan')):8.3f} ± {row.get('final_greedy_return_std', 0):.3f}"
               + (f"  normalized IQM {score:.3f} [{row['normalized_score_iqm_ci_low']:.3f}, "
                  f"{row['normalized_score_iqm_ci_high']:.3f}]" if score is not None else ""))

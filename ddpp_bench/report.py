@@ -11,7 +11,7 @@ import numpy as np
 from rliable import library, plot_utils
 
 from ddpp_bench import stats
-from ddpp_bench.collect import SCORES
+from ddpp_bench.collect import CLAIM_SCORES
 from ddpp_bench.reference_table import REFERENCE_POLICIES
 
 
@@ -51,19 +51,19 @@ def markdown_tables(table: list[dict], claims: list[dict]) -> str:
                   f"| {r['wall_seconds_mean']:.0f} |" for r in rows]
         lines.append("")
     if claims:
-        lines += ["| task | claim | source | seeds | " + " | ".join(f"P, {name} [CI]" for name in SCORES) + " |",
-                  "|---|---|---|---|" + "---|" * len(SCORES)]
+        lines += ["| task | claim | source | seeds | " + " | ".join(f"P, {name} [CI]" for name in CLAIM_SCORES) + " |",
+                  "|---|---|---|---|" + "---|" * len(CLAIM_SCORES)]
         grouped = defaultdict(dict)
         for c in claims:
             grouped[(c["task"], c["claim"], c["source"], f"{c['seeds_better']}+{c['seeds_worse']}")][c["score"]] = c
         for (task, claim, source, seeds), by_score in grouped.items():
-            cells = [f"{_interval(c, 'probability_of_improvement')} {c['verdict'].split(' ')[0]} / {c['verdict_holm']}"
-                     if (c := by_score.get(name)) else "" for name in SCORES]
+            cells = [f"{_interval(c, 'probability_of_improvement')} {c['verdict']} / {c['verdict_holm']}"
+                     if (c := by_score.get(name)) else "" for name in CLAIM_SCORES]
             lines.append(f"| {task} | {claim} | {source} | {seeds} | " + " | ".join(cells) + " |")
     return "\n".join(lines) + "\n"
 
 
-def _save_figure(fig, path: Path) -> Path:
+def save_figure(fig, path: Path) -> Path:
     path.parent.mkdir(parents=True, exist_ok=True)
     tmp = path.with_name(f".{path.name}.tmp.png")
     fig.savefig(tmp, dpi=110)
@@ -95,7 +95,7 @@ def plot_task(task: str, found, reference: dict, path: Path) -> Path:
     axes[1].legend(fontsize=8, loc="lower right")
     fig.suptitle(f"{task}: mean ± std over seeds")
     fig.tight_layout()
-    return _save_figure(fig, path)
+    return save_figure(fig, path)
 
 
 def plot_profile(task: str, scores: dict[tuple[str, str], dict[str, np.ndarray]], reference: dict,
@@ -126,4 +126,4 @@ def plot_profile(task: str, scores: dict[tuple[str, str], dict[str, np.ndarray]]
     ax.set_title(f"{task}: performance profile ({', '.join(f'{a} {len(f)}' for a, f in finals.items())} seeds)",
                  fontsize=9)
     fig.tight_layout()
-    return _save_figure(fig, path)
+    return save_figure(fig, path)

@@ -28,9 +28,11 @@ from pathlib import Path
 
 import tyro
 
-from ddpp_bench.claims import CLAIMS
+from ddpp_bench import paper_figures
+from ddpp_bench.choices import PRINTED_REWARD_TASKS
+from ddpp_bench.claims import CLAIMS, PAPER_CLAIMS, STABILITY
 from ddpp_bench.config import PROTOCOLS, Schedule
-from ddpp_bench.experiments import STAGES, TUNED_ON
+from ddpp_bench.experiments import READING_STAGES, STAGES, TUNED_ON
 from ddpp_bench.io import atomic_write_text, read_csv
 from ddpp_bench.run_record import read_run_record
 from ddpp_bench.sweep import parse_seeds
@@ -38,7 +40,8 @@ from ddpp_bench.sweep import parse_seeds
 # (folder under the root, what its runs are) for the verdicts: the tuned agents' reported runs.
 VERDICT_FOLDERS = (("final/planner_demos", "`planner_demos`"), ("final/paper", "`paper`"),
                    ("final/cloth_transfer", "reaching settings"),
-                   ("final/planner_demos_in_budget", "`planner_demos_in_budget`"))
+                   ("final/planner_demos_in_budget", "`planner_demos_in_budget`"),
+                   ("final/printed_reward", "`paper`"))
 # Every runs folder with a leaderboard: the reported ones, then the v0 history at the root.
 FOLDERS = tuple(folder for folder, _ in VERDICT_FOLDERS) + (".",)
 # The condition of a folder's runs that ran at the config defaults (experiments.STAGES: untuned).
@@ -48,7 +51,7 @@ ALGO_LABELS = {"ddpp": "DDPP", "duel_ddpp": "Duel DDPP", "dqn": "DQN", "duel_dqn
                "bootstrapped_dqn": "Bootstrapped DQN", "bootstrapped_ddpp_rnd": "Bootstrapped DDPP + RND",
                "bootstrapped_dqn_rnd": "Bootstrapped DQN + RND"}
 SCORE_LABELS = {"final_greedy_return": "final", "last3_greedy_return": "last-3 mean", "auc_greedy_return": "greedy AUC",
-                "auc_train_return": "training AUC"}
+                "auc_train_return": "training AUC", STABILITY: "stability"}
 # A generated block in a doc: the named file of results/, quoted whole between these lines.
 BLOCK_BEGIN = "<!-- BEGIN {name}: python -m ddpp_bench.results writes this block -->"
 BLOCK_END = "<!-- END {name} -->"
@@ -58,6 +61,7 @@ DOCS = ("README.md", "docs/results.md", "docs/history.md")
 # The diagnosis of the reported runs: their folders (protocols) take the place of experiments.
 REPORTED_RUNS = "final"
 REPORTED_DIAGNOSIS = "final/diagnosis.csv"
+PAPER_CLAIMS_FILE = "paper_claims.md"
 
 
 @dataclass
@@ -88,15 +92,10 @@ DECIDED = ("holds", "refuted")
 NOT_RERUN = "not yet rerun on another machine"
 
 
-def _word(verdict: str) -> str:
-    """A claims.csv verdict's word: "holds (CI above 0.5)" -> "holds"."""
-    return verdict.split(" ")[0]
-
-
 def _verdict(by_score: dict[str, dict], column: str, not_repeated: frozenset[str] = frozenset()) -> str:
     """One word where every score's verdict in ``column`` agrees (bold when decided), else each
     score's; a decided score in ``not_repeated`` reads NOT_REPEATED."""
-    words = {name: _word(row[column]) for name, row in by_score.items()}
+    words = {name: row[column] for name, row in by_score.items()}
     words = {name: NOT_REPEATED if name in not_repeated and word in DECIDED else word for name, word in words.items()}
     if len(set(words.values())) == 1:
         word = next(iter(words.values()))
@@ -147,6 +146,8 @@ def rests_on(folder: str, task: str, root: Path) -> str:
         notes.append(f"{counts} greedy episodes per evaluation point (the task's default: {default_episodes})")
     if task == TUNED_ON and any(stage.tuned_under is not None for stage in stages):
         notes.append("tuned on this instance")
+    if task in PRINTED_REWARD_TASKS and any(stage.tuned_under is not None for stage in stages):
+        notes.append("tuned on the other reading")
     demonstrated = [PROTOCOLS[stage.protocol] for stage in stages
                     if PROTOCOLS[stage.protocol].demos.episodes_per_iteration]
     if demonstrated:
@@ -162,17 +163,28 @@ def rests_on(folder: str, task: str, root: Path) -> str:
     return "; ".join(notes) or "–"
 
 
-def cross_machine_checks(folder: str, task: str, claim: str, seeds: str, root: Path) -> dict[tuple[str, str], list[dict]]:
+def _seeds(claim_row: dict) -> tuple[int, int]:
+    """A claims.csv row's seeds of each side."""
+    return int(claim_row["seeds_better"]), int(claim_row["seeds_worse"])
+
+
+def cross_machine_checks(folder: str, task: str, claim: str, seeds: tuple[int, int], root: Path
+                         ) -> dict[tuple[str, str], list[dict]]:
     """The rows of the cross-machine checks (``root``/verdict_check.csv, ``python -m
     ddpp_bench.verdict_check``) that retrained all of a verdict's seeds, by (CPU, commit) of the
     check: a check of a subset speaks of fewer seeds than the verdict's."""
-    path = root / "verdict_check.csv"
     by_rerun: dict[tuple[str, str], list[dict]] = defaultdict(list)
-    for row in read_csv(path) if path.exists() else []:
-        n = len(parse_seeds(row["seeds"]))
-        if (row["runs"], row["task"], row["claim"], f"{n}+{n}") == (folder, task, claim, seeds):
+    for row in read_checks(root / "verdict_check.csv"):
+        if (row["runs"], row["task"], row["claim"], (row["seeds"], row["seeds"])) == (folder, task, claim, seeds):
             by_rerun[(row["cpu"], row["commit"])].append(row)
     return by_rerun
+
+
+def read_checks(path: Path) -> list[dict]:
+    """verdict_check.csv's rows typed: ``seeds`` as the count of seeds each side retrained,
+    ``match`` as a bool (none if the file does not exist)."""
+    return [row | dict(seeds=len(parse_seeds(row["seeds"])), match={"True": True, "False": False}[row["match"]])
+            for row in (read_csv(path) if path.exists() else [])]
 
 
 def checked_elsewhere(checks: dict[tuple[str, str], list[dict]]) -> str | None:
@@ -180,15 +192,15 @@ def checked_elsewhere(checks: dict[tuple[str, str], list[dict]]) -> str | None:
     and which scores' verdicts moved."""
     notes = []
     for (cpu, commit), rows in checks.items():
-        moved = [f"{SCORE_LABELS[r['score']]} {r['committed_verdict'].split(' at ')[0]} → "
-                 f"{r['rerun_verdict'].split(' at ')[0]}" for r in rows if r["match"] != "True"]
+        moved = [f"{SCORE_LABELS[r['score']]} {r['committed_verdict']} → {r['rerun_verdict']}"
+                 for r in rows if not r["match"]]
         notes.append(f"rerun on {cpu} at {commit}: {', '.join(moved) or 'same verdicts'}")
     return "; ".join(notes) or None
 
 
 def not_repeated(checks: dict[tuple[str, str], list[dict]]) -> frozenset[str]:
     """The scores whose verdict some check of it (cross_machine_checks) did not repeat."""
-    return frozenset(row["score"] for rows in checks.values() for row in rows if row["match"] != "True")
+    return frozenset(row["score"] for rows in checks.values() for row in rows if not row["match"])
 
 
 def verdicts_markdown(root: Path) -> str:
@@ -204,8 +216,7 @@ def verdicts_markdown(root: Path) -> str:
             raise SystemExit(f"{path} is missing: run python -m ddpp_bench.leaderboard --runs {root / folder}")
         for row in read_csv(path):
             where = AT_DEFAULTS if untuned(folder, row["task"]) else condition
-            grouped[(row["claim"], row["task"], folder_index, where,
-                     f"{row['seeds_better']}+{row['seeds_worse']}")][row["score"]] = row
+            grouped[(row["claim"], row["task"], folder_index, where, _seeds(row))][row["score"]] = row
     draws = sorted({row.get("bootstrap_draws") or "?" for rows in grouped.values() for row in rows.values()})
     lines = [f"P(A > B) over seeds with its 95% interval from {' or '.join(_draws(d) for d in draws)} bootstrap draws; "
              f"a decided score reads \"{NOT_REPEATED}\" where a rerun of all its seeds on another machine gave "
@@ -213,7 +224,10 @@ def verdicts_markdown(root: Path) -> str:
              "| claim | task, condition | seeds | " + " | ".join(f"P, {label} [CI]" for label in SCORE_LABELS.values())
              + " | verdict | over the family (Holm) | rests on | runs: machine, commit |",
              "|---|---|---|" + "---|" * len(SCORE_LABELS) + "---|---|---|---|"]
-    for claim in CLAIMS:
+    first_of_pair: dict[tuple[str, str], object] = {}
+    for claim in CLAIMS:  # one row per pair and task, with every score any of its claims is tested on
+        first_of_pair.setdefault((claim.better, claim.worse), claim)
+    for claim in first_of_pair.values():
         name = f"{claim.better} > {claim.worse}"
         keys = sorted((k for k in grouped if k[0] == name and k[1] in claim.tasks),
                       key=lambda k: (claim.tasks.index(k[1]), k[2]))
@@ -221,7 +235,7 @@ def verdicts_markdown(root: Path) -> str:
             by_score = grouped[keys[i]]
             checks = cross_machine_checks(VERDICT_FOLDERS[folder_index][0], task, name, seeds, root)
             moved = not_repeated(checks)
-            decided = any(_word(row["verdict"]) in DECIDED for row in by_score.values())
+            decided = any(row["verdict"] in DECIDED for row in by_score.values())
             notes = [note for note in (rests_on(VERDICT_FOLDERS[folder_index][0], task, root), checked_elsewhere(checks),
                                        NOT_RERUN if decided and not checks else None)
                      if note not in (None, "–")]
@@ -229,9 +243,86 @@ def verdicts_markdown(root: Path) -> str:
             runs = "; ".join(_made_on(algo, any_row.get(f"made_on_{side}", ""))
                              for algo, side in ((claim.better, "better"), (claim.worse, "worse")))
             cells = [_interval(by_score[score]) if score in by_score else "" for score in SCORE_LABELS]
-            lines.append(f"| {f'{_label(name)} ({claim.source})' if i == 0 else ''} | {task}, {where} | {seeds} | "
+            lines.append(f"| {f'{_label(name)} ({claim.source})' if i == 0 else ''} | {task}, {where} | {'+'.join(map(str, seeds))} | "
                          + " | ".join(cells) + f" | {_verdict(by_score, 'verdict', moved)} "
                          f"| {_verdict(by_score, 'verdict_holm', moved)} | {'; '.join(notes) or '–'} | {runs} |")
+    return "\n".join(lines) + "\n"
+
+
+# The README's table of the paper's claims: its reaching claims on each arm under each reading
+# of the reward, (folder, task) per column (each arm as a distance, then as printed), and its cloth claim.
+PAPER_CLAIM_COLUMNS = tuple((f"final/{STAGES[name].folder}", STAGES[name].task)
+                            for reading in (0, 1) for name in (stages[reading] for stages in READING_STAGES.values()))
+PAPER_CLAIM_CLOTH = (f"final/{STAGES['cloth'].folder}", STAGES["cloth"].task)
+
+
+def _headline_score(claim) -> str:
+    """The score a paper claim is read by in the README: its own where it names one (stability),
+    else the final greedy return."""
+    return claim.scores[0] if claim.scores else "final_greedy_return"
+
+
+def _published_cell(root: Path, folder: str, task: str, claim) -> tuple[str, str, str] | None:
+    """(published verdict, "P [CI]", "n + m" seeds) of ``claim`` by its headline score in ``folder``'s
+    claims.csv, NOT_REPEATED where a cross-machine check moved a decided one; None if untested."""
+    path, score = root / folder / "claims.csv", _headline_score(claim)
+    name = f"{claim.better} > {claim.worse}"
+    rows = [r for r in (read_csv(path) if path.exists() else [])
+            if (r["claim"], r["task"], r["score"]) == (name, task, score)]
+    if not rows:
+        return None
+    row = rows[0]
+    word = row["verdict"]
+    checks = cross_machine_checks(folder, task, name, _seeds(row), root)
+    if word in DECIDED and score in not_repeated(checks):
+        word = NOT_REPEATED
+    return word, _interval(row), f"{row['seeds_better']} + {row['seeds_worse']}"
+
+
+def paper_claims_markdown(root: Path) -> str:
+    """The paper's claims and what the benchmark finds, for the README: its reaching claims (the
+    four comparisons with DQN, Duel DDPP > DDPP and "stably") on both arms under both readings of
+    the reward, read by the final greedy return (stability by its own score), then its cloth
+    claim, and a sentence saying which reading reproduces the reaching claims, if either does."""
+    reaching = [c for c in PAPER_CLAIMS if set(t for _, t in PAPER_CLAIM_COLUMNS) <= set(c.tasks)]
+    header = [f"n = {n}, {reading}" for reading in ("as a distance", "as printed") for n in READING_STAGES]
+    lines = ["| paper claim (Figs. 5-6, `paper` protocol) | " + " | ".join(header) + " |",
+             "|---|" + "---|" * len(header)]
+    held = defaultdict(list)  # reading -> one bool per tested cell
+    seeds = set()
+    for claim in reaching:
+        label = _label(f"{claim.better} > {claim.worse}")
+        if claim.scores == (STABILITY,):
+            label += ", more stable (largest greedy drop)"
+        cells = []
+        for folder, task in PAPER_CLAIM_COLUMNS:
+            cell = _published_cell(root, folder, task, claim)
+            cells.append("not yet run" if cell is None else f"{cell[0]} {cell[1]}")
+            if cell is not None:
+                seeds.add(cell[2])
+                held["printed" if task in PRINTED_REWARD_TASKS else "distance"].append(cell[0] == "holds")
+        lines.append(f"| {label} | " + " | ".join(cells) + " |")
+    cloth_claim = next(c for c in PAPER_CLAIMS if PAPER_CLAIM_CLOTH[1] in c.tasks)
+    cloth = _published_cell(root, *PAPER_CLAIM_CLOTH, cloth_claim)
+    lines += ["", f"P(A > B) of the final greedy return (stability: minus its largest drop between iterations) over "
+                  f"{' or '.join(sorted(seeds)) or 'no'} seeds [95% CI]; holds / refuted: the interval lies above / "
+                  f"below 0.5. The cloth (Fig. 9): {_label(f'{cloth_claim.better} > {cloth_claim.worse}')} on "
+                  f"{PAPER_CLAIM_CLOTH[1]}: " + ("not yet run" if cloth is None else f"{cloth[0]} {cloth[1]} over {cloth[2]} seeds")
+              + ".", ""]
+    total = len(reaching) * 2
+    summary = {reading: f"{sum(held[reading])} of {len(held[reading])}"
+                        + ("" if len(held[reading]) == total else f" tested (of {total})")
+               for reading in ("distance", "printed")}
+    reproduced = [reading for reading in ("distance", "printed") if all(held[reading])]
+    if any(len(held[reading]) < total for reading in ("distance", "printed")):
+        verdict_sentence = "Which reading reproduces the paper is open until both have run."
+    elif len(reproduced) == 1:
+        verdict_sentence = (f"The reading {'as printed' if reproduced == ['printed'] else 'as a distance'} reproduces "
+                            "every reaching claim of the paper; the other does not.")
+    else:
+        verdict_sentence = f"{'Both readings reproduce' if reproduced else 'Neither reading reproduces'} every reaching claim of the paper."
+    lines.append(f"The paper's reaching claims that hold: as a distance, {summary['distance']}; "
+                 f"as printed, {summary['printed']}. {verdict_sentence}")
     return "\n".join(lines) + "\n"
 
 
@@ -271,6 +362,10 @@ def regenerate(cfg: ResultsConfig) -> None:
     table = verdicts_markdown(cfg.root)
     atomic_write_text(cfg.root / "verdicts.md", table)
     print(f"wrote {cfg.root / 'verdicts.md'}")
+    atomic_write_text(cfg.root / PAPER_CLAIMS_FILE, paper_claims_markdown(cfg.root))
+    print(f"wrote {cfg.root / PAPER_CLAIMS_FILE}")
+    for path in paper_figures.write(cfg.root, cfg.plots):
+        print(f"wrote {path}")
     for doc in [] if cfg.docs_root is None else [cfg.docs_root / d for d in DOCS if (cfg.docs_root / d).is_file()]:
         text = doc.read_text()
         if generated_blocks(text):

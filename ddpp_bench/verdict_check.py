@@ -115,7 +115,7 @@ def _scores(dirs: list[Path]) -> dict:
 
 def _estimate(better: dict, worse: dict, score: str, cfg: VerdictCheckConfig) -> tuple[str, str]:
     p, low, high, _ = improvement_interval(better[score], worse[score], cfg.bootstrap_reps, cfg.bootstrap_seed)
-    return f"{p:.2f} [{low:.2f}, {high:.2f}]", verdict(low, high, len(better[score]), len(worse[score])).split(" (")[0]
+    return f"{p:.2f} [{low:.2f}, {high:.2f}]", verdict(low, high)
 
 
 def check_claim(cfg: VerdictCheckConfig, claim: CheckedClaim) -> list[dict]:

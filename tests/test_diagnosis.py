@@ -324,6 +324,19 @@ def test_summary_counts_seeds_beating_never_move_at_the_end_and_over_the_last_fi
     assert read_rows(tmp_path / "summary.csv")[0]["seeds_last5_beating_never_move"] == "1"
 
 
+def test_holding_still_in_float32_does_not_beat_never_move(tmp_path):
+    """A run that never moves sums 30 float32 rewards of -0.317: -9.509996, not the table's -9.51;
+    it is not counted as beating it, while a real gain of 0.01 is."""
+    import torch
+
+    held = float(torch.full((30,), -0.317, dtype=torch.float32).sum())
+    assert held != -9.51 and abs(held + 9.51) < 1e-4
+    _diagnosis_run(tmp_path, 0, [held] * 3)
+    _diagnosis_run(tmp_path, 1, [held + 0.01] * 3)
+    (row,) = summarize(DiagnosisConfig(runs=tmp_path))
+    assert row["seeds_beating_never_move"] == row["seeds_last5_beating_never_move"] == 1
+
+
 def test_summary_gives_the_ddpp_family_s_last_sub_problem_loss_over_seeds(tmp_path):
     """Median and largest of each seed's last-iteration loss; a diverging seed shows in the
     largest without moving the median; a DQN row (no sub-problems) leaves both blank."""

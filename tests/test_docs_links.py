@@ -19,3 +19,13 @@ def test_relative_links_resolve(page):
         if not (page.parent / target.split("#")[0]).exists():
             broken.append(target)
     assert not broken, f"{page.relative_to(REPO)} links to missing files: {broken}"
+
+
+def test_the_readme_is_read_in_two_minutes():
+    """At most 120 lines, and the paper's claims come right after the quick start: the table of
+    what became of them is the first table after the commands."""
+    text = (REPO / "README.md").read_text()
+    assert len(text.splitlines()) <= 120
+    sections = [line for line in text.splitlines() if line.startswith("## ")]
+    assert sections.index("## What the benchmark finds") < sections.index("## Where to go next")
+    assert "<!-- BEGIN results/paper_claims.md" in text and "<!-- BEGIN results/verdicts.md" not in text

@@ -96,7 +96,7 @@ def test_claims_and_their_verdicts(board):
     assert list(next(iter(claims.values()))) == CLAIM_FIELDS
     better = claims[(REACH, "ddpp > dqn", "final_greedy_return")]  # every ddpp seed above every dqn seed
     assert float(better["probability_of_improvement"]) == float(better["ci_low"]) == 1.0
-    assert better["verdict"].startswith("holds") and better["seeds_better"] == "8"
+    assert better["verdict"] == "holds" and better["seeds_better"] == "8"
     # what it rests on: the draws, and where each algorithm's runs were made
     assert better["bootstrap_draws"] == "500"
     # one model name with two instruction sets is two machines; a run without a machine record names its device
@@ -106,19 +106,19 @@ def test_claims_and_their_verdicts(board):
     # duel_ddpp's AUC (-9.5 every seed) beats only ddpp's lowest, -9.5 - 100/2000: P = 1/8
     below = claims[(REACH, "duel_ddpp > ddpp", "auc_greedy_return")]
     assert float(below["probability_of_improvement"]) == 0.125 and float(below["ci_high"]) < 0.5
-    assert below["verdict"].startswith("refuted")
+    assert below["verdict"] == "refuted"
     worse = claims[(CLOTH, "duel_ddpp > duel_dqn", "final_greedy_return")]
-    assert float(worse["probability_of_improvement"]) == 0.0 and worse["verdict"].startswith("refuted")
+    assert float(worse["probability_of_improvement"]) == 0.0 and worse["verdict"] == "refuted"
     # AUCs: pairs won 1 + 2 + 3 and tied 1 + 1 of 9: P = 7/9, too few seeds to tell
     unsure = claims[(CLOTH, "duel_ddpp > duel_dqn", "auc_greedy_return")]
     assert float(unsure["probability_of_improvement"]) == pytest.approx(7 / 9, abs=1e-4)
     assert float(unsure["ci_low"]) < 0.5 < float(unsure["ci_high"]) and unsure["source"] == "Fig. 9"
-    assert unsure["verdict"] == "undecided at 3+3 seeds (CI contains 0.5)" and unsure["verdict_holm"] == "undecided"
+    assert unsure["verdict"] == "undecided" and unsure["verdict_holm"] == "undecided"
     # seeds all on one side: every bootstrap draw agrees (p = 0), which survives the family's correction
     assert worse["verdict_holm"] == "refuted" and better["verdict_holm"] == "holds" and float(worse["p_value"]) == 0
     # the family's verdict is never bolder than the claim's own
     for claim in claims.values():
-        assert claim["verdict_holm"] == "undecided" or claim["verdict"].startswith(claim["verdict_holm"])
+        assert claim["verdict_holm"] == "undecided" or claim["verdict"] == claim["verdict_holm"]
     # the training episodes' AUC (what the paper's curves plot) is its own score: 10, 11, 12 against 12, 12.5, 13
     trained = claims[(CLOTH, "duel_ddpp > duel_dqn", "auc_train_return")]
     assert float(trained["probability_of_improvement"]) == pytest.approx(0.5 / 9, abs=1e-4)
@@ -127,8 +127,14 @@ def test_claims_and_their_verdicts(board):
     # a claim is tested only on the tasks that have runs of both of its algorithms (no mdqn on
     # reaching, no drq on the cloth, no duel_ddpp_aug anywhere)
     assert {(task, claim) for task, claim, _ in claims} == {
-        (REACH, "ddpp > dqn"), (REACH, "duel_ddpp > ddpp"), (REACH, "drq > ddpp"), (REACH, "drq > duel_ddpp"),
-        (CLOTH, "duel_ddpp > duel_dqn")}
+        (REACH, "ddpp > dqn"), (REACH, "duel_ddpp > dqn"), (REACH, "duel_ddpp > ddpp"), (REACH, "drq > ddpp"),
+        (REACH, "drq > duel_ddpp"), (CLOTH, "duel_ddpp > duel_dqn")}
+    # "stably improved" is its own score, tested on DDPP > DQN only: ddpp never falls, dqn's seed 0
+    # falls by 0.1 (-11 to -11.1) and the others do not; ties count half: P = (8 + 7 * 8 / 2) / 64
+    stable = claims[(REACH, "ddpp > dqn", "greedy_stability")]
+    assert float(stable["probability_of_improvement"]) == pytest.approx(36 / 64, abs=1e-4)
+    assert {score for task, claim, score in claims if score == "greedy_stability"} == {"greedy_stability"}
+    assert [key for key in claims if key[2] == "greedy_stability"] == [(REACH, "ddpp > dqn", "greedy_stability")]
 
 
 @pytest.mark.slow
@@ -212,3 +218,10 @@ def test_runs_of_a_smaller_budget_are_left_out_saying_so(board, tmp_path, capsys
     assert "PlanarReach6-v1 dqn: 1 run(s) of fewer than 2 iterations left out (seed_2)" in err
     assert "ddpp > dqn not tested: their runs have 150 and 300 samples" in err
     assert read_csv(tmp_path / "claims.csv") == []
+
+
+def test_the_largest_drop_is_the_largest_fall_between_consecutive_points():
+    from ddpp_bench.collect import largest_drop
+
+    assert largest_drop([1.0, 3.0, 2.5, 4.0, 1.0, 2.0]) == 3.0 and largest_drop([1.0, 2.0, 2.0]) == 0.0
+    assert largest_drop([5.0]) == 0.0

@@ -481,3 +481,13 @@ def test_the_beam_planner_finds_the_brute_force_optimum_of_a_short_horizon(readi
         assert greedy == pytest.approx(never_move_return(n_links, reading, steps=steps), abs=1e-12)
     else:  # every move pays at once: the greedy planner beats standing still
         assert greedy > never_move_return(n_links, reading, steps=steps) + 0.1
+
+
+def test_the_results_layer_knows_the_printed_tasks_without_the_simulator():
+    from typing import get_args
+
+    from ddpp_bench.choices import PRINTED_REWARD_TASKS, TaskId
+    from ddpp_bench.tasks import task_class
+
+    printed = [t for t in get_args(TaskId) if getattr(task_class(t), "default_reward_reading", None) == "printed"]
+    assert printed == list(PRINTED_REWARD_TASKS)

@@ -4,10 +4,11 @@ from pathlib import Path
 
 import pytest
 
+from ddpp_bench.collect import SCORES
 from ddpp_bench.io import atomic_write_csv, check_replaceable, read_csv
 from ddpp_bench.diagnosis import DiagnosisConfig, summarize
 from ddpp_bench.results import (BLOCK_BEGIN, BLOCK_END, DOCS, NOT_REPEATED, REPORTED_DIAGNOSIS, REPORTED_RUNS,
-                                SCORE_LABELS, VERDICT_FOLDERS, checked_elsewhere, cross_machine_checks,
+                                VERDICT_FOLDERS, checked_elsewhere, cross_machine_checks,
                                 generated_blocks, not_repeated, verdicts_markdown, with_blocks_filled)
 
 REPO = Path(__file__).resolve().parents[1]
@@ -56,21 +57,21 @@ def test_a_table_is_replaced_only_by_a_superset_of_its_rows(tmp_path):
 
 def test_a_verdict_names_the_cross_machine_checks_of_all_its_seeds(tmp_path):
     row = dict(task="PlanarReach6-v1", runs="final/paper", claim="ddpp > dqn", seeds="0-9", committed="0.91 [0.74, 1.00]",
-               committed_verdict="holds", rerun="0.65 [0.39, 0.88]", rerun_verdict="undecided at 10+10 seeds",
+               committed_verdict="holds", rerun="0.65 [0.39, 0.88]", rerun_verdict="undecided",
                match="False", cpu="AMD EPYC (2 cores)", commit="abc1234")
     rows = [dict(row, score="last3_greedy_return"),
             dict(row, score="final_greedy_return", rerun_verdict="holds", match="True"),
             dict(row, seeds="2-4", score="final_greedy_return"),  # a subset's check speaks of its 3 + 3 seeds
             dict(row, runs="final/cloth_transfer", score="final_greedy_return")]
 
-    def checks(task="PlanarReach6-v1", seeds="10+10"):
+    def checks(task="PlanarReach6-v1", seeds=(10, 10)):
         return cross_machine_checks("final/paper", task, "ddpp > dqn", seeds, tmp_path)
 
     assert checks() == {} and checked_elsewhere(checks()) is None and not_repeated(checks()) == frozenset()  # no file
     atomic_write_csv(tmp_path / "verdict_check.csv", rows, list(rows[0]))
     assert checked_elsewhere(checks()) == "rerun on AMD EPYC (2 cores) at abc1234: last-3 mean holds → undecided"
     assert not_repeated(checks()) == {"last3_greedy_return"}
-    assert checked_elsewhere(checks(seeds="3+3")) == "rerun on AMD EPYC (2 cores) at abc1234: final holds → undecided"
+    assert checked_elsewhere(checks(seeds=(3, 3))) == "rerun on AMD EPYC (2 cores) at abc1234: final holds → undecided"
     assert checks(task="PlanarReach15-v1") == {}
     atomic_write_csv(tmp_path / "verdict_check.csv", rows[1:2], list(rows[0]))
     assert checked_elsewhere(checks()) == "rerun on AMD EPYC (2 cores) at abc1234: same verdicts"
@@ -79,13 +80,13 @@ def test_a_verdict_names_the_cross_machine_checks_of_all_its_seeds(tmp_path):
 
 def _claims(tmp_path, claims_row):
     for folder, _ in VERDICT_FOLDERS:
-        rows = [dict(claims_row, score=score) for score in SCORE_LABELS] if folder == "final/paper" else []
+        rows = [dict(claims_row, score=score) for score in SCORES] if folder == "final/paper" else []
         atomic_write_csv(tmp_path / folder / "claims.csv", rows, list(claims_row) + ["score"])
 
 
 def test_a_decided_verdict_stands_only_where_every_machine_gives_it(tmp_path):
     claims_row = dict(claim="ddpp > dqn", task="PlanarReach6-v1", protocol="paper", seeds_better=2, seeds_worse=2,
-                      probability_of_improvement=1.0, ci_low=1.0, ci_high=1.0, p_value=0.0, verdict="holds (CI above 0.5)",
+                      probability_of_improvement=1.0, ci_low=1.0, ci_high=1.0, p_value=0.0, verdict="holds",
                       verdict_holm="holds", source="Figs. 5-6", bootstrap_draws=50000,
                       made_on_better="1 on AMD EPYC (2 cores), AVX2 at cca8636; 1 on Intel(R) Xeon(R) Processor (2 cores) at ba0c956",
                       made_on_worse="2 on Intel(R) Xeon(R) Processor (2 cores) at 2a3fc32")
@@ -95,7 +96,7 @@ def test_a_decided_verdict_stands_only_where_every_machine_gives_it(tmp_path):
     assert row.endswith("| DDPP: 1 EPYC AVX2 cca8636, 1 Xeon ba0c956; DQN: 2 Xeon 2a3fc32 |")
     assert verdicts_markdown(tmp_path).startswith("P(A > B) over seeds with its 95% interval from 50,000 bootstrap draws")
     check = dict(task="PlanarReach6-v1", runs="final/paper", claim="ddpp > dqn", seeds="0-1", committed="1.00 [1.00, 1.00]",
-                 committed_verdict="holds", rerun="0.50 [0.00, 1.00]", rerun_verdict="undecided at 2+2 seeds",
+                 committed_verdict="holds", rerun="0.50 [0.00, 1.00]", rerun_verdict="undecided",
                  match="False", cpu="AMD EPYC (2 cores)", commit="abc1234")
     atomic_write_csv(tmp_path / "verdict_check.csv", [dict(check, score="final_greedy_return"),
                                                       dict(check, score="last3_greedy_return", match="True",
@@ -104,10 +105,68 @@ def test_a_decided_verdict_stands_only_where_every_machine_gives_it(tmp_path):
     moved = f"final: {NOT_REPEATED}; last-3 mean: holds; greedy AUC: holds; training AUC: holds"
     assert f"| {moved} | {moved} | tuned on this instance; rerun on AMD EPYC (2 cores) at abc1234: final holds → undecided |" in row
     # an undecided verdict stays undecided whatever a rerun gives
-    _claims(tmp_path, dict(claims_row, ci_low=0.2, verdict="undecided at 2+2 seeds (CI contains 0.5)", verdict_holm="undecided"))
+    _claims(tmp_path, dict(claims_row, ci_low=0.2, verdict="undecided", verdict_holm="undecided"))
     [row] = [line for line in verdicts_markdown(tmp_path).splitlines() if line.startswith("| DDPP > DQN")]
     assert "| undecided | undecided |" in row
     # with no check, an undecided verdict has nothing a rerun could move
     (tmp_path / "verdict_check.csv").unlink()
     [row] = [line for line in verdicts_markdown(tmp_path).splitlines() if line.startswith("| DDPP > DQN")]
     assert "| undecided | undecided | tuned on this instance |" in row
+
+
+def test_the_paper_claims_table_is_what_the_committed_claims_give():
+    from ddpp_bench.results import PAPER_CLAIMS_FILE, paper_claims_markdown
+
+    assert (REPO / "results" / PAPER_CLAIMS_FILE).read_text() == paper_claims_markdown(REPO / "results")
+
+
+def test_the_paper_claims_table_says_which_reading_reproduces_the_paper(tmp_path):
+    from ddpp_bench.claims import PAPER_CLAIMS
+    from ddpp_bench.results import PAPER_CLAIM_COLUMNS, paper_claims_markdown
+
+    def row(claim, task, score, low):
+        return dict(claim=f"{claim.better} > {claim.worse}", task=task, score=score, seeds_better=10, seeds_worse=10,
+                    probability_of_improvement=max(low, 0.5), ci_low=low, ci_high=1.0,
+                    verdict="holds" if low > 0.5 else "undecided")
+
+    by_folder = {}
+    for folder, task in PAPER_CLAIM_COLUMNS:
+        for claim in PAPER_CLAIMS:
+            if task in claim.tasks:
+                low = 0.2 if folder == "final/paper" and claim.better == "duel_ddpp" else 0.7
+                by_folder.setdefault(folder, []).extend(row(claim, task, score, low) for score in claim.scores or SCORES)
+    for folder, rows in by_folder.items():
+        atomic_write_csv(tmp_path / folder / "claims.csv", rows, list(rows[0]))
+    table = paper_claims_markdown(tmp_path)
+    lines = table.splitlines()
+    assert lines[0].startswith("| paper claim") and len([l for l in lines if l.startswith("| ")]) == 1 + 6
+    assert "| Duel DDPP > DQN | undecided 0.50 [0.20, 1.00] | undecided 0.50 [0.20, 1.00] | holds 0.70 [0.70, 1.00] |" in table
+    assert "| DDPP > DQN, more stable (largest greedy drop) | holds 0.70 [0.70, 1.00] |" in table
+    assert ("as a distance, 6 of 12; as printed, 12 of 12. The reading as printed reproduces every reaching claim "
+            "of the paper; the other does not.") in table
+    assert "FlipCloth-v0: not yet run." in table
+    # a column not yet run says so and reproduces nothing
+    (tmp_path / "final/printed_reward/claims.csv").write_text((tmp_path / "final/printed_reward/claims.csv").read_text()
+                                                              .replace("PlanarReach15Printed-v1", "other"))
+    table = paper_claims_markdown(tmp_path)
+    assert "| not yet run |" in table
+    assert "as printed, 6 of 6 tested (of 12). Which reading reproduces the paper is open until both have run." in table
+
+
+def test_the_paper_figures_plot_the_runs_mean_and_std_over_seeds():
+    import statistics
+
+    from ddpp_bench.paper_figures import FIGURES, figure_path, read_curves
+    from ddpp_bench.run_record import read_metrics
+
+    curves = read_curves(REPO / "results")
+    for n_links, panels in FIGURES.items():
+        if any(r["task"] == task for _, task in panels for r in curves):
+            assert figure_path(REPO / "results", n_links).is_file()
+    folder, task = FIGURES[6][1]
+    point = next(r for r in curves if (r["task"], r["algo"], r["iteration"]) == (task, "duel_ddpp", 7))
+    seeds = sorted((REPO / "results" / folder / task / "duel_ddpp").glob("seed_*"))
+    returns = [float(read_metrics(seed / "metrics.csv")[6]["train_return_mean"]) for seed in seeds]
+    assert point["seeds"] == len(seeds) == 10
+    assert point["train_return_mean"] == pytest.approx(statistics.mean(returns), abs=1e-6)
+    assert point["train_return_std"] == pytest.approx(statistics.pstdev(returns), abs=1e-6)

@@ -1,5 +1,5 @@
 """The package's structure: no import cycles, every import from its own layer group or a lower
-layer (the README's layout), and the typed CLI choices match what is registered."""
+layer (docs/layout.md), and the typed CLI choices match what is registered."""
 
 from __future__ import annotations
 
@@ -77,7 +77,7 @@ LAYERS = [
     (4, "training", ("ddpp_bench.training",)),
     (5, "commands", ("ddpp_bench.run", "ddpp_bench.sweep", "ddpp_bench.ray_backend", "ddpp_bench.tune", "ddpp_bench.leaderboard",
                      "ddpp_bench.diagnosis", "ddpp_bench.exploration_probe", "ddpp_bench.results", "ddpp_bench.rerun", "ddpp_bench.verdict_check",
-                     "ddpp_bench.experiments", "ddpp_bench.collect", "ddpp_bench.report",
+                     "ddpp_bench.experiments", "ddpp_bench.collect", "ddpp_bench.report", "ddpp_bench.paper_figures",
                      "ddpp_bench.bench",
                      "ddpp_bench.__main__")),
 ]
@@ -87,7 +87,7 @@ def _layer(module: str) -> tuple[int, str]:
     """The (layer, group) of the longest prefix that names ``module`` or a package above it."""
     matches = [(len(prefix), layer, group) for layer, group, prefixes in LAYERS for prefix in prefixes
                if module == prefix or module.startswith(prefix + ".")]
-    assert matches, f"{module} is in no layer of tests/test_structure.py's LAYERS (and the README's layout)"
+    assert matches, f"{module} is in no layer of tests/test_structure.py's LAYERS (and docs/layout.md)"
     _, layer, group = max(matches)
     return layer, group
 
