@@ -36,20 +36,21 @@ Leaderboard columns:
   training episodes' AUC (what the paper's curves plot), and each normalized.
 - ``random_return``, ``never_move_return``, ``planner_return``, ``ceiling_return``: the reference
   returns (the ceiling: the task's solved state at every step, where it has one).
-- ``made_on``: how many runs each machine trained at each commit (their config.json's
-  ``machine``, the latest start's, named with its instruction set: ``recorded_machine``; and
-  ``commit``, the first start's code): runs repeat bit for bit only on the same CPU instruction
-  set (docs/reproducing.md).
+
+``made_on.csv``: how many runs of each (task, algo) each machine trained at each commit, as
+fields: ``device`` and ``isa`` (their config.json's ``machine``, the latest start's, and the
+instruction set torch ran: ``recorded_device_isa``), ``commit`` (the first start's code) and
+``runs``. Runs repeat bit for bit only on the same CPU instruction set (docs/reproducing.md).
 
 Claims: the probability of improvement P(better > worse) over seeds (rliable's
 ``probability_of_improvement``, i.e. the Mann-Whitney U statistic / (n_better·n_worse)) with
 its 95% bootstrap interval, resampling the two algorithms' seeds independently. Verdict rule:
 "holds" when the interval lies above 0.5, "refuted" when it lies below 0.5, otherwise
-"undecided" (``verdict``, one of ``Verdict``'s words; leaderboard.md says at how many seeds). ``verdict_holm`` is the verdict with the family-wise error held at 5%
-over the family of every claim tested in the folder (every claim, task and score: Holm's
+"undecided" (``verdict``, one of ``claims.Verdict``'s words; leaderboard.md says at how many
+seeds). ``verdict_holm`` is the verdict with the family-wise error held at 5% over the family of every claim tested in the folder (every claim, task and score: Holm's
 procedure on the bootstrap p-values). Every bootstrap is seeded (``bootstrap_seed``), so the
-CSVs are reproducible. Each claim's row says what it rests on: its seeds, ``bootstrap_draws``,
-and both algorithms' ``made_on``.
+CSVs are reproducible. Each claim's row says what it rests on: its seeds and ``bootstrap_draws``;
+made_on.csv, where both algorithms' runs were made.
 """
 
 from __future__ import annotations
@@ -70,7 +71,7 @@ from ddpp_bench.claims import CLAIMS, Verdict
 from ddpp_bench.collect import SCORES, collect, seed_scores
 from ddpp_bench.io import atomic_write_csv, atomic_write_text, check_replaceable
 from ddpp_bench.reference_table import REFERENCE_POLICIES, load_reference
-from ddpp_bench.run_record import recorded_machine
+from ddpp_bench.run_record import recorded_device_isa
 from ddpp_bench.report import markdown_tables, plot_profile, plot_task
 from ddpp_bench.choices import TaskId
 
@@ -79,12 +80,12 @@ FIELDS = (["task", "algo", "protocol", "seeds", "samples", "final_train_return_m
            "normalized_score_std", "auc_train_return_mean", "auc_train_return_std"]
           + [f"{name}_iqm{end}" for pair in SCORES.items() for name in pair for end in ("", "_ci_low", "_ci_high")]
           + [f"{policy}_return" for policy in REFERENCE_POLICIES]
-          + ["gradient_steps_mean", "wall_seconds_mean", "made_on"])
+          + ["gradient_steps_mean", "wall_seconds_mean"])
 
 
 CLAIM_FIELDS = ["claim", "task", "protocol", "score", "seeds_better", "seeds_worse", "probability_of_improvement",
-                "ci_low", "ci_high", "p_value", "verdict", "verdict_holm", "source", "bootstrap_draws",
-                "made_on_better", "made_on_worse"]
+                "ci_low", "ci_high", "p_value", "verdict", "verdict_holm", "source", "bootstrap_draws"]
+MADE_ON_FIELDS = ["task", "algo", "device", "isa", "commit", "runs"]
 
 
 @dataclass
@@ -128,12 +129,13 @@ def verdict(low: float, high: float) -> Verdict:
     return "undecided"
 
 
-def made_on(seeds: list[dict]) -> str:
-    """Where and from which code runs were trained: "<n> on <machine> at <commit>" for each
-    (machine, commit) their config.json records, the most runs first."""
-    pairs = Counter((recorded_machine(s["config"]), s["config"].get("commit", "?")) for s in seeds)
-    return "; ".join(f"{n} on {hardware} at {commit}"
-                     for (hardware, commit), n in sorted(pairs.items(), key=lambda item: (-item[1], item[0])))
+def made_on(task: str, algo: str, seeds: list[dict]) -> list[dict]:
+    """Where and from which code runs were trained: a made_on.csv row (MADE_ON_FIELDS) for each
+    device, instruction set and commit their config.json records (the latest start's machine,
+    the first start's code), the most runs first."""
+    counts = Counter((*recorded_device_isa(s["config"]), s["config"].get("commit", "?")) for s in seeds)
+    return [dict(task=task, algo=algo, device=device, isa=isa, commit=commit, runs=n)
+            for (device, isa, commit), n in sorted(counts.items(), key=lambda item: (-item[1], item[0]))]
 
 
 def summarize(found, scores: dict[tuple[str, str], dict[str, np.ndarray]], reference: dict,
@@ -166,7 +168,6 @@ def summarize(found, scores: dict[tuple[str, str], dict[str, np.ndarray]], refer
             row[f"{policy}_return"] = reference.get((task, policy), "")
         row["gradient_steps_mean"] = statistics.mean(float(r["gradient_steps"]) for r in finals)
         row["wall_seconds_mean"] = statistics.mean(float(r["wall_seconds"]) for r in finals)
-        row["made_on"] = made_on(seeds)
         table.append({k: round(v, 4) if isinstance(v, float) else v for k, v in row.items()})
     return table
 
@@ -195,8 +196,7 @@ def claim_rows(scores: dict[tuple[str, str], dict[str, np.ndarray]], protocols: 
                                  seeds_better=len(better), seeds_worse=len(worse),
                                  probability_of_improvement=round(p, 4), ci_low=round(low, 4), ci_high=round(high, 4),
                                  p_value=round(p_value, 5), verdict=verdict(low, high),
-                                 source=claim.source, bootstrap_draws=cfg.bootstrap_reps,
-                                 made_on_better=better_row["made_on"], made_on_worse=worse_row["made_on"]))
+                                 source=claim.source, bootstrap_draws=cfg.bootstrap_reps))
     # The family: every claim tested on every task and score of this folder.
     for row, rejected in zip(rows, stats.holm([r["p_value"] for r in rows])):
         row["verdict_holm"] = (("holds" if row["probability_of_improvement"] > 0.5 else "refuted") if rejected
@@ -212,9 +212,11 @@ def build(cfg: LeaderboardConfig) -> list[dict]:
     protocols = {task: seeds[0]["protocol"] for (task, _), seeds in found.items()}
     claims = claim_rows(scores, protocols, {(row["task"], row["algo"]): row for row in table}, cfg)
     out_dir = cfg.runs if cfg.out is None else cfg.out
-    out, claims_path = out_dir / "leaderboard.csv", out_dir / "claims.csv"
-    check_replaceable(out, table, ("task", "algo"))  # both checked before either is written
+    out, claims_path, made_on_path = out_dir / "leaderboard.csv", out_dir / "claims.csv", out_dir / "made_on.csv"
+    machines = [row for (task, algo), seeds in sorted(found.items()) for row in made_on(task, algo, seeds)]
+    check_replaceable(out, table, ("task", "algo"))  # all checked before any is written
     check_replaceable(claims_path, claims, ("claim", "task", "score"))
+    check_replaceable(made_on_path, machines, ("task", "algo", "device", "isa", "commit"))
     atomic_write_csv(out, table, FIELDS)
     print(f"wrote {out} ({len(table)} rows)")
     for row in table:
@@ -225,7 +227,9 @@ def build(cfg: LeaderboardConfig) -> list[dict]:
                  f"{row['normalized_score_iqm_ci_high']:.3f}]" if score is not None else ""))
     atomic_write_csv(claims_path, claims, CLAIM_FIELDS)
     print(f"wrote {claims_path} ({len(claims)} rows)")
-    atomic_write_text(out_dir / "leaderboard.md", markdown_tables(table, claims))
+    atomic_write_csv(made_on_path, machines, MADE_ON_FIELDS)
+    print(f"wrote {made_on_path} ({len(machines)} rows)")
+    atomic_write_text(out_dir / "leaderboard.md", markdown_tables(table, claims, machines))
     print(f"wrote {out_dir / 'leaderboard.md'}")
     for row in claims:
         print(f"  {row['task']:<18} {row['claim']:<22} {row['score']:<20} P = {row['probability_of_improvement']:.2f} "

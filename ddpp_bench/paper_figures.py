@@ -74,9 +74,10 @@ def plot_figures(root: Path, rows: list[dict]) -> list[Path]:
                 samples = [r["samples"] for r in curve]
                 mean = [r["train_return_mean"] for r in curve]
                 std = [r["train_return_std"] for r in curve]
-                line, = ax.plot(samples, mean, marker="o", ms=3, label=f"{algo} ({curve[0]['seeds']} seeds)")
+                color = f"C{FIGURE_AGENTS.index(algo)}"  # one colour per agent in every panel
+                ax.plot(samples, mean, marker="o", ms=3, color=color, label=f"{algo} ({curve[0]['seeds']} seeds)")
                 ax.fill_between(samples, [m - s for m, s in zip(mean, std)], [m + s for m, s in zip(mean, std)],
-                                color=line.get_color(), alpha=0.15)
+                                color=color, alpha=0.15)
             for policy, style in REFERENCE_LINES:
                 if (task, policy) in reference:
                     ax.axhline(reference[(task, policy)], color="k", ls=style, lw=1, label=policy)

@@ -13,6 +13,7 @@ from rliable import library, plot_utils
 from ddpp_bench import stats
 from ddpp_bench.collect import CLAIM_SCORES
 from ddpp_bench.reference_table import REFERENCE_POLICIES
+from ddpp_bench.run_record import short_machine
 
 
 def _interval(row: dict, name: str, digits: int = 2) -> str:
@@ -33,22 +34,29 @@ def _rank(row: dict) -> float:
     return float("inf")
 
 
-def markdown_tables(table: list[dict], claims: list[dict]) -> str:
-    """Per task, the leaderboard's interval estimates (best normalized IQM first); then every
-    claim with its probabilities of improvement, their verdicts, and the Holm-adjusted verdict
-    after the slash."""
+def machines_text(made_on: list[dict]) -> str:
+    """made_on.csv's rows of one (task, algo) as the tables name them: "8 EPYC AVX2 cca8636, 2 Xeon ba0c956"."""
+    return ", ".join(f"{row['runs']} {short_machine(row['device'], row['isa'])} {row['commit']}" for row in made_on)
+
+
+def markdown_tables(table: list[dict], claims: list[dict], made_on: list[dict]) -> str:
+    """Per task, the leaderboard's interval estimates (best normalized IQM first) and where the
+    runs were made (made_on.csv's rows); then every claim with its probabilities of improvement,
+    their verdicts, and the Holm-adjusted verdict after the slash."""
     lines = []
     for task in sorted({r["task"] for r in table}):
         rows = sorted((r for r in table if r["task"] == task), key=_rank)
         lines += [f"**{task}** ({rows[0]['protocol']}, {rows[0]['samples']} samples)", "",
                   "| algo | seeds | final greedy IQM [95% CI] | normalized IQM [CI] | normalized last-3 IQM [CI] "
-                  "| normalized greedy AUC IQM [CI] | normalized training AUC IQM [CI] | grad steps | wall s |",
-                  "|---|---|---|---|---|---|---|---|---|"]
+                  "| normalized greedy AUC IQM [CI] | normalized training AUC IQM [CI] | grad steps | wall s | made on |",
+                  "|---|---|---|---|---|---|---|---|---|---|"]
         lines += [f"| {r['algo']} | {r['seeds']} | {_interval(r, 'final_greedy_return_iqm')} "
                   f"| {_interval(r, 'normalized_score_iqm')} | {_interval(r, 'normalized_last3_iqm')} "
                   f"| {_interval(r, 'normalized_auc_iqm')} "
                   f"| {_interval(r, 'normalized_auc_train_iqm')} | {r['gradient_steps_mean']:.0f} "
-                  f"| {r['wall_seconds_mean']:.0f} |" for r in rows]
+                  f"| {r['wall_seconds_mean']:.0f} "
+                  f"| {machines_text([m for m in made_on if (m['task'], m['algo']) == (task, r['algo'])])} |"
+                  for r in rows]
         lines.append("")
     if claims:
         lines += ["| task | claim | source | seeds | " + " | ".join(f"P, {name} [CI]" for name in CLAIM_SCORES) + " |",

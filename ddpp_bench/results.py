@@ -34,7 +34,7 @@ from ddpp_bench.claims import CLAIMS, PAPER_CLAIMS, STABILITY
 from ddpp_bench.config import PROTOCOLS, Schedule
 from ddpp_bench.experiments import READING_STAGES, STAGES, TUNED_ON
 from ddpp_bench.io import atomic_write_text, read_csv
-from ddpp_bench.run_record import read_run_record
+from ddpp_bench.run_record import read_run_record, short_machine
 from ddpp_bench.sweep import parse_seeds
 
 # (folder under the root, what its runs are) for the verdicts: the tuned agents' reported runs.
@@ -103,20 +103,11 @@ def _verdict(by_score: dict[str, dict], column: str, not_repeated: frozenset[str
     return "; ".join(f"{SCORE_LABELS[name]}: {word}" for name, word in words.items())
 
 
-def _short_machine(hardware: str) -> str:
-    """A machine as the verdict table names it (machine_label): "AMD EPYC (2 cores), AVX2" -> "EPYC
-    AVX2", "Intel(R) Xeon(R) Processor (2 cores)" (a run that recorded no instruction set) -> "Xeon"."""
-    name = re.sub(r"\((R|TM)\)|\(\d+ cores\)|\b(Processor|CPU|Intel|AMD)\b|,", "", hardware)
-    return " ".join(name.split()) or hardware
-
-
-def _made_on(algo: str, made_on: str) -> str:
-    """An algorithm's runs as the verdict table names them, from claims.csv's ``made_on_*``
-    (leaderboard.made_on): "DQN: 10 Xeon 2a3fc32"."""
-    parts = [re.fullmatch(r"(\d+) on (.+) at (\S+)", part) for part in made_on.split("; ")] if made_on else [None]
-    if None in parts:
-        return f"{ALGO_LABELS.get(algo, algo)}: ?"
-    return f"{ALGO_LABELS.get(algo, algo)}: " + ", ".join(f"{m[1]} {_short_machine(m[2])} {m[3]}" for m in parts)
+def _made_on(algo: str, made_on: list[dict]) -> str:
+    """An algorithm's runs as the verdict table names them, from its rows of the folder's
+    made_on.csv: "DQN: 10 Xeon 2a3fc32"."""
+    return f"{ALGO_LABELS.get(algo, algo)}: " + (", ".join(
+        f"{row['runs']} {short_machine(row['device'], row['isa'])} {row['commit']}" for row in made_on) or "?")
 
 
 def stages_of(folder: str, task: str) -> list:
@@ -210,10 +201,13 @@ def verdicts_markdown(root: Path) -> str:
     verdict that no check has retrained) and where its runs were made. Claims in CLAIMS' order,
     each on its tasks in that claim's order, then in the folders' order."""
     grouped: dict[tuple, dict[str, dict]] = defaultdict(dict)
+    machines: dict[tuple[int, str, str], list[dict]] = defaultdict(list)  # (folder, task, algo) -> made_on rows
     for folder_index, (folder, condition) in enumerate(VERDICT_FOLDERS):
         path = root / folder / "claims.csv"
         if not path.exists():
             raise SystemExit(f"{path} is missing: run python -m ddpp_bench.leaderboard --runs {root / folder}")
+        for row in read_csv(root / folder / "made_on.csv"):
+            machines[(folder_index, row["task"], row["algo"])].append(row)
         for row in read_csv(path):
             where = AT_DEFAULTS if untuned(folder, row["task"]) else condition
             grouped[(row["claim"], row["task"], folder_index, where, _seeds(row))][row["score"]] = row
@@ -239,9 +233,7 @@ def verdicts_markdown(root: Path) -> str:
             notes = [note for note in (rests_on(VERDICT_FOLDERS[folder_index][0], task, root), checked_elsewhere(checks),
                                        NOT_RERUN if decided and not checks else None)
                      if note not in (None, "–")]
-            any_row = next(iter(by_score.values()))
-            runs = "; ".join(_made_on(algo, any_row.get(f"made_on_{side}", ""))
-                             for algo, side in ((claim.better, "better"), (claim.worse, "worse")))
+            runs = "; ".join(_made_on(algo, machines[(folder_index, task, algo)]) for algo in (claim.better, claim.worse))
             cells = [_interval(by_score[score]) if score in by_score else "" for score in SCORE_LABELS]
             lines.append(f"| {f'{_label(name)} ({claim.source})' if i == 0 else ''} | {task}, {where} | {'+'.join(map(str, seeds))} | "
                          + " | ".join(cells) + f" | {_verdict(by_score, 'verdict', moved)} "

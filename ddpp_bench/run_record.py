@@ -9,6 +9,7 @@ import dataclasses
 import json
 import math
 import os
+import re
 from pathlib import Path
 
 from ddpp_bench.config import CONFIG_FIELDS, DemoConfig, RunConfig
@@ -114,10 +115,22 @@ def machine_label(info: dict) -> str:
     return f"{info['device']}, {info['torch_cpu_capability']}"
 
 
-def recorded_machine(record: dict) -> str:
-    """The machine that trained a run (its config.json's, the latest start's): machine_label, or
-    the device's name alone for a run made before the machine was recorded."""
-    return machine_label(record["machine"]) if "machine" in record else record.get("hardware", "?")
+def recorded_device_isa(record: dict) -> tuple[str, str]:
+    """The machine that trained a run (its config.json's, the latest start's) as fields: its
+    device, and the instruction set torch ran on the CPU ("" on a GPU, or for a run made before
+    the machine was recorded, which names the device alone)."""
+    if "machine" not in record:
+        return record.get("hardware", "?"), ""
+    info = record["machine"]
+    cpu_run = info.get("device") == info.get("cpu")
+    return info.get("device", "?"), (info.get("torch_cpu_capability") or "") if cpu_run else ""
+
+
+def short_machine(device: str, isa: str) -> str:
+    """A machine as the tables name it: ("AMD EPYC (2 cores)", "AVX2") -> "EPYC AVX2",
+    ("Intel(R) Xeon(R) Processor (2 cores)", "") -> "Xeon"."""
+    name = re.sub(r"\((R|TM)\)|\(\d+ cores\)|\b(Processor|CPU|Intel|AMD)\b|,", "", device)
+    return " ".join(name.split() + ([isa] if isa else [])) or device
 
 
 def recorded_protocol(record: dict) -> str:

@@ -92,7 +92,7 @@ def test_iqm_trims_the_outer_quarters_and_its_interval_contains_it(board):
 
 
 def test_claims_and_their_verdicts(board):
-    _, _, claims = board
+    cfg, _, claims = board
     assert list(next(iter(claims.values()))) == CLAIM_FIELDS
     better = claims[(REACH, "ddpp > dqn", "final_greedy_return")]  # every ddpp seed above every dqn seed
     assert float(better["probability_of_improvement"]) == float(better["ci_low"]) == 1.0
@@ -100,9 +100,12 @@ def test_claims_and_their_verdicts(board):
     # what it rests on: the draws, and where each algorithm's runs were made
     assert better["bootstrap_draws"] == "500"
     # one model name with two instruction sets is two machines; a run without a machine record names its device
-    assert better["made_on_better"] == ("3 on AMD EPYC (2 cores), AVX2 at abc1234; 3 on AMD EPYC (2 cores), AVX512 at abc1234; "
-                                        "2 on Intel(R) Xeon(R) Processor (2 cores) at abc1234")
-    assert better["made_on_worse"] == "8 on ? at ?"  # runs whose record names neither
+    made_on = read_csv(cfg.runs / "made_on.csv")
+    assert [(r["device"], r["isa"], r["commit"], r["runs"]) for r in made_on if (r["task"], r["algo"]) == (REACH, "ddpp")] == [
+        ("AMD EPYC (2 cores)", "AVX2", "abc1234", "3"), ("AMD EPYC (2 cores)", "AVX512", "abc1234", "3"),
+        ("Intel(R) Xeon(R) Processor (2 cores)", "", "abc1234", "2")]
+    assert [(r["device"], r["isa"], r["commit"], r["runs"]) for r in made_on if (r["task"], r["algo"]) == (REACH, "dqn")] == [
+        ("?", "", "?", "8")]  # runs whose record names neither
     # duel_ddpp's AUC (-9.5 every seed) beats only ddpp's lowest, -9.5 - 100/2000: P = 1/8
     below = claims[(REACH, "duel_ddpp > ddpp", "auc_greedy_return")]
     assert float(below["probability_of_improvement"]) == 0.125 and float(below["ci_high"]) < 0.5
@@ -225,3 +228,21 @@ def test_the_largest_drop_is_the_largest_fall_between_consecutive_points():
 
     assert largest_drop([1.0, 3.0, 2.5, 4.0, 1.0, 2.0]) == 3.0 and largest_drop([1.0, 2.0, 2.0]) == 0.0
     assert largest_drop([5.0]) == 0.0
+
+
+def test_rewording_what_people_read_changes_no_stored_fact(board, tmp_path, monkeypatch):
+    """The CSVs hold facts as typed columns and the Markdown is rendered from them: reword every
+    rendering and the CSVs come out byte for byte the same, while the Markdown changes."""
+    import dataclasses
+
+    from ddpp_bench import report
+
+    cfg, _, _ = board
+    monkeypatch.setattr(report, "machines_text", lambda rows: "REWORDED")
+    monkeypatch.setattr(report, "_interval", lambda row, name, digits=2: "REWORDED")
+    out = tmp_path / "reworded"
+    build(dataclasses.replace(cfg, out=out, plots=False))
+    for name in ("leaderboard.csv", "claims.csv", "made_on.csv"):
+        assert (out / name).read_text() == (cfg.runs / name).read_text(), name
+    assert "REWORDED" in (out / "leaderboard.md").read_text()
+    assert (out / "leaderboard.md").read_text() != (cfg.runs / "leaderboard.md").read_text()

@@ -78,18 +78,24 @@ def test_a_verdict_names_the_cross_machine_checks_of_all_its_seeds(tmp_path):
     assert not_repeated(checks()) == frozenset()
 
 
+MADE_ON = [dict(task="PlanarReach6-v1", algo="ddpp", device="AMD EPYC (2 cores)", isa="AVX2", commit="cca8636", runs=1),
+           dict(task="PlanarReach6-v1", algo="ddpp", device="Intel(R) Xeon(R) Processor (2 cores)", isa="",
+                commit="ba0c956", runs=1),
+           dict(task="PlanarReach6-v1", algo="dqn", device="Intel(R) Xeon(R) Processor (2 cores)", isa="",
+                commit="2a3fc32", runs=2)]
+
+
 def _claims(tmp_path, claims_row):
     for folder, _ in VERDICT_FOLDERS:
         rows = [dict(claims_row, score=score) for score in SCORES] if folder == "final/paper" else []
         atomic_write_csv(tmp_path / folder / "claims.csv", rows, list(claims_row) + ["score"])
+        atomic_write_csv(tmp_path / folder / "made_on.csv", MADE_ON if folder == "final/paper" else [], list(MADE_ON[0]))
 
 
 def test_a_decided_verdict_stands_only_where_every_machine_gives_it(tmp_path):
     claims_row = dict(claim="ddpp > dqn", task="PlanarReach6-v1", protocol="paper", seeds_better=2, seeds_worse=2,
                       probability_of_improvement=1.0, ci_low=1.0, ci_high=1.0, p_value=0.0, verdict="holds",
-                      verdict_holm="holds", source="Figs. 5-6", bootstrap_draws=50000,
-                      made_on_better="1 on AMD EPYC (2 cores), AVX2 at cca8636; 1 on Intel(R) Xeon(R) Processor (2 cores) at ba0c956",
-                      made_on_worse="2 on Intel(R) Xeon(R) Processor (2 cores) at 2a3fc32")
+                      verdict_holm="holds", source="Figs. 5-6", bootstrap_draws=50000)
     _claims(tmp_path, claims_row)
     [row] = [line for line in verdicts_markdown(tmp_path).splitlines() if line.startswith("| DDPP > DQN")]
     assert "| **holds** | **holds** | tuned on this instance; not yet rerun on another machine |" in row
@@ -170,3 +176,30 @@ def test_the_paper_figures_plot_the_runs_mean_and_std_over_seeds():
     assert point["seeds"] == len(seeds) == 10
     assert point["train_return_mean"] == pytest.approx(statistics.mean(returns), abs=1e-6)
     assert point["train_return_std"] == pytest.approx(statistics.pstdev(returns), abs=1e-6)
+
+
+def test_rewording_the_verdict_table_changes_no_fact_it_reads(tmp_path, monkeypatch):
+    """What the verdict table reads (the checks' verdicts and matches, the claims' scores) comes
+    from typed columns, not from the words it renders: reword them all and every read value stays."""
+    from ddpp_bench import results
+
+    claims_row = dict(claim="ddpp > dqn", task="PlanarReach6-v1", protocol="paper", seeds_better=2, seeds_worse=2,
+                      probability_of_improvement=1.0, ci_low=1.0, ci_high=1.0, p_value=0.0, verdict="holds",
+                      verdict_holm="holds", source="Figs. 5-6", bootstrap_draws=50000)
+    _claims(tmp_path, claims_row)
+    check = dict(task="PlanarReach6-v1", runs="final/paper", claim="ddpp > dqn", seeds="0-1", score="final_greedy_return",
+                 committed="1.00 [1.00, 1.00]", committed_verdict="holds", rerun="0.50 [0.00, 1.00]",
+                 rerun_verdict="undecided", match="False", cpu="AMD EPYC (2 cores), AVX512", commit="abc1234")
+    atomic_write_csv(tmp_path / "verdict_check.csv", [check], list(check))
+
+    def facts():
+        checks = cross_machine_checks("final/paper", "PlanarReach6-v1", "ddpp > dqn", (2, 2), tmp_path)
+        return checks, not_repeated(checks), read_csv(tmp_path / "final/paper/claims.csv")
+
+    before, table = facts(), verdicts_markdown(tmp_path)
+    monkeypatch.setattr(results, "NOT_REPEATED", "REWORDED")
+    monkeypatch.setattr(results, "SCORE_LABELS", {k: "REWORDED" for k in results.SCORE_LABELS})
+    monkeypatch.setattr(results, "ALGO_LABELS", {k: "REWORDED" for k in results.ALGO_LABELS})
+    monkeypatch.setattr(results, "short_machine", lambda device, isa: "REWORDED")
+    assert facts() == before and verdicts_markdown(tmp_path) != table
+    assert "REWORDED" in verdicts_markdown(tmp_path)
