@@ -13,7 +13,7 @@ setup:
 # Re-running it continues or skips the finished run.
 demo: setup
 	$(PY) -m ddpp_bench.run --task FlipCloth-v0 --algo duel_ddpp --seed 0 --out-root runs/demo --resume --video
-	$(PY) -m ddpp_bench.leaderboard --runs runs/demo
+	$(PY) -m ddpp_bench leaderboard --runs runs/demo
 
 # pytest exits 5 when it collects no test: that is a failure here, never a silent pass. The test
 # files are spread over the cores (pytest-xdist; one file stays in one process, for its fixtures),

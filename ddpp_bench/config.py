@@ -166,7 +166,7 @@ class RunConfig(Schedule, AgentConfigGroups):
     """Train into results/, the published archive, from a tree with uncommitted code (refused
     by default: a reported run names the code that made it)."""
     reference: Path | None = None
-    """Reference returns (python -m ddpp_bench.reference; default: the table shipped with the
+    """Reference returns (ddpp-bench reference; default: the table shipped with the
     package): the planner's plan behind the demonstrations and the planner_start_value column
     (left blank when the table has no plan for the task)."""
     protocol: ProtocolName = "paper"

@@ -1,4 +1,4 @@
-"""The reference returns table (``python -m ddpp_bench.reference`` computes it; a copy ships with
+"""The reference returns table (``ddpp-bench reference`` computes it; a copy ships with
 the package): the random, never-move and planner returns per task that the leaderboard's
 normalized score stands on, the reaching planner's plan, and a task's physical ceiling. Read without torch or the
 simulator."""

@@ -28,7 +28,6 @@ from ddpp_bench.agents.base import DivergenceError
 from ddpp_bench.config import RunConfig
 from ddpp_bench.envs import make_env
 from ddpp_bench.io import exclusive_lock
-from ddpp_bench.reference import planner_start_value
 from ddpp_bench.reference_table import REFERENCE_RETURNS, planner_plan
 from ddpp_bench.rollout import (SEED_STRIDE, evaluate_greedy, evaluation_seed_base, planner_episode, resolve_device,
                                 run_episodes)
@@ -107,7 +106,7 @@ def train_seeds(cfgs: list[RunConfig], progress: bool = True, root: Path | None 
         seed_bases = [c.seed * SEED_STRIDE for c in cfgs]
         task = task_class(cfg.task)
         track = (task.exploration_metric,)
-        planner_values = [planner_start_value(c.task, c.agent_config().gamma, c.reference) for c in cfgs]
+        planner_values = [planner_start_value(c) for c in cfgs]
         demo = demonstration(env, cfg) if cfg.demos.episodes_per_iteration else None
         name = f"s{cfg.seed}" if len(cfgs) == 1 else f"seeds {','.join(str(c.seed) for c in cfgs)}"
         bar = tqdm(range(start, cfg.iterations), initial=start, total=cfg.iterations,
@@ -157,6 +156,13 @@ def train_seeds(cfgs: list[RunConfig], progress: bool = True, root: Path | None 
     return rows
 
 
+def planner_start_value(cfg: RunConfig) -> float | None:
+    """The planner's discounted return-to-go from the start state at the agent's discount, for a
+    task with one plan in cfg.reference (the task class computes it); else None."""
+    plan = planner_plan(cfg.task, cfg.reference)
+    return None if plan is None else task_class(cfg.task).plan_start_value(plan, cfg.agent_config().gamma)
+
+
 def _planner_plan(cfg: RunConfig) -> list[int] | None:
     """The planner's plan for the run's task in cfg.reference (deterministic tasks only)."""
     return planner_plan(cfg.task, cfg.reference) if task_class(cfg.task).deterministic else None
@@ -167,7 +173,7 @@ def demonstration(env, cfg: RunConfig) -> tuple[torch.Tensor, ...]:
     plan = _planner_plan(cfg)
     if plan is None:
         raise SystemExit(f"--demos needs a planner plan for {cfg.task} in {cfg.reference or REFERENCE_RETURNS}; "
-                         f"run python -m ddpp_bench.reference --tasks {cfg.task} --out <table> and pass "
+                         f"run ddpp-bench reference --tasks {cfg.task} --out <table> and pass "
                          "--reference <table> (deterministic reaching tasks only)")
     return planner_episode(env, plan, cfg.steps_per_episode, DEMO_SEED)
 

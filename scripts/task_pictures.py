@@ -18,7 +18,7 @@ import torch
 from PIL import Image
 
 from ddpp_bench.envs import make_env
-from ddpp_bench.reference import cloth_planner_episode
+from ddpp_bench.evidence.reference import cloth_planner_episode
 from ddpp_bench.reference_table import planner_plan
 
 OUT = Path(__file__).resolve().parents[1] / "docs" / "img"

@@ -17,7 +17,7 @@ from ddpp_bench.agents import DDPPConfig, DQNConfig, MDQNConfig, make_agent
 from ddpp_bench.agents.policies import ActionHolds, entropy, epsilon_greedy_probs
 from ddpp_bench.envs import make_env
 from ddpp_bench.config import DemoConfig, RunConfig
-from ddpp_bench.diagnosis import DiagnosisConfig, summarize
+from ddpp_bench.evidence.diagnosis import DiagnosisConfig, summarize
 from ddpp_bench.io import REPO_ROOT, atomic_write_csv, atomic_write_json
 from ddpp_bench.tasks.planar_reach import plan_return_to_go
 from ddpp_bench.reference_table import REFERENCE_RETURNS, load_reference, planner_plan
@@ -182,9 +182,12 @@ def test_metrics_report_beliefs_exploration_and_subproblems(tmp_path):
 
 
 def test_cloth_metrics_have_no_planner_value():
-    from ddpp_bench.reference import planner_start_value
+    from ddpp_bench.training import planner_start_value
 
-    assert planner_start_value("FlipCloth-v0", 0.95, REFERENCE_RETURNS) is None
+    assert planner_start_value(RunConfig(task="FlipCloth-v0", algo="dqn", reference=REFERENCE_RETURNS)) is None
+    value = planner_start_value(RunConfig(task="PlanarReach6Printed-v1", algo="dqn", reference=REFERENCE_RETURNS))
+    assert value == pytest.approx(plan_return_to_go(planner_plan("PlanarReach6Printed-v1", REFERENCE_RETURNS), 6,
+                                                    RunConfig(algo="dqn").agent_config().gamma, "printed"))
 
 
 def test_demonstrations_need_a_plan(tmp_path):
@@ -250,7 +253,7 @@ def test_protocols_set_the_conditions_and_refuse_contradictions(tmp_path):
 
 
 def test_demonstrations_counted_in_the_budget_take_the_place_of_own_episodes(tmp_path):
-    from ddpp_bench.results import rests_on
+    from ddpp_bench.evidence.results import rests_on
 
     cfg = RunConfig(protocol="planner_demos_in_budget", out_root=tmp_path)
     # 4 own episodes and 1 demonstrated per iteration: the paper's 150 transitions per iteration
@@ -267,7 +270,7 @@ def test_demonstrations_counted_in_the_budget_take_the_place_of_own_episodes(tmp
 
 
 def test_a_verdict_names_fewer_evaluation_episodes_than_its_tasks_default(tmp_path):
-    from ddpp_bench.results import rests_on
+    from ddpp_bench.evidence.results import rests_on
 
     assert rests_on("final/paper", "FlipCloth-v0", ARCHIVE) == "–"  # its runs record the default, 10
     for seed, episodes in enumerate([3, 5, 10]):
@@ -350,7 +353,7 @@ def test_summary_gives_the_ddpp_family_s_last_sub_problem_loss_over_seeds(tmp_pa
 
 
 def test_exploration_probe_takes_each_episodes_closest_approach(monkeypatch):
-    from ddpp_bench import exploration_probe
+    from ddpp_bench.evidence import exploration_probe
 
     # the last joint by +0.0875 rad for 25 steps (the tip swings towards the target), then back
     steps = []
@@ -373,8 +376,8 @@ def test_exploration_probe_takes_each_episodes_closest_approach(monkeypatch):
 
 
 def test_exploration_probe_rows_are_seeded_and_replace_only_what_was_computed(tmp_path, monkeypatch):
-    from ddpp_bench import exploration_probe
-    from ddpp_bench.exploration_probe import FIELDS, ProbeConfig, probe
+    from ddpp_bench.evidence import exploration_probe
+    from ddpp_bench.evidence.exploration_probe import FIELDS, ProbeConfig, probe
 
     out = tmp_path / "probe.csv"
     other = {f: "" for f in FIELDS} | dict(task="PlanarReach15-v1", policy="uniform")

@@ -4,8 +4,8 @@ that the runs no longer give (or never gave) fails here instead of going stale."
 
 from pathlib import Path
 
-from ddpp_bench import stats
-from ddpp_bench.diagnosis import NEVER_MOVE_TOLERANCE
+from ddpp_bench.evidence import stats
+from ddpp_bench.evidence.diagnosis import NEVER_MOVE_TOLERANCE
 from ddpp_bench.io import read_csv
 from ddpp_bench.reference_table import load_reference
 from ddpp_bench.run_record import read_metrics

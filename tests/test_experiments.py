@@ -8,7 +8,8 @@ from pathlib import Path
 import pytest
 import tyro
 
-from ddpp_bench.experiments import REPORTED, STAGES, ExperimentsConfig, StageName, plan, stage_sweeps
+from ddpp_bench.evidence.experiments import ExperimentsConfig, plan, stage_sweeps
+from ddpp_bench.evidence.stages import REPORTED, STAGES, StageName
 from ddpp_bench.sweep import SweepConfig
 from ddpp_bench.tune import TuneConfig, best_sweep_flags
 
@@ -62,7 +63,7 @@ def test_a_stage_without_its_study_is_refused_before_anything_trains(tmp_path):
 @pytest.mark.parametrize("name", list(STAGES))
 def test_the_published_runs_are_what_their_stage_trains(name):
     """Every run of a reported stage is in results/final/, finished, and made with the settings
-    its stage's sweep gives, so `python -m ddpp_bench.experiments` has nothing left to train. A
+    its stage's sweep gives, so `ddpp-bench experiments` has nothing left to train. A
     stage still being trained (the exploration stages) is held to that for each algorithm it
     has published."""
     from ddpp_bench.run_folder import finished_iterations

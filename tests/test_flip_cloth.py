@@ -14,11 +14,11 @@ import pytest
 import sapien
 import torch
 
-from ddpp_bench import reference
+from ddpp_bench.evidence import reference
 from ddpp_bench.envs import make_env
 from ddpp_bench.tasks import task_class
 from ddpp_bench.io import atomic_write_csv, read_csv
-from ddpp_bench.reference_table import load_reference
+from ddpp_bench.reference_table import load_reference, planner_plan
 from ddpp_bench.robots import Nextage, NextageKinematics
 from ddpp_bench.tasks import flip_cloth as fc
 
@@ -402,7 +402,7 @@ def test_reference_writes_the_planner_row_and_keeps_the_others(tmp_path, monkeyp
     assert rows[2] == dict(task=TASK, policy="planner", episodes="2", return_mean="11.0", return_std="1.0",
                            settings=f"lookahead_depth=2; lookahead_width=3; candidates={FOLD} 3; "
                                     "reward=head camera; seeds=5-6; returns=10.0000 12.0000")
-    assert reference.planner_plan(TASK, out) is None  # one plan per episode: none to replay
+    assert planner_plan(TASK, out) is None  # one plan per episode: none to replay
 
     # the greedy planner: the same search at depth 1, its own row beside the planner's
     episodes.clear()

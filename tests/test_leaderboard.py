@@ -8,8 +8,8 @@ import numpy as np
 import pytest
 
 from ddpp_bench.io import atomic_write_csv, read_csv
-from ddpp_bench.leaderboard import CLAIM_FIELDS, FIELDS, LeaderboardConfig, build
-from ddpp_bench.stats import iqm_interval
+from ddpp_bench.evidence.leaderboard import CLAIM_FIELDS, FIELDS, LeaderboardConfig, build
+from ddpp_bench.evidence.stats import iqm_interval
 from ddpp_bench.run_folder import metric_fields
 
 REACH, CLOTH = "PlanarReach6-v1", "FlipCloth-v0"
@@ -224,7 +224,7 @@ def test_runs_of_a_smaller_budget_are_left_out_saying_so(board, tmp_path, capsys
 
 
 def test_the_largest_drop_is_the_largest_fall_between_consecutive_points():
-    from ddpp_bench.collect import largest_drop
+    from ddpp_bench.evidence.collect import largest_drop
 
     assert largest_drop([1.0, 3.0, 2.5, 4.0, 1.0, 2.0]) == 3.0 and largest_drop([1.0, 2.0, 2.0]) == 0.0
     assert largest_drop([5.0]) == 0.0
@@ -235,7 +235,7 @@ def test_rewording_what_people_read_changes_no_stored_fact(board, tmp_path, monk
     rendering and the CSVs come out byte for byte the same, while the Markdown changes."""
     import dataclasses
 
-    from ddpp_bench import report
+    from ddpp_bench.evidence import report
 
     cfg, _, _ = board
     monkeypatch.setattr(report, "machines_text", lambda rows: "REWORDED")

@@ -69,7 +69,7 @@ def test_zero_increment_changes_nothing(env):
 
 
 def test_never_move_reference_is_the_return_of_holding_still(env):
-    from ddpp_bench.reference import never_move_return
+    from ddpp_bench.evidence.reference import never_move_return
 
     env.reset()
     total = sum(env.step(torch.tensor([2]))[1].item() for _ in range(30))  # joint 0, increment 0 rad
@@ -465,7 +465,7 @@ def test_the_beam_planner_finds_the_brute_force_optimum_of_a_short_horizon(readi
     that keeps every joint state finds it exactly, and the task's own beam width does too."""
     import itertools
 
-    from ddpp_bench.reference import beam_search_reach, greedy_reach, never_move_return
+    from ddpp_bench.evidence.reference import beam_search_reach, greedy_reach, never_move_return
     from ddpp_bench.tasks.planar_reach import sequence_rewards
 
     steps, num_actions = 3, 5 * n_links

@@ -9,7 +9,7 @@ import tyro
 
 from ddpp_bench.agents import DDPPConfig, DQNConfig
 from ddpp_bench.config import RunConfig
-from ddpp_bench.rerun import RerunConfig, first_difference, rerun
+from ddpp_bench.evidence.rerun import RerunConfig, first_difference, rerun
 from ddpp_bench.training import train
 
 

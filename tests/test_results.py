@@ -4,10 +4,10 @@ from pathlib import Path
 
 import pytest
 
-from ddpp_bench.collect import SCORES
+from ddpp_bench.evidence.collect import SCORES
 from ddpp_bench.io import atomic_write_csv, check_replaceable, read_csv
-from ddpp_bench.diagnosis import DiagnosisConfig, summarize
-from ddpp_bench.results import (BLOCK_BEGIN, BLOCK_END, DOCS, NOT_REPEATED, REPORTED_DIAGNOSIS, REPORTED_RUNS,
+from ddpp_bench.evidence.diagnosis import DiagnosisConfig, summarize
+from ddpp_bench.evidence.results import (BLOCK_BEGIN, BLOCK_END, DOCS, NOT_REPEATED, REPORTED_DIAGNOSIS, REPORTED_RUNS,
                                 VERDICT_FOLDERS, checked_elsewhere, cross_machine_checks,
                                 generated_blocks, not_repeated, verdicts_markdown, with_blocks_filled)
 
@@ -21,7 +21,7 @@ def test_the_verdicts_table_is_what_the_committed_claims_give():
 def test_the_reported_runs_diagnosis_is_what_their_metrics_give(tmp_path):
     summarize(DiagnosisConfig(runs=REPO / "results" / REPORTED_RUNS, out=tmp_path / "diagnosis.csv"))
     committed = read_csv(REPO / "results" / REPORTED_DIAGNOSIS)
-    assert committed == read_csv(tmp_path / "diagnosis.csv"), "stale: run python -m ddpp_bench.results"
+    assert committed == read_csv(tmp_path / "diagnosis.csv"), "stale: run ddpp-bench results"
     assert {"paper", "planner_demos", "cloth_transfer"} <= {row["experiment"] for row in committed}
 
 
@@ -30,7 +30,7 @@ def test_every_generated_block_quotes_its_file_whole(doc):
     blocks = generated_blocks((REPO / doc).read_text())
     assert blocks, f"{doc} has no generated block"
     for name, body in blocks.items():
-        assert body == (REPO / name).read_text(), f"{doc}'s block of {name} is stale: run python -m ddpp_bench.results"
+        assert body == (REPO / name).read_text(), f"{doc}'s block of {name} is stale: run ddpp-bench results"
 
 
 def test_filling_blocks_replaces_only_the_blocks(tmp_path):
@@ -121,14 +121,14 @@ def test_a_decided_verdict_stands_only_where_every_machine_gives_it(tmp_path):
 
 
 def test_the_paper_claims_table_is_what_the_committed_claims_give():
-    from ddpp_bench.results import PAPER_CLAIMS_FILE, paper_claims_markdown
+    from ddpp_bench.evidence.results import PAPER_CLAIMS_FILE, paper_claims_markdown
 
     assert (REPO / "results" / PAPER_CLAIMS_FILE).read_text() == paper_claims_markdown(REPO / "results")
 
 
 def test_the_paper_claims_table_says_which_reading_reproduces_the_paper(tmp_path):
-    from ddpp_bench.claims import PAPER_CLAIMS
-    from ddpp_bench.results import PAPER_CLAIM_COLUMNS, paper_claims_markdown
+    from ddpp_bench.evidence.claims import PAPER_CLAIMS
+    from ddpp_bench.evidence.results import PAPER_CLAIM_COLUMNS, paper_claims_markdown
 
     def row(claim, task, score, low):
         return dict(claim=f"{claim.better} > {claim.worse}", task=task, score=score, seeds_better=10, seeds_worse=10,
@@ -162,7 +162,7 @@ def test_the_paper_claims_table_says_which_reading_reproduces_the_paper(tmp_path
 def test_the_paper_figures_plot_the_runs_mean_and_std_over_seeds():
     import statistics
 
-    from ddpp_bench.paper_figures import FIGURES, figure_path, read_curves
+    from ddpp_bench.evidence.paper_figures import FIGURES, figure_path, read_curves
     from ddpp_bench.run_record import read_metrics
 
     curves = read_curves(REPO / "results")
@@ -181,7 +181,7 @@ def test_the_paper_figures_plot_the_runs_mean_and_std_over_seeds():
 def test_rewording_the_verdict_table_changes_no_fact_it_reads(tmp_path, monkeypatch):
     """What the verdict table reads (the checks' verdicts and matches, the claims' scores) comes
     from typed columns, not from the words it renders: reword them all and every read value stays."""
-    from ddpp_bench import results
+    from ddpp_bench.evidence import results
 
     claims_row = dict(claim="ddpp > dqn", task="PlanarReach6-v1", protocol="paper", seeds_better=2, seeds_worse=2,
                       probability_of_improvement=1.0, ci_low=1.0, ci_high=1.0, p_value=0.0, verdict="holds",

@@ -20,8 +20,8 @@ from ddpp_bench.agents import DDPPConfig, DQNConfig, DrQConfig
 from ddpp_bench.config import RunConfig
 from ddpp_bench.io import code_state, exclusive_lock, git_commit
 from ddpp_bench.machine import machine
-from ddpp_bench.leaderboard import FIELDS as LEADERBOARD_FIELDS
-from ddpp_bench.leaderboard import LeaderboardConfig, build
+from ddpp_bench.evidence.leaderboard import FIELDS as LEADERBOARD_FIELDS
+from ddpp_bench.evidence.leaderboard import LeaderboardConfig, build
 from ddpp_bench.training import train, train_seeds
 from ddpp_bench.run_folder import metric_fields
 from ddpp_bench.sweep import SweepConfig, parse_seeds, sweep
@@ -256,11 +256,12 @@ def test_bad_run_settings(tmp_path, kw, match):
 @pytest.mark.parametrize("command, args, heavy", [
     ("run", ["--help"], {"torch", "numpy", "mani_skill", "sapien", "gymnasium"}),
     ("tune", ["--help"], {"torch", "mani_skill", "sapien"}),
-    ("leaderboard", ["--help"], {"torch", "mani_skill", "sapien"}),
+    ("evidence.leaderboard", ["--help"], {"torch", "mani_skill", "sapien"}),
+    ("evidence.results", ["--help"], {"torch", "mani_skill", "sapien", "optuna"}),
     # the commands that make no env, at work on the committed results
     ("tune", ["--algo", "ddpp", "--protocol", "planner_demos", "--out-root", "results/tuning", "--best"],
      {"torch", "mani_skill", "sapien"}),
-    ("leaderboard", ["--runs", "results/final/cloth_transfer", "--out", "{tmp}", "--no-plots", "--bootstrap-reps", "2000"],
+    ("evidence.leaderboard", ["--runs", "results/final/cloth_transfer", "--out", "{tmp}", "--no-plots", "--bootstrap-reps", "2000"],
      {"torch", "mani_skill", "sapien"}),
 ])
 def test_commands_that_make_no_env_load_no_simulator(command, args, heavy, tmp_path):

@@ -5,7 +5,7 @@ import numpy as np
 import pytest
 from rliable import library, metrics
 
-from ddpp_bench import stats
+from ddpp_bench.evidence import stats
 
 RNG = np.random.default_rng(7)
 A, B = RNG.normal(0.6, 0.3, 10), RNG.normal(0.4, 0.3, 10)

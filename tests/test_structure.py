@@ -66,20 +66,24 @@ def test_no_import_cycles():
 # other.
 LAYERS = [
     (0, "foundation", ("ddpp_bench", "ddpp_bench.choices", "ddpp_bench.io", "ddpp_bench.machine", "ddpp_bench.package_data",
-                       "ddpp_bench.observations", "ddpp_bench.stats", "ddpp_bench.claims", "ddpp_bench.assets",
-                       "ddpp_bench.reference_table")),
+                       "ddpp_bench.observations", "ddpp_bench.assets", "ddpp_bench.reference_table")),
     (1, "simulation", ("ddpp_bench.tasks", "ddpp_bench.robots", "ddpp_bench.cloth")),
     (2, "agents", ("ddpp_bench.agents",)),
     (2, "envs", ("ddpp_bench.task_env", "ddpp_bench.cpu_vector_env", "ddpp_bench.envs")),
     (3, "experiment", ("ddpp_bench.config", "ddpp_bench.rollout", "ddpp_bench.run_record", "ddpp_bench.run_folder",
-                       "ddpp_bench.reference",
                        "ddpp_bench.evaluate")),
     (4, "training", ("ddpp_bench.training",)),
-    (5, "commands", ("ddpp_bench.run", "ddpp_bench.sweep", "ddpp_bench.ray_backend", "ddpp_bench.tune", "ddpp_bench.leaderboard",
-                     "ddpp_bench.diagnosis", "ddpp_bench.exploration_probe", "ddpp_bench.results", "ddpp_bench.rerun", "ddpp_bench.verdict_check",
-                     "ddpp_bench.experiments", "ddpp_bench.collect", "ddpp_bench.report", "ddpp_bench.paper_figures",
-                     "ddpp_bench.bench",
-                     "ddpp_bench.__main__")),
+    (5, "commands", ("ddpp_bench.run", "ddpp_bench.sweep", "ddpp_bench.ray_backend", "ddpp_bench.tune", "ddpp_bench.bench")),
+    # the evidence layer (what the benchmark publishes), in its own order; nothing below imports it
+    (6, "evidence: data", ("ddpp_bench.evidence", "ddpp_bench.evidence.stages", "ddpp_bench.evidence.stats",
+                           "ddpp_bench.evidence.claims")),
+    (7, "evidence: readers", ("ddpp_bench.evidence.collect", "ddpp_bench.evidence.report", "ddpp_bench.evidence.reference",
+                              "ddpp_bench.evidence.rerun")),
+    (8, "evidence: tables", ("ddpp_bench.evidence.leaderboard", "ddpp_bench.evidence.diagnosis",
+                             "ddpp_bench.evidence.exploration_probe", "ddpp_bench.evidence.experiments",
+                             "ddpp_bench.evidence.paper_figures")),
+    (9, "evidence: publishing", ("ddpp_bench.evidence.verdict_check", "ddpp_bench.evidence.results")),
+    (10, "entry point", ("ddpp_bench.__main__",)),
 ]
 
 
@@ -104,6 +108,18 @@ def test_every_import_goes_to_its_own_group_or_a_lower_layer():
             if dep_group != group and dep_layer >= layer:
                 wrong.append(f"{name} ({group}) imports {dep} ({dep_group})")
     assert not wrong, "layer inversions: " + "; ".join(wrong)
+
+
+def test_the_core_never_imports_the_evidence_layer():
+    """The product (tasks, agents, envs, the run's machinery and the commands a user trains with)
+    imports nothing of ddpp_bench.evidence, even inside a function."""
+    files = {_module_name(p): p for p in PACKAGE.rglob("*.py")}
+    core = {name: path for name, path in files.items()
+            if not name.startswith("ddpp_bench.evidence") and name != "ddpp_bench.__main__"}
+    assert {"ddpp_bench.training", "ddpp_bench.run", "ddpp_bench.tasks.planar_reach", "ddpp_bench.evaluate"} <= set(core)
+    wrong = {name: sorted(dep for dep in _imports(path, set(files)) if dep.startswith("ddpp_bench.evidence"))
+             for name, path in core.items()}
+    assert not {name: deps for name, deps in wrong.items() if deps}
 
 
 def test_typed_choices_match_the_registries():
@@ -151,7 +167,7 @@ def test_the_schedule_is_declared_once_and_reaches_every_run():
 
 # Where a task id may be written outside tasks/: the CLI's Literal choices and the experiments'
 # data (the stage table and the claims). Elsewhere a module asks the task class what it needs.
-TASK_ID_HOMES = {"ddpp_bench.choices", "ddpp_bench.claims", "ddpp_bench.experiments"}
+TASK_ID_HOMES = {"ddpp_bench.choices", "ddpp_bench.evidence.claims", "ddpp_bench.evidence.stages"}
 
 
 def _names_of_tasks(path: Path) -> list[str]:
@@ -183,7 +199,7 @@ def test_no_module_outside_tasks_names_a_task():
 
 
 def test_every_task_names_reference_policies_the_reference_computes():
-    from ddpp_bench.reference import REFERENCE_ROWS
+    from ddpp_bench.evidence.reference import REFERENCE_ROWS
     from ddpp_bench.reference_table import REFERENCE_POLICIES
     from ddpp_bench.tasks import task_class
 

@@ -6,12 +6,12 @@ import pytest
 
 from ddpp_bench.agents import DDPPConfig, DQNConfig
 from ddpp_bench.config import RunConfig
-from ddpp_bench.leaderboard import SCORES
+from ddpp_bench.evidence.leaderboard import SCORES
 from ddpp_bench.training import train
 from ddpp_bench.io import atomic_write_json, git_commit
 from ddpp_bench.machine import machine
 from ddpp_bench.run_record import machine_label
-from ddpp_bench.verdict_check import (FIXED_SUBSET, CheckedClaim, VerdictCheckConfig, check, published_folder,
+from ddpp_bench.evidence.verdict_check import (FIXED_SUBSET, CheckedClaim, VerdictCheckConfig, check, published_folder,
                                       trained_by)
 
 

@@ -110,7 +110,7 @@ class DiscreteTaskEnv(BaseEnv):
     # The robot's joint angles are the whole state, so agents may observe them instead of the
     # image (agent_obs="joint_angles": perception taken out of the problem).
     joint_angles_are_state = False
-    # The reference policies the leaderboard scores against (ddpp_bench.reference computes them):
+    # The reference policies the leaderboard scores against (ddpp_bench.evidence.reference computes them):
     # "random" for every task; "never_move" where an action holds the start pose; "planner"
     # with the planner ``reference_planner`` names ("beam_search": over exact kinematics, for a
     # deterministic task; "lookahead": tries the actions in the simulator itself); "ceiling",

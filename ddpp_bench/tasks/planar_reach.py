@@ -290,6 +290,12 @@ class PlanarReachEnv(DiscreteTaskEnv):
         self.num_actions = len(INCREMENTS) * self.n_links
         super().__init__(*args, robot_uids=robot_uids, **kwargs)
 
+    @classmethod
+    def plan_start_value(cls, plan: list[int], gamma: float) -> float:
+        """The discounted return-to-go of ``plan`` from the start state (:func:`plan_return_to_go`)
+        on this task's arm under its reading of the reward."""
+        return plan_return_to_go(plan, cls.default_n_links, gamma, cls.default_reward_reading)
+
     # ------------------------------------------------------------------ configuration
     @property
     def _default_sim_config(self):

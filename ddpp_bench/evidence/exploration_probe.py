@@ -1,7 +1,7 @@
 """How far each exploring policy reaches before it has learned anything: the closest approach
 to the target of untrained agents' exploration on the reaching tasks.
 
-``python -m ddpp_bench.exploration_probe --tasks PlanarReach6-v1 PlanarReach15-v1``
+``ddpp-bench exploration-probe --tasks PlanarReach6-v1 PlanarReach15-v1``
 
 Every agent's first episodes act with a freshly initialised network (``act(obs, explore=True)``
 at the config's settings: DDPP's softmax at η, DQN's ε at its start, a bootstrapped agent's

@@ -1,6 +1,6 @@
 """Train published runs again from their recorded settings, with this checkout's code.
 
-``python -m ddpp_bench.rerun results/final/paper/PlanarReach6-v1/ddpp/seed_2 ... --out-root runs/rerun``
+``ddpp-bench rerun results/final/paper/PlanarReach6-v1/ddpp/seed_2 ... --out-root runs/rerun``
 
 Each run folder's ``config.json`` gives the run's settings; the run is trained again (or
 resumed: rerunning the command continues where it stopped) into

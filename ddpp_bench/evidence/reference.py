@@ -1,7 +1,7 @@
 """Reference returns per task: a random policy and, for the reaching tasks, never moving and a planner.
 
-``python -m ddpp_bench.reference --tasks PlanarReach6-v1 PlanarReach15-v1``
-``python -m ddpp_bench.reference --tasks FlipCloth-v0 --policies planner --cloth-planner-episodes 3``
+``ddpp-bench reference --tasks PlanarReach6-v1 PlanarReach15-v1``
+``ddpp-bench reference --tasks FlipCloth-v0 --policies planner --cloth-planner-episodes 3``
 
 - random: uniform random actions for ``random_episodes`` episodes in the task itself; mean
   and std of the episode return.
@@ -58,9 +58,9 @@ import tyro
 from ddpp_bench.config import Schedule
 from ddpp_bench.envs import make_env
 from ddpp_bench.io import atomic_write_csv, atomic_write_json, read_csv
-from ddpp_bench.reference_table import FIELDS, Policy, planner_plan
+from ddpp_bench.reference_table import FIELDS, Policy
 from ddpp_bench.tasks import TaskId, flip_cloth, task_class
-from ddpp_bench.tasks.planar_reach import (EPISODE_STEPS, INCREMENTS, action_deltas, paper_reward, plan_return_to_go,
+from ddpp_bench.tasks.planar_reach import (EPISODE_STEPS, INCREMENTS, action_deltas, paper_reward,
                                            planar_fk, sequence_rewards)
 
 
@@ -405,13 +405,6 @@ def merged_rows(old: list[dict], new: list[dict]) -> list[dict]:
     and the other new rows appended."""
     pending = {(r["task"], r["policy"]): r for r in new}
     return [pending.pop((r["task"], r["policy"]), r) for r in old] + list(pending.values())
-
-
-def planner_start_value(task: str, gamma: float, path: Path | None = None) -> float | None:
-    """The planner's discounted return-to-go from the start state at discount ``gamma``
-    (plan_return_to_go), for a task with one plan in the reference table; else None."""
-    plan, facts = planner_plan(task, path), task_class(task)
-    return None if plan is None else plan_return_to_go(plan, facts.default_n_links, gamma, facts.default_reward_reading)
 
 
 def main() -> None:

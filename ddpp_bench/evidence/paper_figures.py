@@ -3,7 +3,7 @@ DDPP, DQN and Duel DQN, mean ± std over seeds, under the `paper` protocol, one 
 length with the reward's two readings side by side (the distance, PlanarReach*-v1, and as
 printed, PlanarReach*Printed-v1; docs/method.md).
 
-``python -m ddpp_bench.results`` writes them: ``results/paper_figures.csv`` holds every plotted
+``ddpp-bench results`` writes them: ``results/paper_figures.csv`` holds every plotted
 point (the mean training return of an iteration's episodes, over the seeds), and
 ``results/plots/figs5_6_n<n>.png`` is drawn from those rows alone.
 """
@@ -13,8 +13,8 @@ from __future__ import annotations
 import statistics
 from pathlib import Path
 
-from ddpp_bench.collect import collect
-from ddpp_bench.experiments import READING_STAGES, STAGES
+from ddpp_bench.evidence.collect import collect
+from ddpp_bench.evidence.stages import READING_STAGES, STAGES
 from ddpp_bench.io import atomic_write_csv, read_csv
 from ddpp_bench.reference_table import load_reference
 
@@ -58,7 +58,7 @@ def plot_figures(root: Path, rows: list[dict]) -> list[Path]:
     reference returns."""
     import matplotlib.pyplot as plt
 
-    from ddpp_bench.report import save_figure
+    from ddpp_bench.evidence.report import save_figure
 
     reference = load_reference()
     written = []

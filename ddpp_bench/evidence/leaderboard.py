@@ -1,14 +1,14 @@
 """Leaderboard tables and plots from the runs on disk, with rliable's interval estimates.
 
-``python -m ddpp_bench.leaderboard [--runs runs] [--out <folder>] [--tasks ...] [--algos ...]``
+``ddpp-bench leaderboard [--runs runs] [--out <folder>] [--tasks ...] [--algos ...]``
 
 Reads ``<runs>/<task>/<algo>/seed_<k>/{metrics.csv,config.json}`` and the reference returns
-(``ddpp_bench/data/reference_returns.csv``, from ``python -m ddpp_bench.reference``); writes, into
+(``ddpp_bench/data/reference_returns.csv``, from ``ddpp-bench reference``); writes, into
 ``--out`` (default: the runs folder; it refuses to replace a table holding rows it did not
 compute, so ``--tasks`` on a published folder needs an ``--out`` of its own),
 
 - ``leaderboard.csv``: one row per (task, algo) over its seeds;
-- ``claims.csv``: the claims of ``ddpp_bench.claims`` (the paper's and the modern peers'
+- ``claims.csv``: the claims of ``ddpp_bench.evidence.claims`` (the paper's and the modern peers'
   questions) tested on every task that has runs of both algorithms;
 - ``plots/<task>.png``: mean ± std over seeds of the training and greedy returns per
   episode against samples (the paper's Figs. 5-6), with the reference returns as lines;
@@ -32,7 +32,7 @@ Leaderboard columns:
 - ``last3_*``: the mean greedy return of the last 3 iterations, a less noisy final score.
 - ``*_iqm``, ``*_iqm_ci_low``, ``*_iqm_ci_high``: the interquartile mean over seeds
   (rliable's ``aggregate_iqm``) with its 95% bootstrap percentile interval
-  (``ddpp_bench.stats``), for the final greedy return, the last-3 mean, the greedy AUC, the
+  (``ddpp_bench.evidence.stats``), for the final greedy return, the last-3 mean, the greedy AUC, the
   training episodes' AUC (what the paper's curves plot), and each normalized.
 - ``random_return``, ``never_move_return``, ``planner_return``, ``ceiling_return``: the reference
   returns (the ceiling: the task's solved state at every step, where it has one).
@@ -65,14 +65,14 @@ import matplotlib
 import numpy as np
 import tyro
 
-from ddpp_bench import stats
+from ddpp_bench.evidence import stats
 from ddpp_bench.agents import AlgoName
-from ddpp_bench.claims import CLAIMS, Verdict
-from ddpp_bench.collect import SCORES, collect, seed_scores
+from ddpp_bench.evidence.claims import CLAIMS, Verdict
+from ddpp_bench.evidence.collect import SCORES, collect, seed_scores
 from ddpp_bench.io import atomic_write_csv, atomic_write_text, check_replaceable
 from ddpp_bench.reference_table import REFERENCE_POLICIES, load_reference
 from ddpp_bench.run_record import recorded_device_isa
-from ddpp_bench.report import markdown_tables, plot_profile, plot_task
+from ddpp_bench.evidence.report import markdown_tables, plot_profile, plot_task
 from ddpp_bench.choices import TaskId
 
 FIELDS = (["task", "algo", "protocol", "seeds", "samples", "final_train_return_mean", "final_train_return_std",

@@ -12,7 +12,7 @@ import numpy as np
 
 from ddpp_bench.agents import AlgoName
 from ddpp_bench.choices import TaskId, check_choice
-from ddpp_bench.claims import STABILITY
+from ddpp_bench.evidence.claims import STABILITY
 from ddpp_bench.run_record import read_metrics, read_run_record, recorded_protocol
 
 

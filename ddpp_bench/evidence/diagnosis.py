@@ -1,7 +1,7 @@
 """Summary of the diagnosis runs (results/DIAGNOSIS.md, docs/results.md): a row per
 (experiment, task, algo).
 
-``python -m ddpp_bench.diagnosis [--runs runs/diagnosis]``
+``ddpp-bench diagnosis [--runs runs/diagnosis]``
 
 Reads every ``<runs>/<experiment>/<task>/<algo>/seed_<k>/metrics.csv`` (the sweeps of
 ``scripts/diagnose_reach.sh`` and ``scripts/diagnose_cloth.sh``) and writes
@@ -24,15 +24,15 @@ from pathlib import Path
 
 import tyro
 
-from ddpp_bench.collect import finished_run
+from ddpp_bench.evidence.collect import finished_run
 from ddpp_bench.io import atomic_write_csv, check_replaceable
 from ddpp_bench.reference_table import load_reference
-from ddpp_bench.run_folder import exploration_field
 
 # How far above the never-move return a greedy return must be to beat it: a run that holds still
 # sums 30 float32 rewards, which lands up to about 1e-5 from the table's exact return (-9.509996
 # against -9.51 on PlanarReach), and any move that beats standing still gains far more than this.
 NEVER_MOVE_TOLERANCE = 1e-3
+CLOSEST_COLUMN = "train_min_l1_dist"  # the smallest tip-to-target distance of an iteration's training
 FIELDS = ["experiment", "task", "algo", "seeds", "seeds_running", "samples", "greedy_final_mean", "greedy_final_std",
           "greedy_final_min", "greedy_final_max", "seeds_beating_never_move", "greedy_last5_mean",
           "seeds_last5_beating_never_move", "greedy_best_iteration_mean",
@@ -95,7 +95,8 @@ def summarize(cfg: DiagnosisConfig) -> list[dict]:
         if never_move is not None:  # the tasks where standing still is a policy to beat
             row["seeds_beating_never_move"] = sum(g > never_move + NEVER_MOVE_TOLERANCE for g in greedy)
             row["seeds_last5_beating_never_move"] = sum(g > never_move + NEVER_MOVE_TOLERANCE for g in last5)
-            row["closest_l1_dist_mean"] = _mean([min(float(r[exploration_field(task)]) for r in rows) for rows, _ in done])
+            # the reaching tasks' exploration column (their exploration_metric), read from the rows
+            row["closest_l1_dist_mean"] = _mean([min(float(r[CLOSEST_COLUMN]) for r in rows) for rows, _ in done])
         table.append(row)
     out = cfg.runs / "summary.csv" if cfg.out is None else cfg.out
     check_replaceable(out, table, ("experiment", "task", "algo"))

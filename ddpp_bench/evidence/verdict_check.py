@@ -1,10 +1,10 @@
 """Does a published verdict survive a rerun on this machine? Retrain a small fixed subset of its
 runs here and compare the verdict those seeds give with the one the committed runs give.
 
-``python -m ddpp_bench.verdict_check``   the fixed subset (FIXED_SUBSET: a reaching and a cloth claim)
-``python -m ddpp_bench.verdict_check --runs results/final/paper --task PlanarReach6-v1 --better ddpp --worse dqn --seeds 2-4``
+``ddpp-bench verdict-check``   the fixed subset (FIXED_SUBSET: a reaching and a cloth claim)
+``ddpp-bench verdict-check --runs results/final/paper --task PlanarReach6-v1 --better ddpp --worse dqn --seeds 2-4``
 
-Each seed of both algorithms is trained again from its config.json (``ddpp_bench.rerun``:
+Each seed of both algorithms is trained again from its config.json (``ddpp_bench.evidence.rerun``:
 resumable, so a killed check continues), then, for every score of the leaderboard, the
 probability of improvement P(better > worse) over those seeds and its interval are computed
 from the committed runs and from the reruns, with the same bootstrap. A row per score says
@@ -23,13 +23,13 @@ import tyro
 
 from ddpp_bench.agents import AlgoName
 from ddpp_bench.io import atomic_write_csv, commit_label, read_csv
-from ddpp_bench.leaderboard import SCORES, seed_scores, verdict
-from ddpp_bench.rerun import RerunConfig, rerun
+from ddpp_bench.evidence.leaderboard import SCORES, seed_scores, verdict
+from ddpp_bench.evidence.rerun import RerunConfig, rerun
 from ddpp_bench.run_record import machine_label, read_metrics, read_run_record
-from ddpp_bench.stats import improvement_interval
+from ddpp_bench.evidence.stats import improvement_interval
 from ddpp_bench.sweep import parse_seeds
 from ddpp_bench.choices import TaskId
-from ddpp_bench.experiments import STAGES
+from ddpp_bench.evidence.stages import STAGES
 
 FIELDS = ["task", "runs", "claim", "seeds", "score", "committed", "committed_verdict", "rerun", "rerun_verdict", "match",
           "cpu", "commit"]

@@ -1,5 +1,5 @@
 """The leaderboard's Markdown tables and plots (the paper's learning curves, rliable's
-performance profiles), from the rows and scores that ddpp_bench.leaderboard computes."""
+performance profiles), from the rows and scores that ddpp_bench.evidence.leaderboard computes."""
 
 from __future__ import annotations
 
@@ -10,8 +10,8 @@ import matplotlib.pyplot as plt
 import numpy as np
 from rliable import library, plot_utils
 
-from ddpp_bench import stats
-from ddpp_bench.collect import CLAIM_SCORES
+from ddpp_bench.evidence import stats
+from ddpp_bench.evidence.collect import CLAIM_SCORES
 from ddpp_bench.reference_table import REFERENCE_POLICIES
 from ddpp_bench.run_record import short_machine
 

@@ -1,10 +1,10 @@
 """The published archive, ``results/``, regenerated from its runs in one command.
 
-``python -m ddpp_bench.results [--root results] [--no-plots]``
+``ddpp-bench results [--root results] [--no-plots]``
 
 - every folder of ``FOLDERS``: its leaderboard (``leaderboard.csv``, ``claims.csv``,
-  ``leaderboard.md``, ``plots/``), as ``python -m ddpp_bench.leaderboard --runs <folder>`` writes it;
-- ``diagnosis/summary.csv``, as ``python -m ddpp_bench.diagnosis`` writes it, and the same
+  ``leaderboard.md``, ``plots/``), as ``ddpp-bench leaderboard --runs <folder>`` writes it;
+- ``diagnosis/summary.csv``, as ``ddpp-bench diagnosis`` writes it, and the same
   columns (closest approach, start-state entropy, seeds beating never-move, ...) for the
   reported runs: ``final/diagnosis.csv``, a row per (folder, task, algo);
 - ``verdicts.md``: every claim of the reported folders (``VERDICT_FOLDERS``) in one table, with
@@ -28,11 +28,11 @@ from pathlib import Path
 
 import tyro
 
-from ddpp_bench import paper_figures
+from ddpp_bench.evidence import paper_figures
 from ddpp_bench.choices import PRINTED_REWARD_TASKS
-from ddpp_bench.claims import CLAIMS, PAPER_CLAIMS, STABILITY
+from ddpp_bench.evidence.claims import CLAIMS, PAPER_CLAIMS, STABILITY
 from ddpp_bench.config import PROTOCOLS, Schedule
-from ddpp_bench.experiments import READING_STAGES, STAGES, TUNED_ON
+from ddpp_bench.evidence.stages import READING_STAGES, STAGES, TUNED_ON
 from ddpp_bench.io import atomic_write_text, read_csv
 from ddpp_bench.run_record import read_run_record, short_machine
 from ddpp_bench.sweep import parse_seeds
@@ -53,9 +53,9 @@ ALGO_LABELS = {"ddpp": "DDPP", "duel_ddpp": "Duel DDPP", "dqn": "DQN", "duel_dqn
 SCORE_LABELS = {"final_greedy_return": "final", "last3_greedy_return": "last-3 mean", "auc_greedy_return": "greedy AUC",
                 "auc_train_return": "training AUC", STABILITY: "stability"}
 # A generated block in a doc: the named file of results/, quoted whole between these lines.
-BLOCK_BEGIN = "<!-- BEGIN {name}: python -m ddpp_bench.results writes this block -->"
+BLOCK_BEGIN = "<!-- BEGIN {name}: ddpp-bench results writes this block -->"
 BLOCK_END = "<!-- END {name} -->"
-BLOCK_PATTERN = re.compile(r"<!-- BEGIN (\S+): python -m ddpp_bench.results writes this block -->\n(.*?)<!-- END \1 -->",
+BLOCK_PATTERN = re.compile(r"<!-- BEGIN (\S+): ddpp-bench results writes this block -->\n(.*?)<!-- END \1 -->",
                            re.DOTALL)
 DOCS = ("README.md", "docs/results.md", "docs/history.md")
 # The diagnosis of the reported runs: their folders (protocols) take the place of experiments.
@@ -162,7 +162,7 @@ def _seeds(claim_row: dict) -> tuple[int, int]:
 def cross_machine_checks(folder: str, task: str, claim: str, seeds: tuple[int, int], root: Path
                          ) -> dict[tuple[str, str], list[dict]]:
     """The rows of the cross-machine checks (``root``/verdict_check.csv, ``python -m
-    ddpp_bench.verdict_check``) that retrained all of a verdict's seeds, by (CPU, commit) of the
+    ddpp_bench.evidence.verdict_check``) that retrained all of a verdict's seeds, by (CPU, commit) of the
     check: a check of a subset speaks of fewer seeds than the verdict's."""
     by_rerun: dict[tuple[str, str], list[dict]] = defaultdict(list)
     for row in read_checks(root / "verdict_check.csv"):
@@ -205,7 +205,7 @@ def verdicts_markdown(root: Path) -> str:
     for folder_index, (folder, condition) in enumerate(VERDICT_FOLDERS):
         path = root / folder / "claims.csv"
         if not path.exists():
-            raise SystemExit(f"{path} is missing: run python -m ddpp_bench.leaderboard --runs {root / folder}")
+            raise SystemExit(f"{path} is missing: run ddpp-bench leaderboard --runs {root / folder}")
         for row in read_csv(root / folder / "made_on.csv"):
             machines[(folder_index, row["task"], row["algo"])].append(row)
         for row in read_csv(path):
@@ -341,8 +341,8 @@ def with_blocks_filled(text: str, root: Path) -> str:
 
 def regenerate(cfg: ResultsConfig) -> None:
     # Imported here: the leaderboard loads rliable and matplotlib, which the README check needs not.
-    from ddpp_bench.diagnosis import DiagnosisConfig, summarize
-    from ddpp_bench.leaderboard import LeaderboardConfig, build
+    from ddpp_bench.evidence.diagnosis import DiagnosisConfig, summarize
+    from ddpp_bench.evidence.leaderboard import LeaderboardConfig, build
 
     if not cfg.root.is_dir():
         raise SystemExit(f"no results folder {cfg.root}")
