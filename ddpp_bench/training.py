@@ -24,7 +24,7 @@ import torch
 from tqdm import tqdm
 
 from ddpp_bench.agents import make_agent
-from ddpp_bench.agents.base import DivergenceError
+from ddpp_bench.agents.base import Agent, DivergenceError
 from ddpp_bench.config import RunConfig
 from ddpp_bench.envs import make_env
 from ddpp_bench.io import exclusive_lock
@@ -62,6 +62,19 @@ def _check_lockstep(cfgs: list[RunConfig]) -> None:
             raise ValueError(f"runs trained together may differ only in seed; seed {c.seed} differs in {', '.join(diff)}")
 
 
+@dataclasses.dataclass
+class SeedRun:
+    """One seed of a lockstep: its settings, its folder (lock, resume, files), its agent, the
+    metric rows and wall time so far, and the planner's value of its start state."""
+
+    cfg: RunConfig
+    folder: RunFolder
+    agent: Agent
+    rows: list[dict]
+    wall: float
+    planner_value: float | None = None
+
+
 def train_seeds(cfgs: list[RunConfig], progress: bool = True, root: Path | None = None,
                 on_saved: Callable[[], None] | None = None) -> list[list[dict]]:
     """Train (or resume) runs that differ only in seed, in lockstep in this process: one env of
@@ -70,90 +83,122 @@ def train_seeds(cfgs: list[RunConfig], progress: bool = True, root: Path | None 
     agent RNG; on CPU bit for bit, wall_seconds aside: each run is charged the lockstep time).
     ``root``: the run folders' root instead of out_root (see RunFolder); ``on_saved`` is called
     after every iteration's files are written. Returns the metric rows of each run."""
-    # one thread count for the lockstep: the first run's (given, recorded, or this machine's cores)
-    threads = with_threads(cfgs[0], run_dir=None if root is None else Path(root) / cfgs[0].run_subdir).torch_threads
-    cfgs = [dataclasses.replace(c, torch_threads=threads) for c in cfgs]
-    _check_lockstep(cfgs)
+    cfgs = _lockstep_configs(cfgs, root)
     cfg = cfgs[0]
     check_reportable(cfg.out_root, cfg.allow_dirty)
     torch.set_num_threads(cfg.torch_threads)
     device = resolve_device(cfg.device)
-    folders = [RunFolder(c, None if root is None else Path(root) / c.run_subdir) for c in cfgs]
     with ExitStack() as cleanup:
-        for folder in folders:  # one training process per run folder: a second would interleave their files
-            cleanup.enter_context(exclusive_lock(folder.dir / "run.lock", f"another process is training {folder.dir}"))
-            cleanup.callback(folder.remove_if_unused, cfg.out_root if root is None else Path(root))
-        env = make_env(cfg.task, num_envs=len(cfgs) * cfg.num_envs, seed=cfg.seed, sim_backend=cfg.sim_backend,
-                       agent_obs=cfg.agent_obs)
-        cleanup.callback(env.close)
-        for folder in folders:
-            cleanup.callback(folder.close)
-        agents = [make_agent(c.algo, env.obs_shape, env.num_actions, c.agent_config(), device, c.seed) for c in cfgs]
-        loaded = [folder.resume(agent) for folder, agent in zip(folders, agents)]
-        starts = {folder.dir: start for folder, (start, _, _) in zip(folders, loaded)}
-        if len(set(starts.values())) > 1:
-            raise SystemExit("runs trained together must be at the same iteration to resume together; "
-                             + ", ".join(f"{d}: {n}" for d, n in starts.items()) + ". Resume them one at a time.")
-        start = loaded[0][0]
-        rows = [r for _, r, _ in loaded]
-        walls = [w for _, _, w in loaded]
+        env, runs, start = _open_seed_runs(cfgs, root, device, cleanup)
         if start >= cfg.iterations:
-            print(f"{', '.join(str(f.dir) for f in folders)}: already finished ({start} iterations)")
-            return rows
-        for folder in folders:
-            folder.write_config(device, start)
-        M, T, k = cfg.episodes_per_iteration, cfg.steps_per_episode, cfg.num_envs
-        seed_bases = [c.seed * SEED_STRIDE for c in cfgs]
-        task = task_class(cfg.task)
-        track = (task.exploration_metric,)
-        planner_values = [planner_start_value(c) for c in cfgs]
+            print(f"{', '.join(str(r.folder.dir) for r in runs)}: already finished ({start} iterations)")
+            return [r.rows for r in runs]
+        for run in runs:
+            run.folder.write_config(device, start)
+            run.planner_value = planner_start_value(run.cfg)
         demo = demonstration(env, cfg) if cfg.demos.episodes_per_iteration else None
         name = f"s{cfg.seed}" if len(cfgs) == 1 else f"seeds {','.join(str(c.seed) for c in cfgs)}"
         bar = tqdm(range(start, cfg.iterations), initial=start, total=cfg.iterations,
                    desc=f"{cfg.task} {cfg.algo} {name}", disable=not progress)
         for it in bar:
-            t0 = time.perf_counter()
-            train_returns = [[] for _ in cfgs]
-            start_obs, explored = [[] for _ in cfgs], [[] for _ in cfgs]
-            for agent in agents:
-                for _ in range(cfg.demos.episodes_at(it)):
-                    agent.add_demonstrations(*demo)
-            for rnd in range(M // k):
-                seeds = [base + it * M + rnd * k + i for base in seed_bases for i in range(k)]
-                episodes = run_episodes(env, agents, seeds, T, explore=True, track=track)
-                for j, (agent, folder) in enumerate(zip(agents, folders)):
-                    mine = slice(j * k, (j + 1) * k)
-                    train_returns[j] += episodes.returns[mine].tolist()
-                    start_obs[j].append(episodes.start_obs[mine])
-                    explored[j] += episodes.best[track[0][0]][mine].tolist()
-                    agent.on_episode_end(k)
-                    _check(agent, folder, it)
-            for agent in agents:
-                agent.on_iteration_end()
-            beliefs = [agent.diagnose(torch.cat(obs)) for agent, obs in zip(agents, start_obs)]
-            evals = evaluate_greedy(env, agents, [evaluation_seed_base(c.seed, it, cfg.eval_episodes) for c in cfgs],
-                                    cfg.eval_episodes, T, task.episode_metrics)
-            elapsed = time.perf_counter() - t0
-            for j, (agent, folder, (greedy, finals)) in enumerate(zip(agents, folders, evals)):
-                _check(agent, folder, it)
-                walls[j] += elapsed
-                best = (min if track[0][1] == "min" else max)(explored[j])
-                rows[j].append(_metric_row(cfg, it, agent, train_returns[j], greedy, finals, walls[j])
-                               | _belief_fields(beliefs[j], planner_values[j]) | {exploration_field(cfg.task): round(best, 6)})
-                folder.save(agent, it + 1, rows[j], walls[j])
+            _train_iteration(env, runs, it, demo)
             if on_saved is not None:
                 on_saved()
-            last = rows[0][-1]
+            last = runs[0].rows[-1]
             bar.set_postfix(samples=last["samples"], ret=f"{last['train_return_mean']:.2f}",
-                            greedy=f"{last['greedy_return']:.2f}" if evals[0][0] else "-",
+                            greedy=f"{last['greedy_return']:.2f}" if last["greedy_return"] != "" else "-",
                             grad=last["gradient_steps"])
         bar.close()
     if cfg.video:
         from ddpp_bench.evaluate import EvalConfig, evaluate
 
-        for folder in folders:
-            evaluate(EvalConfig(run=folder.dir, episodes=1, video=True))
-    return rows
+        for run in runs:
+            evaluate(EvalConfig(run=run.folder.dir, episodes=1, video=True))
+    return [r.rows for r in runs]
+
+
+def _lockstep_configs(cfgs: list[RunConfig], root: Path | None) -> list[RunConfig]:
+    """The runs' settings with one thread count for the lockstep (the first run's: given,
+    recorded, or this machine's cores), refused unless they differ only in seed."""
+    threads = with_threads(cfgs[0], run_dir=None if root is None else Path(root) / cfgs[0].run_subdir).torch_threads
+    cfgs = [dataclasses.replace(c, torch_threads=threads) for c in cfgs]
+    _check_lockstep(cfgs)
+    return cfgs
+
+
+def _open_seed_runs(cfgs: list[RunConfig], root: Path | None, device: torch.device,
+                    cleanup: ExitStack) -> tuple[object, list[SeedRun], int]:
+    """The per-seed folder state: each folder locked (one training process per run folder: a
+    second would interleave their files) and removed at the end if nothing was written, the
+    lockstep's env, and each seed's agent resumed from its checkpoint. Returns the env, the
+    seeds' runs and the iteration they resume at (refused unless all resume at the same one)."""
+    cfg = cfgs[0]
+    folders = [RunFolder(c, None if root is None else Path(root) / c.run_subdir) for c in cfgs]
+    for folder in folders:
+        cleanup.enter_context(exclusive_lock(folder.dir / "run.lock", f"another process is training {folder.dir}"))
+        cleanup.callback(folder.remove_if_unused, cfg.out_root if root is None else Path(root))
+    env = make_env(cfg.task, num_envs=len(cfgs) * cfg.num_envs, seed=cfg.seed, sim_backend=cfg.sim_backend,
+                   agent_obs=cfg.agent_obs)
+    cleanup.callback(env.close)
+    for folder in folders:
+        cleanup.callback(folder.close)
+    agents = [make_agent(c.algo, env.obs_shape, env.num_actions, c.agent_config(), device, c.seed) for c in cfgs]
+    loaded = [folder.resume(agent) for folder, agent in zip(folders, agents)]
+    starts = {folder.dir: start for folder, (start, _, _) in zip(folders, loaded)}
+    if len(set(starts.values())) > 1:
+        raise SystemExit("runs trained together must be at the same iteration to resume together; "
+                         + ", ".join(f"{d}: {n}" for d, n in starts.items()) + ". Resume them one at a time.")
+    runs = [SeedRun(c, folder, agent, rows, wall)
+            for c, folder, agent, (_, rows, wall) in zip(cfgs, folders, agents, loaded)]
+    return env, runs, loaded[0][0]
+
+
+def _train_iteration(env, runs: list[SeedRun], it: int, demo: tuple[torch.Tensor, ...] | None) -> None:
+    """Iteration ``it`` of every seed: the planner's demonstrations, M training episodes (in
+    rounds of num_envs per seed), the update at the iteration's end, the greedy evaluation; then
+    each seed's metric row (iteration_row) appended and its folder saved."""
+    cfg = runs[0].cfg
+    M, T, k = cfg.episodes_per_iteration, cfg.steps_per_episode, cfg.num_envs
+    task = task_class(cfg.task)
+    track = (task.exploration_metric,)
+    t0 = time.perf_counter()
+    train_returns = [[] for _ in runs]
+    start_obs, explored = [[] for _ in runs], [[] for _ in runs]
+    for run in runs:
+        for _ in range(cfg.demos.episodes_at(it)):
+            run.agent.add_demonstrations(*demo)
+    agents = [run.agent for run in runs]
+    for rnd in range(M // k):
+        seeds = [run.cfg.seed * SEED_STRIDE + it * M + rnd * k + i for run in runs for i in range(k)]
+        episodes = run_episodes(env, agents, seeds, T, explore=True, track=track)
+        for j, run in enumerate(runs):
+            mine = slice(j * k, (j + 1) * k)
+            train_returns[j] += episodes.returns[mine].tolist()
+            start_obs[j].append(episodes.start_obs[mine])
+            explored[j] += episodes.best[track[0][0]][mine].tolist()
+            run.agent.on_episode_end(k)
+            _check(run.agent, run.folder, it)
+    for agent in agents:
+        agent.on_iteration_end()
+    beliefs = [agent.diagnose(torch.cat(obs)) for agent, obs in zip(agents, start_obs)]
+    evals = evaluate_greedy(env, agents, [evaluation_seed_base(run.cfg.seed, it, cfg.eval_episodes) for run in runs],
+                            cfg.eval_episodes, T, task.episode_metrics)
+    elapsed = time.perf_counter() - t0
+    for j, (run, (greedy, finals)) in enumerate(zip(runs, evals)):
+        _check(run.agent, run.folder, it)
+        run.wall += elapsed
+        best = (min if track[0][1] == "min" else max)(explored[j])
+        run.rows.append(iteration_row(run, it, train_returns[j], greedy, finals, beliefs[j], best))
+        run.folder.save(run.agent, it + 1, run.rows, run.wall)
+
+
+def iteration_row(run: SeedRun, it: int, train_returns: list[float], greedy: list[float], finals: dict,
+                  belief: dict, explored_best: float) -> dict:
+    """What a metrics row records of a seed's iteration (run_folder.metric_fields names the
+    columns): returns, greedy evaluation, the agent's counters, its belief at the start state,
+    the best exploration metric of its training episodes and the wall time so far."""
+    return (_metric_row(run.cfg, it, run.agent, train_returns, greedy, finals, run.wall)
+            | _belief_fields(belief, run.planner_value) | {exploration_field(run.cfg.task): round(explored_best, 6)})
 
 
 def planner_start_value(cfg: RunConfig) -> float | None:
