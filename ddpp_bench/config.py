@@ -7,17 +7,15 @@ from __future__ import annotations
 import dataclasses
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Literal
+from typing import Annotated, Literal
 
-from ddpp_bench.agents import (AlgoName, AugDDPPConfig, BootstrappedDDPPConfig, BootstrappedDDPPRNDConfig,
-                               BootstrappedDQNConfig, BootstrappedDQNRNDConfig, DDPPConfig, DQNConfig, DrQConfig,
-                               MDQNConfig, config_type)
+import tyro
+
+from ddpp_bench.agents import REGISTRY, AlgoName, check_algo, config_type
 from ddpp_bench.choices import AgentObs, SimBackend, TaskId, TorchDevice, check_choice
 
 # Which RunConfig field holds each algorithm's hyperparameters (the CLI groups --ddpp.*, ...).
-CONFIG_FIELDS = {DDPPConfig: "ddpp", DQNConfig: "dqn", MDQNConfig: "mdqn", DrQConfig: "drq",
-                 AugDDPPConfig: "ddpp_aug", BootstrappedDDPPConfig: "boot_ddpp", BootstrappedDQNConfig: "boot_dqn",
-                 BootstrappedDDPPRNDConfig: "boot_ddpp_rnd", BootstrappedDQNRNDConfig: "boot_dqn_rnd"}
+CONFIG_FIELDS = {entry.config: entry.group for entry in REGISTRY.values()}
 
 
 @dataclass
@@ -68,29 +66,13 @@ PROTOCOLS = {
 ProtocolName = Literal["paper", "planner_demos", "planner_demos_in_budget", "custom"]
 
 
-@dataclass
-class AgentConfigGroups:
-    """The per-algorithm hyperparameter groups (CLI: --ddpp.*, --dqn.*, ...), declared once for
-    every CLI that trains (run, sweep, tune); CONFIG_FIELDS maps each config type to its group."""
-
-    ddpp: DDPPConfig = field(default_factory=DDPPConfig)
-    """Hyperparameters of ddpp and duel_ddpp."""
-    dqn: DQNConfig = field(default_factory=DQNConfig)
-    """Hyperparameters of dqn and duel_dqn."""
-    mdqn: MDQNConfig = field(default_factory=MDQNConfig)
-    """Hyperparameters of mdqn."""
-    drq: DrQConfig = field(default_factory=DrQConfig)
-    """Hyperparameters of drq (DrQ(ε))."""
-    ddpp_aug: AugDDPPConfig = field(default_factory=AugDDPPConfig)
-    """Hyperparameters of duel_ddpp_aug (Duel DDPP on DrQ-augmented minibatches)."""
-    boot_ddpp: BootstrappedDDPPConfig = field(default_factory=BootstrappedDDPPConfig)
-    """Hyperparameters of bootstrapped_ddpp (K heads with random priors, one per episode)."""
-    boot_dqn: BootstrappedDQNConfig = field(default_factory=BootstrappedDQNConfig)
-    """Hyperparameters of bootstrapped_dqn."""
-    boot_ddpp_rnd: BootstrappedDDPPRNDConfig = field(default_factory=BootstrappedDDPPRNDConfig)
-    """Hyperparameters of bootstrapped_ddpp_rnd (bootstrapped DDPP with RND's bonus)."""
-    boot_dqn_rnd: BootstrappedDQNRNDConfig = field(default_factory=BootstrappedDQNRNDConfig)
-    """Hyperparameters of bootstrapped_dqn_rnd."""
+# The per-algorithm hyperparameter groups (CLI: --ddpp.*, --dqn.*, ...), declared once for every
+# CLI that trains (run, sweep, tune): a field per config type of the registry, named by its group.
+AgentConfigGroups = dataclasses.make_dataclass("AgentConfigGroups", [
+    (group, Annotated[config, tyro.conf.arg(help="Hyperparameters of " + ", ".join(
+        name for name, entry in REGISTRY.items() if entry.group == group) + ".")], field(default_factory=config))
+    for config, group in CONFIG_FIELDS.items()])
+AgentConfigGroups.__module__ = __name__  # where pickle (spawned sweep workers) finds it
 
 
 @dataclass
@@ -181,7 +163,7 @@ class RunConfig(Schedule, AgentConfigGroups):
     def __post_init__(self):
         super().__post_init__()
         self.fill_task_defaults(self.task)
-        check_choice(self.algo, AlgoName, "algo")
+        check_algo(self.algo)
         check_choice(self.protocol, ProtocolName, "protocol")
         for name in ("num_envs", "torch_threads"):
             if getattr(self, name) is not None and getattr(self, name) < 1:

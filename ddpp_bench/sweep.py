@@ -28,7 +28,7 @@ from typing import Annotated, Iterator, Literal
 
 import tyro
 
-from ddpp_bench.agents import AGENTS, AlgoName
+from ddpp_bench.agents import REGISTRY, AlgoName
 from ddpp_bench.config import (CONFIG_FIELDS, AgentConfigGroups, DemoConfig, ProtocolName, RayConfig, RunConfig,
                                Schedule)
 from ddpp_bench.run_record import available_cores, check_reportable, differing_settings, load_run_config, with_threads
@@ -56,7 +56,7 @@ def parse_seeds(text: str) -> list[int]:
 @dataclass
 class SweepConfig(Schedule, AgentConfigGroups):
     tasks: list[TaskId] = field(default_factory=lambda: ["PlanarReach6-v1", "PlanarReach15-v1"])
-    algos: list[AlgoName] = field(default_factory=lambda: list(AGENTS))
+    algos: list[AlgoName] = field(default_factory=lambda: list(REGISTRY))
     seeds: str = "0-4"
     """Seeds as a range '0-4' or a list '0,2,7'."""
     workers: int = 2

@@ -8,7 +8,7 @@ import math
 import pytest
 import torch
 
-from ddpp_bench.agents import (AGENTS, AugDDPPConfig, DDPPConfig, DQNConfig, DrQConfig, MDQNConfig, agent_class,
+from ddpp_bench.agents import (REGISTRY, AugDDPPConfig, DDPPConfig, DQNConfig, DrQConfig, MDQNConfig, agent_class,
                                config_type, make_agent)
 from ddpp_bench.agents.base import DivergenceError
 
@@ -16,13 +16,13 @@ torch.set_num_threads(1)
 
 
 def test_registry_names_and_config_types():
-    assert list(AGENTS) == ["dqn", "duel_dqn", "ddpp", "duel_ddpp", "mdqn", "drq", "duel_ddpp_aug", "bootstrapped_ddpp",
+    assert list(REGISTRY) == ["dqn", "duel_dqn", "ddpp", "duel_ddpp", "mdqn", "drq", "duel_ddpp_aug", "bootstrapped_ddpp",
                             "bootstrapped_dqn", "bootstrapped_ddpp_rnd", "bootstrapped_dqn_rnd"]
     assert config_type("ddpp") is DDPPConfig and config_type("duel_ddpp") is DDPPConfig
     assert config_type("dqn") is DQNConfig and config_type("duel_dqn") is DQNConfig
     assert config_type("mdqn") is MDQNConfig
     assert config_type("drq") is DrQConfig and config_type("duel_ddpp_aug") is AugDDPPConfig
-    assert all(agent_class(algo).config_cls is config_type(algo) for algo in AGENTS)
+    assert all(agent_class(algo).config_cls is config_type(algo) for algo in REGISTRY)
     with pytest.raises(ValueError, match=r"unknown algo 'x'; valid: dqn, duel_dqn, ddpp, duel_ddpp, mdqn, drq, "
                                          r"duel_ddpp_aug"):
         make_agent("x", (1, 84, 84), 3)
@@ -78,7 +78,7 @@ def test_wrong_config_type_is_refused():
         make_agent("ddpp", (1, 84, 84), 3, DQNConfig())
 
 
-@pytest.mark.parametrize("algo", list(AGENTS))
+@pytest.mark.parametrize("algo", list(REGISTRY))
 def test_act_contract_and_seeded_construction(algo):
     torch.manual_seed(123)
     expected_global = torch.rand(3)
@@ -102,7 +102,7 @@ def test_act_contract_and_seeded_construction(algo):
     assert math.isnan(stats["last_loss"]) and stats["gradient_steps"] == 0
 
 
-@pytest.mark.parametrize("algo", list(AGENTS))
+@pytest.mark.parametrize("algo", list(REGISTRY))
 def test_exploration_is_reproducible_from_the_seed(algo):
     obs = torch.randint(0, 256, (16, 1, 84, 84), dtype=torch.uint8, generator=torch.Generator().manual_seed(0))
     a, b = (make_agent(algo, (1, 84, 84), 5, seed=2) for _ in range(2))
@@ -112,7 +112,7 @@ def test_exploration_is_reproducible_from_the_seed(algo):
     assert all(torch.equal(x, b.act(obs, True)) for x in first)
 
 
-@pytest.mark.parametrize("algo", list(AGENTS))
+@pytest.mark.parametrize("algo", list(REGISTRY))
 def test_check_finite_raises_divergence_error(algo):
     agent = make_agent(algo, (1, 84, 84), 3)
     agent.check_finite()

@@ -9,7 +9,7 @@ import io
 import pytest
 import torch
 
-from ddpp_bench.agents import AGENTS, config_type, make_agent
+from ddpp_bench.agents import REGISTRY, config_type, make_agent
 
 torch.set_num_threads(1)
 
@@ -116,7 +116,7 @@ EPISODES = 25
 
 
 @pytest.mark.slow
-@pytest.mark.parametrize("algo", [a for a in AGENTS if not a.endswith("_rnd")])
+@pytest.mark.parametrize("algo", [a for a in REGISTRY if not a.endswith("_rnd")])
 def test_agent_learns_chain(algo):
     env = ChainEnv()
     agent = make_agent(algo, (1, 84, 84), env.num_actions, config_type(algo)(**LEARN[algo]), seed=1)
@@ -140,7 +140,7 @@ RESUME["bootstrapped_dqn"] = RESUME["bootstrapped_dqn_rnd"] = dict(RESUME["dqn"]
 
 
 @pytest.mark.slow
-@pytest.mark.parametrize("algo", list(AGENTS))
+@pytest.mark.parametrize("algo", list(REGISTRY))
 def test_state_dict_resume_is_bit_identical(algo):
     cfg = config_type(algo)(**RESUME[algo])
     env = ChainEnv(num_envs=2, horizon=4)

@@ -10,7 +10,7 @@ import torch
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from ddpp_bench.agents import AGENTS, config_type
+from ddpp_bench.agents import REGISTRY, config_type
 from ddpp_bench.cloth import Cloth, ClothConfig
 from ddpp_bench.sweep import parse_seeds
 from ddpp_bench.tasks.common import validate_discrete_actions
@@ -20,7 +20,7 @@ FAST = settings(max_examples=150, deadline=None)
 
 
 @FAST
-@given(algo=st.sampled_from(list(AGENTS)), data=st.data())
+@given(algo=st.sampled_from(list(REGISTRY)), data=st.data())
 def test_agent_settings_are_accepted_or_refused_by_name(algo, data):
     cls = config_type(algo)
     numeric = [f for f in dataclasses.fields(cls) if isinstance(getattr(cls(), f.name), (int, float))

@@ -9,7 +9,7 @@ from typing import get_args
 
 from mani_skill.utils.registration import REGISTERED_ENVS
 
-from ddpp_bench.agents import AGENTS, AlgoName, config_type
+from ddpp_bench.agents import REGISTRY, AlgoName, config_type
 from ddpp_bench.config import CONFIG_FIELDS
 from ddpp_bench.tasks import DiscreteTaskEnv, TaskId
 
@@ -125,8 +125,8 @@ def test_the_core_never_imports_the_evidence_layer():
 def test_typed_choices_match_the_registries():
     tasks = {env_id for env_id, spec in REGISTERED_ENVS.items() if issubclass(spec.cls, DiscreteTaskEnv)}
     assert set(get_args(TaskId)) == tasks
-    assert tuple(AGENTS) == get_args(AlgoName)
-    assert all(config_type(algo) in CONFIG_FIELDS for algo in AGENTS)
+    assert tuple(REGISTRY) == get_args(AlgoName)
+    assert all(config_type(algo) in CONFIG_FIELDS for algo in REGISTRY)
 
 
 def test_one_command_runs_every_cli():

@@ -9,7 +9,7 @@ import pytest
 import tyro
 
 import ddpp_bench.training as training_module
-from ddpp_bench.agents import AGENTS, DQNConfig, config_type
+from ddpp_bench.agents import REGISTRY, DQNConfig, config_type
 from ddpp_bench.io import exclusive_lock, read_csv
 from ddpp_bench.training import RunDiverged
 from ddpp_bench.sweep import SweepConfig
@@ -41,7 +41,7 @@ def in_space(value, param) -> bool:
     return param.low <= value <= param.high and (not isinstance(param, IntRange) or isinstance(value, int))
 
 
-@pytest.mark.parametrize("algo", list(AGENTS))
+@pytest.mark.parametrize("algo", list(REGISTRY))
 def test_search_spaces_sample_valid_configs(algo, tmp_path):
     space = search_space(algo)
     cls = config_type(algo)

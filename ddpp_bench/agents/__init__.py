@@ -9,46 +9,28 @@ and print ``--help`` quickly; an agent's module, and torch with it, loads when i
 from __future__ import annotations
 
 import importlib
-from typing import TYPE_CHECKING, get_args
+from typing import TYPE_CHECKING
 
-from ddpp_bench.choices import check_choice
-
-from .configs import (CONFIGS, AgentConfig, AlgoName, AugDDPPConfig, BootstrappedDDPPConfig, BootstrappedDDPPRNDConfig,
-                      BootstrappedDQNConfig, BootstrappedDQNRNDConfig, DDPPConfig, DQNConfig, DrQConfig, MDQNConfig)
+from .configs import (REGISTRY, AgentConfig, AgentEntry, AlgoName, AugDDPPConfig, BootstrappedDDPPConfig, BootstrappedDDPPRNDConfig,
+                      BootstrappedDQNConfig, BootstrappedDQNRNDConfig, DDPPConfig, DQNConfig, DrQConfig, MDQNConfig,
+                      check_algo)
 
 if TYPE_CHECKING:
     import torch
 
     from .base import Agent
 
-# algorithm -> "module.Class" of its agent in this package
-AGENTS: dict[AlgoName, str] = {
-    "dqn": "dqn.DQNAgent",
-    "duel_dqn": "dqn.DuelDQNAgent",
-    "ddpp": "ddpp.DDPPAgent",
-    "duel_ddpp": "ddpp.DuelDDPPAgent",
-    "mdqn": "mdqn.MDQNAgent",
-    "drq": "drq.DrQAgent",
-    "duel_ddpp_aug": "drq.DuelDDPPAugAgent",
-    "bootstrapped_ddpp": "bootstrapped.BootstrappedDDPPAgent",
-    "bootstrapped_dqn": "bootstrapped.BootstrappedDQNAgent",
-    "bootstrapped_ddpp_rnd": "bootstrapped.BootstrappedDDPPRNDAgent",
-    "bootstrapped_dqn_rnd": "bootstrapped.BootstrappedDQNRNDAgent",
-}
-
-
-assert tuple(AGENTS) == get_args(AlgoName) == tuple(CONFIGS)
-
-
 def agent_class(name: str) -> type[Agent]:
-    """The agent class of algorithm ``name`` (its module is imported now)."""
-    module, cls = AGENTS[check_choice(name, AlgoName, "algo")].split(".")
-    return getattr(importlib.import_module(f"{__name__}.{module}"), cls)
+    """The agent class of algorithm ``name`` (its module is imported now): "module.Class" in this
+    package, or "package.module:Class" anywhere."""
+    where = REGISTRY[check_algo(name)].agent
+    module, cls = where.split(":") if ":" in where else (f"{__name__}.{where.split('.')[0]}", where.split(".")[1])
+    return getattr(importlib.import_module(module), cls)
 
 
 def config_type(name: str) -> type[AgentConfig]:
     """The config dataclass of algorithm ``name`` (DQNConfig, DDPPConfig, ...)."""
-    return CONFIGS[check_choice(name, AlgoName, "algo")]
+    return REGISTRY[check_algo(name)].config
 
 
 def make_agent(name: str, obs_shape: tuple[int, int, int], num_actions: int, config: AgentConfig | None = None,
@@ -57,6 +39,6 @@ def make_agent(name: str, obs_shape: tuple[int, int, int], num_actions: int, con
     return agent_class(name)(obs_shape, num_actions, config, device, seed)
 
 
-__all__ = ["AGENTS", "AlgoName", "AgentConfig", "AugDDPPConfig", "BootstrappedDDPPConfig", "BootstrappedDDPPRNDConfig",
+__all__ = ["REGISTRY", "AgentEntry", "AlgoName", "AgentConfig", "AugDDPPConfig", "BootstrappedDDPPConfig", "BootstrappedDDPPRNDConfig",
            "BootstrappedDQNConfig", "BootstrappedDQNRNDConfig", "DDPPConfig", "DQNConfig", "DrQConfig", "MDQNConfig",
-           "agent_class", "config_type", "make_agent"]
+           "agent_class", "check_algo", "config_type", "make_agent"]

@@ -1,7 +1,8 @@
 """Every agent's hyperparameters, as typed dataclasses (the CLIs' ``--ddpp.*``, ``--dqn.*``, ...
-groups), and the algorithm names. Kept free of torch, so that a CLI parses its flags and prints
-``--help`` without loading it; each algorithm's module (ddpp.py, dqn.py, ...) holds the update
-rule its config drives."""
+groups), and the registry of algorithms (``REGISTRY``: each one's config, agent class, CLI
+group and name in the tables), from which every other list of agents is derived. Kept free of
+torch, so that a CLI parses its flags and prints ``--help`` without loading it; each algorithm's
+module (ddpp.py, dqn.py, ...) holds the update rule its config drives."""
 
 from __future__ import annotations
 
@@ -9,9 +10,6 @@ import dataclasses
 import math
 from dataclasses import dataclass
 from typing import Literal
-
-AlgoName = Literal["dqn", "duel_dqn", "ddpp", "duel_ddpp", "mdqn", "drq", "duel_ddpp_aug", "bootstrapped_ddpp",
-                   "bootstrapped_dqn", "bootstrapped_ddpp_rnd", "bootstrapped_dqn_rnd"]
 
 LossKind = Literal["mse", "huber"]
 OptimizerKind = Literal["rmsprop", "adam"]
@@ -345,17 +343,45 @@ class BootstrappedDQNRNDConfig(BootstrappedDQNConfig):
     """Weight of RND's bonus (RMS 1) beside rewards of ≈ −0.3 to −0.6 per reaching step."""
 
 
-# algorithm -> its config (the dueling variants share their base's: the registry picks the head)
-CONFIGS: dict[str, type[AgentConfig]] = {
-    "dqn": DQNConfig,
-    "duel_dqn": DQNConfig,
-    "ddpp": DDPPConfig,
-    "duel_ddpp": DDPPConfig,
-    "mdqn": MDQNConfig,
-    "drq": DrQConfig,
-    "duel_ddpp_aug": AugDDPPConfig,
-    "bootstrapped_ddpp": BootstrappedDDPPConfig,
-    "bootstrapped_dqn": BootstrappedDQNConfig,
-    "bootstrapped_ddpp_rnd": BootstrappedDDPPRNDConfig,
-    "bootstrapped_dqn_rnd": BootstrappedDQNRNDConfig,
+@dataclass(frozen=True)
+class AgentEntry:
+    """An algorithm as the project knows it: adding one is its module, its config dataclass (or
+    an existing one) and its entry in REGISTRY (docs/agents.md, "Adding an agent")."""
+
+    config: type[AgentConfig]
+    """Its settings (the dueling variants share their base's; the agent class picks the head)."""
+    agent: str
+    """Its agent class: "module.Class" in this package, or "package.module:Class" anywhere."""
+    group: str
+    """The RunConfig field and CLI group of its settings (--<group>.*), one per config type."""
+    label: str
+    """Its name in the published tables."""
+
+
+REGISTRY: dict[str, AgentEntry] = {
+    "dqn": AgentEntry(DQNConfig, "dqn.DQNAgent", "dqn", "DQN"),
+    "duel_dqn": AgentEntry(DQNConfig, "dqn.DuelDQNAgent", "dqn", "Duel DQN"),
+    "ddpp": AgentEntry(DDPPConfig, "ddpp.DDPPAgent", "ddpp", "DDPP"),
+    "duel_ddpp": AgentEntry(DDPPConfig, "ddpp.DuelDDPPAgent", "ddpp", "Duel DDPP"),
+    "mdqn": AgentEntry(MDQNConfig, "mdqn.MDQNAgent", "mdqn", "M-DQN"),
+    "drq": AgentEntry(DrQConfig, "drq.DrQAgent", "drq", "DrQ(ε)"),
+    "duel_ddpp_aug": AgentEntry(AugDDPPConfig, "drq.DuelDDPPAugAgent", "ddpp_aug", "Duel DDPP + aug."),
+    "bootstrapped_ddpp": AgentEntry(BootstrappedDDPPConfig, "bootstrapped.BootstrappedDDPPAgent", "boot_ddpp",
+                                    "Bootstrapped DDPP"),
+    "bootstrapped_dqn": AgentEntry(BootstrappedDQNConfig, "bootstrapped.BootstrappedDQNAgent", "boot_dqn",
+                                   "Bootstrapped DQN"),
+    "bootstrapped_ddpp_rnd": AgentEntry(BootstrappedDDPPRNDConfig, "bootstrapped.BootstrappedDDPPRNDAgent",
+                                        "boot_ddpp_rnd", "Bootstrapped DDPP + RND"),
+    "bootstrapped_dqn_rnd": AgentEntry(BootstrappedDQNRNDConfig, "bootstrapped.BootstrappedDQNRNDAgent",
+                                       "boot_dqn_rnd", "Bootstrapped DQN + RND"),
 }
+# The algorithms the CLIs offer (tyro's choices): the registry's at import.
+AlgoName = Literal[tuple(REGISTRY)]
+
+
+def check_algo(name: str) -> str:
+    """``name`` if the registry holds it (an entry added after import, by a plugin or a test,
+    included), else a ValueError naming the valid ones."""
+    if name not in REGISTRY:
+        raise ValueError(f"unknown algo {name!r}; valid: {', '.join(REGISTRY)}")
+    return name

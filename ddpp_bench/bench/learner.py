@@ -27,7 +27,7 @@ from typing import Literal
 import torch
 
 from ddpp_bench.choices import TorchDevice
-from ddpp_bench.agents import AGENTS, AlgoName, DDPPConfig, config_type, make_agent
+from ddpp_bench.agents import REGISTRY, AlgoName, DDPPConfig, config_type, make_agent
 from ddpp_bench.agents.base import Agent, make_optimizer, regression_loss
 from ddpp_bench.io import atomic_write_csv, check_replaceable, git_commit
 from ddpp_bench.machine import device_name
@@ -38,7 +38,7 @@ RoofVariant = Literal["compiled", "bf16"]
 
 @dataclass
 class LearnerBenchConfig:
-    algos: list[AlgoName] = field(default_factory=lambda: list(AGENTS))
+    algos: list[AlgoName] = field(default_factory=lambda: list(REGISTRY))
     """Agents to time."""
     batch_size: int = 32
     """Minibatch size of every update (agent and roof)."""

@@ -29,6 +29,7 @@ from pathlib import Path
 import tyro
 
 from ddpp_bench.evidence import paper_figures
+from ddpp_bench.agents import REGISTRY
 from ddpp_bench.choices import PRINTED_REWARD_TASKS
 from ddpp_bench.evidence.claims import CLAIMS, PAPER_CLAIMS, STABILITY
 from ddpp_bench.config import PROTOCOLS, Schedule
@@ -46,10 +47,7 @@ VERDICT_FOLDERS = (("final/planner_demos", "`planner_demos`"), ("final/paper", "
 FOLDERS = tuple(folder for folder, _ in VERDICT_FOLDERS) + (".",)
 # The condition of a folder's runs that ran at the config defaults (experiments.STAGES: untuned).
 AT_DEFAULTS = "defaults"
-ALGO_LABELS = {"ddpp": "DDPP", "duel_ddpp": "Duel DDPP", "dqn": "DQN", "duel_dqn": "Duel DQN", "mdqn": "M-DQN",
-               "drq": "DrQ(ε)", "duel_ddpp_aug": "Duel DDPP + aug.", "bootstrapped_ddpp": "Bootstrapped DDPP",
-               "bootstrapped_dqn": "Bootstrapped DQN", "bootstrapped_ddpp_rnd": "Bootstrapped DDPP + RND",
-               "bootstrapped_dqn_rnd": "Bootstrapped DQN + RND"}
+ALGO_LABELS = {name: entry.label for name, entry in REGISTRY.items()}
 SCORE_LABELS = {"final_greedy_return": "final", "last3_greedy_return": "last-3 mean", "auc_greedy_return": "greedy AUC",
                 "auc_train_return": "training AUC", STABILITY: "stability"}
 # A generated block in a doc: the named file of results/, quoted whole between these lines.
