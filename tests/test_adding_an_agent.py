@@ -30,7 +30,7 @@ def toy_registered(monkeypatch):
 def test_a_registry_entry_is_all_the_runner_and_the_leaderboard_need(toy_registered, tmp_path):
     assert agent_class(toy_registered) is AlwaysExploringDQNAgent and config_type(toy_registered) is DQNConfig
     tiny = dict(task="PlanarReach6-v1", episodes_per_iteration=2, steps_per_episode=10, iterations=2,
-                dqn=DQNConfig(learning_starts=8, batch_size=8), out_root=tmp_path, sim_backend="cpu", device="cpu")
+                dqn=DQNConfig(learning_starts=8, batch_size=8), out_root=tmp_path, sim_backend="torch", device="cpu")
     for seed in (0, 1):
         rows = train(RunConfig(algo=toy_registered, seed=seed, **tiny), progress=False)
         assert len(rows) == 2 and rows[-1]["gradient_steps"] > 0
