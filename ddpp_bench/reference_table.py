@@ -11,7 +11,9 @@ from typing import Literal, get_args
 from ddpp_bench.io import read_csv
 from ddpp_bench.package_data import package_file
 
-FIELDS = ["task", "policy", "episodes", "return_mean", "return_std", "settings"]
+# "plan": the reaching planners' action sequence, space-separated actions (blank for the others);
+# "settings": how a row was computed, for people.
+FIELDS = ["task", "policy", "episodes", "return_mean", "return_std", "settings", "plan"]
 REFERENCE_RETURNS = package_file("data", "reference_returns.csv")
 # "greedy_planner": the cloth planner at depth 1 (the best next reward), a row beside the planner
 Policy = Literal["random", "never_move", "planner", "greedy_planner", "ceiling"]
@@ -27,8 +29,10 @@ def planner_plan(task: str, path: Path | None = None) -> list[int] | None:
         return None
     for row in read_csv(path):
         if row["task"] == task and row["policy"] == "planner":
-            settings = dict(part.strip().split("=", 1) for part in row["settings"].split(";"))
-            return [int(a) for a in settings["plan"].split()] if "plan" in settings else None
+            if "plan" not in row:
+                raise SystemExit(f"{path} has no plan column (a table from before it had one): recompute it with "
+                                 f"ddpp-bench reference --tasks {task} --out {path}")
+            return [int(a) for a in row["plan"].split()] or None
     return None
 
 

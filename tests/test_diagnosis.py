@@ -414,3 +414,14 @@ def test_exploration_probe_rows_are_seeded_and_replace_only_what_was_computed(tm
     monkeypatch.setattr("ddpp_bench.run_record.code_state", lambda: {"dirty": True})
     with pytest.raises(SystemExit, match="published archive"):  # uncommitted code writes no published rows
         probe(ProbeConfig(out=REPO_ROOT / "results/diagnosis/exploration_probe.csv"))
+
+
+def test_the_planner_plan_is_its_own_column_and_an_older_table_is_refused_by_name(tmp_path):
+    from ddpp_bench.reference_table import FIELDS
+
+    assert FIELDS[-1] == "plan" and len(planner_plan("PlanarReach6Printed-v1", REFERENCE_RETURNS)) == 30
+    old = tmp_path / "reference.csv"
+    old.write_text("task,policy,episodes,return_mean,return_std,settings\n"
+                   "PlanarReach6-v1,planner,1,-5.9,0.0,beam_width=5000; plan=24 24 0\n")
+    with pytest.raises(SystemExit, match=r"reference.csv has no plan column .*ddpp-bench reference --tasks PlanarReach6-v1"):
+        planner_plan("PlanarReach6-v1", old)

@@ -378,8 +378,9 @@ def test_reference_writes_the_planner_row_and_keeps_the_others(tmp_path, monkeyp
     The episodes are stubbed: the planner itself is tested above."""
     out = tmp_path / "reference_returns.csv"
     old = [dict(task="PlanarReach6-v1", policy="random", episodes="1000", return_mean="-12.2", return_std="1.4",
-                settings="seed=0"),
-           dict(task=TASK, policy="random", episodes="100", return_mean="3.55", return_std="0.62", settings="seed=0")]
+                settings="seed=0", plan=""),
+           dict(task=TASK, policy="random", episodes="100", return_mean="3.55", return_std="0.62", settings="seed=0",
+                plan="")]
     atomic_write_csv(out, old, reference.FIELDS)
     episodes = []
 
@@ -401,7 +402,7 @@ def test_reference_writes_the_planner_row_and_keeps_the_others(tmp_path, monkeyp
     assert rows[:2] == old and len(rows) == 3
     assert rows[2] == dict(task=TASK, policy="planner", episodes="2", return_mean="11.0", return_std="1.0",
                            settings=f"lookahead_depth=2; lookahead_width=3; candidates={FOLD} 3; "
-                                    "reward=head camera; seeds=5-6; returns=10.0000 12.0000")
+                                    "reward=head camera; seeds=5-6; returns=10.0000 12.0000", plan="")
     assert planner_plan(TASK, out) is None  # one plan per episode: none to replay
 
     # the greedy planner: the same search at depth 1, its own row beside the planner's

@@ -309,8 +309,9 @@ def beam_search_planner_row(task: str, cfg: ReferenceConfig) -> dict:
                                    reading=facts.default_reward_reading), s, w)
                 for s in cfg.joint_strides if s < n_links for w in cfg.stop_weights]
     (best, plan), stride, weight = max(variants, key=lambda v: v[0][0])
-    settings = f"beam_width={cfg.beam_width}; joint_stride={stride}; stop_weight={weight}; plan={' '.join(map(str, plan))}"
-    return dict(task=task, policy="planner", episodes=1, return_mean=round(best, 4), return_std=0.0, settings=settings)
+    settings = f"beam_width={cfg.beam_width}; joint_stride={stride}; stop_weight={weight}"
+    return dict(task=task, policy="planner", episodes=1, return_mean=round(best, 4), return_std=0.0, settings=settings,
+                plan=" ".join(map(str, plan)))
 
 
 def check_config(cfg: ReferenceConfig) -> None:
@@ -345,7 +346,7 @@ def greedy_reach_row(task: str, cfg: ReferenceConfig) -> dict:
     facts = task_class(task)
     total, plan = greedy_reach(facts.default_n_links, facts.default_reward_reading)
     return dict(task=task, policy="greedy_planner", episodes=1, return_mean=round(total, 4), return_std=0.0,
-                settings=f"best next reward; plan={' '.join(map(str, plan))}")
+                settings="best next reward", plan=" ".join(map(str, plan)))
 
 
 def ceiling_row(task: str, cfg: ReferenceConfig) -> dict:
@@ -389,7 +390,11 @@ def compute(cfg: ReferenceConfig) -> list[dict]:
             new_rows.append(row)
             print(f"{task}: {policy} {row['return_mean']} ± {row['return_std']} ({row['episodes']} episodes; "
                   f"{row['settings'][:60]})", flush=True)
-    atomic_write_csv(cfg.out, merged_rows(read_csv(cfg.out) if cfg.out.exists() else [], new_rows), FIELDS)
+    old = read_csv(cfg.out) if cfg.out.exists() else []
+    if old and "plan" not in old[0]:
+        raise SystemExit(f"{cfg.out} is a reference table from before its plan column; write to a new --out "
+                         "(that file is left as it is)")
+    atomic_write_csv(cfg.out, merged_rows(old, new_rows), FIELDS)
     searches = [cfg] * ("planner" in cfg.policies) + [replace(cfg, cloth_lookahead_depth=1)] * ("greedy_planner" in cfg.policies)
     for task in cfg.tasks:  # their rows hold the finished episodes now
         for search in searches:
