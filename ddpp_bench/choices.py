@@ -17,9 +17,15 @@ SimBackend = Literal["auto", "cpu", "gpu", "torch"]
 # The Printed ids: the reaching tasks under the paper's reward as printed (ddpp_bench.tasks.planar_reach).
 TaskId = Literal["PlanarReach6-v1", "PlanarReach15-v1", "PlanarReach-v1", "PlanarReach6Printed-v1", "PlanarReach15Printed-v1",
                  "PlanarReach6-v0", "PlanarReach15-v0", "PlanarReach-v0", "FlipCloth-v0"]
-# The tasks whose reward is the paper's as printed, for the layers that read results without the
-# simulator (their classes' default_reward_reading is "printed"; a test checks).
+# For the layers that read results without the simulator (tests/test_planar_reach.py checks both
+# against the task classes): the tasks whose reward is the paper's as printed (their classes'
+# default_reward_reading), and each task's schedule defaults (config.Schedule.task_defaults: the
+# paper's iterations, and 1 greedy episode per evaluation where the task is deterministic, else 10).
 PRINTED_REWARD_TASKS = ("PlanarReach6Printed-v1", "PlanarReach15Printed-v1")
+TASK_SCHEDULE_DEFAULTS = {
+    **{task: dict(iterations=14, eval_episodes=1) for task in get_args(TaskId) if task.startswith("PlanarReach")},
+    "FlipCloth-v0": dict(iterations=16, eval_episodes=10),
+}
 
 
 def check_choice(value, choices, what: str):

@@ -203,3 +203,23 @@ def test_rewording_the_verdict_table_changes_no_fact_it_reads(tmp_path, monkeypa
     monkeypatch.setattr(results, "short_machine", lambda device, isa: "REWORDED")
     assert facts() == before and verdicts_markdown(tmp_path) != table
     assert "REWORDED" in verdicts_markdown(tmp_path)
+
+
+@pytest.mark.slow
+def test_regenerating_the_archive_loads_no_simulator_and_repeats_it_byte_for_byte(tmp_path):
+    """``ddpp-bench results`` on a copy of results/: every table, the diagnosis and the generated
+    Markdown come out as committed, and the process never imports torch, optuna or the simulator."""
+    import shutil
+    import subprocess
+    import sys
+
+    copy = tmp_path / "results"
+    shutil.copytree(REPO / "results", copy, ignore=shutil.ignore_patterns("*.png", "*.db", "*.pt"))
+    out = subprocess.run([sys.executable, "-X", "importtime", "-m", "ddpp_bench.evidence.results", "--root", str(copy),
+                          "--docs-root", "None", "--no-plots"], capture_output=True, text=True, cwd=REPO, check=True)
+    imported = {line.rpartition("|")[2].strip() for line in out.stderr.splitlines()}
+    assert "ddpp_bench.evidence.leaderboard" in imported
+    assert not imported & {"torch", "optuna", "mani_skill", "sapien", "gymnasium"}
+    for path in sorted(copy.rglob("*")):
+        if path.is_file() and path.suffix in (".csv", ".md"):
+            assert path.read_text() == (REPO / "results" / path.relative_to(copy)).read_text(), path

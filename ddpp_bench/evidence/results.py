@@ -30,7 +30,7 @@ import tyro
 
 from ddpp_bench.evidence import paper_figures
 from ddpp_bench.agents import REGISTRY
-from ddpp_bench.choices import PRINTED_REWARD_TASKS
+from ddpp_bench.choices import PRINTED_REWARD_TASKS, TASK_SCHEDULE_DEFAULTS
 from ddpp_bench.evidence.claims import CLAIMS, PAPER_CLAIMS, STABILITY
 from ddpp_bench.config import PROTOCOLS, Schedule
 from ddpp_bench.evidence.stages import READING_STAGES, STAGES, TUNED_ON
@@ -126,7 +126,7 @@ def rests_on(folder: str, task: str, root: Path) -> str:
     under ``root`` recorded it)."""
     stages = stages_of(folder, task)
     notes = []
-    default_episodes = Schedule.task_defaults(task)["eval_episodes"]
+    default_episodes = TASK_SCHEDULE_DEFAULTS[task]["eval_episodes"]
     recorded = {read_run_record(path.parent).get("eval_episodes", default_episodes)
                 for path in (root / folder / task).glob("*/seed_*/config.json")}
     fewer = sorted(n for n in recorded if n < default_episodes)
@@ -142,7 +142,7 @@ def rests_on(folder: str, task: str, root: Path) -> str:
     if demonstrated:
         protocol = demonstrated[0]
         # the transitions of one episode per iteration, over the run
-        one_per_iteration = Schedule().steps_per_episode * Schedule.task_defaults(task)["iterations"]
+        one_per_iteration = Schedule().steps_per_episode * TASK_SCHEDULE_DEFAULTS[task]["iterations"]
         demos = protocol.demos.episodes_per_iteration * one_per_iteration
         if protocol.episodes_per_iteration is None:  # the demonstrations are not in the budget
             notes.append(f"{demos} transitions of the planner (whose return is 1.0) beside the samples")
