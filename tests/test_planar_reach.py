@@ -38,15 +38,20 @@ def test_spaces_and_start_state(env):
     assert torch.all(env.unwrapped.arm.get_qpos() == 0)
 
 
-def test_forward_kinematics_and_reward_after_random_actions(env):
-    n = env.num_actions // 5
-    rng = np.random.default_rng(0)
+def random_walk(env, seed: int):
+    """30 uniformly random actions from the reset: per step, the joint angles they give (numpy,
+    independent of the task) and what the env returned."""
+    rng = np.random.default_rng(seed)
     env.reset()
-    q = np.zeros(n)
+    q = np.zeros(env.num_actions // 5)
     for t in range(30):
         a = int(rng.integers(env.num_actions))
         q[a // 5] += INCREMENTS[a % 5]
-        _, reward, terminated, truncated, info = env.step(torch.tensor([a]))
+        yield t, q.copy(), env.step(torch.tensor([a]))
+
+
+def test_forward_kinematics_and_reward_after_random_actions(env):
+    for t, q, (_, reward, terminated, truncated, info) in random_walk(env, 0):
         tip = analytic_tip(q)
         np.testing.assert_allclose(info["ee_pos"][0].numpy(), tip, atol=1e-5)
         l1 = abs(TARGET_XY[0] - tip[0]) + abs(TARGET_XY[1] - tip[1])
@@ -415,13 +420,7 @@ def test_the_printed_reading_adds_the_y_term_and_the_named_tasks_fix_their_readi
     assert printed.unwrapped.reward_reading == "printed" and printed.num_actions == 5 * n_links
     assert make_env(f"PlanarReach{n_links}Printed-v1", sim_backend="torch").task.reward_reading == "printed"
     assert make_env(f"PlanarReach{n_links}-v1", sim_backend="torch").task.reward_reading == "parenthesised"
-    rng = np.random.default_rng(1)
-    printed.reset()
-    q = np.zeros(n_links)
-    for _ in range(30):
-        a = int(rng.integers(printed.num_actions))
-        q[a // 5] += INCREMENTS[a % 5]
-        _, reward, _, _, info = printed.step(torch.tensor([a]))
+    for _, q, (_, reward, _, _, info) in random_walk(printed, 1):
         x, y = analytic_tip(q)
         assert reward.item() == pytest.approx(-abs(TARGET_XY[0] - x) + abs(TARGET_XY[1] - y), abs=1e-5)
         assert info["l1_dist"].item() == pytest.approx(abs(TARGET_XY[0] - x) + abs(y), abs=1e-5)
