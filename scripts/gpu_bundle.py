@@ -6,7 +6,10 @@ Run on a CPU machine that reaches PyPI, after scripts/setup.sh (the versions are
 The GPU machine then installs them with
     pip install --no-index --no-deps --target /tmp/site .whl/*.whl
 Which wheels: the dependency closure of ROOTS as this venv resolved it, less what the GPU
-machine's image already holds (THERE) and what no task imports (NOT_LOADED).
+machine's image already holds (THERE) and what no task imports (NOT_LOADED). Each is repacked
+with LZMA: pip reads wheels with zipfile, which inflates LZMA members, and SAPIEN's shared
+libraries shrink by a quarter more than under deflate, room the growing archive needs beside
+them in the device call's working tree.
 """
 
 from __future__ import annotations
@@ -106,11 +109,12 @@ def download(name: str, version: str, out: Path) -> Path:
     return (got or set(match)).pop()
 
 
-def trim(wheel: Path, prefixes: list[str]) -> int:
-    """Drop ``prefixes`` from a wheel, its RECORD rewritten to match; returns bytes saved."""
+def repack(wheel: Path, prefixes: list[str]) -> int:
+    """Recompress a wheel with LZMA, ``prefixes`` dropped and its RECORD rewritten to match;
+    returns bytes saved."""
     size = wheel.stat().st_size
     with tempfile.NamedTemporaryFile(dir=wheel.parent, suffix=".whl", delete=False) as tmp:
-        with zipfile.ZipFile(wheel) as src, zipfile.ZipFile(tmp, "w", zipfile.ZIP_DEFLATED) as dst:
+        with zipfile.ZipFile(wheel) as src, zipfile.ZipFile(tmp, "w") as dst:
             kept = [i for i in src.infolist()  # data only: every Python module stays importable
                     if i.filename.endswith(".py") or not any(i.filename.startswith(p) for p in prefixes)]
             record = next(i.filename for i in kept if i.filename.endswith(".dist-info/RECORD"))
@@ -120,7 +124,7 @@ def trim(wheel: Path, prefixes: list[str]) -> int:
                 if info.filename == record:
                     rows = [r for r in data.decode().splitlines() if r.split(",")[0] in names]
                     data = ("\n".join(rows) + "\n").encode()
-                dst.writestr(info, data)
+                dst.writestr(info, data, compress_type=zipfile.ZIP_LZMA)
     Path(tmp.name).chmod(0o644)
     Path(tmp.name).replace(wheel)
     return size - wheel.stat().st_size
@@ -143,8 +147,8 @@ def main() -> None:
     out.mkdir(parents=True)
     for name, version in sorted(need.items()):
         wheel = download(name, version, out)
-        saved = trim(wheel, TRIM[name]) if name in TRIM else 0
-        print(f"{wheel.name}: {wheel.stat().st_size / 2**20:.1f} MiB" + (f" ({saved / 2**20:.1f} MiB trimmed)" if saved else ""))
+        saved = repack(wheel, TRIM.get(name, []))
+        print(f"{wheel.name}: {wheel.stat().st_size / 2**20:.1f} MiB ({saved / 2**20:.1f} MiB saved)")
     (out / "requirements.txt").write_text("".join(f"{n}=={v}\n" for n, v in sorted(need.items())))
     total = sum(w.stat().st_size for w in out.glob("*.whl"))
     print(f"{len(need)} wheels, {total / 2**20:.1f} MiB in {out}")

@@ -1,7 +1,11 @@
 """The offline GPU machine's bundle (scripts/gpu_bundle.py) and check (scripts/gpu_check.sh):
-the wheels fit beside the working tree, pip resolves them offline for CPython 3.12, every import
-they need is in them or on that machine, and the check's stages fit its 7 minutes."""
+the wheels fit beside the working tree, pip installs them offline for CPython 3.12 as their
+RECORDs say, every import they need is in them or on that machine, and the check's stages fit
+its 7 minutes."""
 
+import base64
+import csv
+import hashlib
 import re
 import subprocess
 import sys
@@ -80,15 +84,29 @@ def test_bundle_fits_beside_the_working_tree(bundle):
 
 
 @pytest.mark.slow
-def test_pip_resolves_the_bundle_offline_for_python_312(bundle, tmp_path):
+def test_pip_installs_the_bundle_offline_for_python_312_byte_for_byte(bundle, tmp_path):
+    """As the check installs it (--no-index --no-deps --target): every wheel resolves, and every
+    file lands as its RECORD's hash says, so pip inflated the LZMA members."""
     platforms = [arg for p in gpu_bundle.PLATFORMS for arg in ("--platform", p)]
-    done = subprocess.run([sys.executable, "-m", "pip", "install", "--dry-run", "--no-index", "--no-deps",
+    site = tmp_path / "site"
+    done = subprocess.run([sys.executable, "-m", "pip", "install", "-q", "--no-index", "--no-deps", "--no-compile",
                            "--find-links", str(bundle), "--python-version", "3.12", "--implementation", "cp",
-                           "--only-binary=:all:", *platforms, "--target", str(tmp_path / "site"),
+                           "--only-binary=:all:", *platforms, "--target", str(site),
                            "-r", str(bundle / "requirements.txt")], capture_output=True, text=True, timeout=300)
     assert done.returncode == 0, done.stderr
     wanted = {canonicalize_name(line.split("==")[0]) for line in (bundle / "requirements.txt").read_text().split()}
     assert {w.name.split("-")[0] for w in bundle.glob("*.whl")} and len(list(bundle.glob("*.whl"))) == len(wanted)
+    records = list(site.glob("*.dist-info/RECORD"))
+    assert len(records) == len(wanted)
+    checked = 0
+    for record in records:
+        for path, digest, _ in csv.reader(record.read_text().splitlines()):
+            if digest and not path.startswith("../"):  # console scripts land outside a --target's site
+                algo, _, expected = digest.partition("=")
+                got = base64.urlsafe_b64encode(hashlib.new(algo, (site / path).read_bytes()).digest()).rstrip(b"=")
+                assert got.decode() == expected, path
+                checked += 1
+    assert checked > 1000
 
 
 def wheel_metadata(wheel: Path) -> str:
