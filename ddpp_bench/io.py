@@ -93,6 +93,23 @@ def check_replaceable(path: Path, rows: Iterable[dict], key: Iterable[str]) -> N
                          "write elsewhere (--out) or remove the file to replace it")
 
 
+def check_own_table(path: Path, fieldnames: list[str], force: bool = False) -> None:
+    """Refuse (SystemExit naming the file) to replace an existing file unless it is a table of
+    this kind (its header is ``fieldnames``) or ``force``: a command overwrites only its own
+    outputs, never a file that it did not write."""
+    path = Path(path)
+    if force or not path.exists():
+        return
+    try:
+        with open(path, newline="") as f:
+            header = next(csv.reader(f), None)
+    except (OSError, UnicodeDecodeError, csv.Error):
+        header = None
+    if header != list(fieldnames):
+        raise SystemExit(f"{path} exists and is not this command's table (its first line is not "
+                         f"{','.join(fieldnames)}); write elsewhere, remove it, or pass --force to replace it")
+
+
 def read_csv(path: Path) -> list[dict[str, str]]:
     with open(path, newline="") as f:
         return list(csv.DictReader(f))

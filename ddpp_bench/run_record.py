@@ -5,6 +5,7 @@ commands that make no env (the leaderboard, a study's best); and how many thread
 
 from __future__ import annotations
 
+import csv
 import dataclasses
 import json
 import math
@@ -13,7 +14,7 @@ import re
 from pathlib import Path
 
 from ddpp_bench.config import CONFIG_FIELDS, DemoConfig, RunConfig
-from ddpp_bench.io import code_state, publishes, read_csv
+from ddpp_bench.io import code_state, publishes
 
 # Where runs made before the reference table moved into the package recorded it.
 LEGACY_REFERENCE = "runs/reference_returns.csv"
@@ -43,32 +44,104 @@ def check_reportable(out_root: Path, allow_dirty: bool) -> None:
                          "(git status); commit them first, or pass --allow-dirty to train anyway")
 
 
-def read_metrics(path: Path) -> list[dict[str, str]]:
-    """A metrics.csv's rows, refused (SystemExit naming the file and line) unless row k is
-    iteration k and every value is a finite number, or empty (no greedy episode that iteration;
-    a run that diverges stops before it writes a non-finite row)."""
-    rows = read_csv(path)
-    for line, row in enumerate(rows, start=2):  # line 1 is the header
-        def bad(why: str):
-            raise SystemExit(f"{path}, line {line}: {why}; the file is not a ddpp-bench run's metrics")
+class InvalidRun(SystemExit):
+    """A run folder whose records are not a ddpp-bench run's (checked_run): ``path``, the file (or
+    the folder) at fault, and ``why``; its message is one line naming both. A SystemExit, so that
+    a command that reads one run stops with it, while one that reads many (collect) lists it as
+    skipped and reads on."""
 
+    def __init__(self, path: Path, why: str):
+        self.path, self.why = Path(path), why
+        super().__init__(f"{path}: {why}")
+
+
+# The columns every reader relies on, in every metrics.csv ever written (later columns, such as
+# the DDPP sub-problems' or the start state's values, are optional: older runs lack them).
+REQUIRED_METRICS = ("iteration", "samples", "train_return_mean", "train_return_std", "greedy_return",
+                    "gradient_steps", "wall_seconds")
+# Blank where no greedy episode ran (eval_episodes = 0); the other required columns always hold
+# a number, the optional ones may be blank where they do not apply.
+GREEDY_PREFIX = "greedy_"
+
+
+def read_metrics(path: Path) -> list[dict[str, str]]:
+    """A metrics.csv's rows, refused (InvalidRun naming the file and line) unless its header holds
+    every REQUIRED_METRICS column once, row k is iteration k, every value is a finite number or
+    empty, the required columns but the greedy ones are never empty, and samples grow."""
+    def bad(why: str):
+        raise InvalidRun(path, f"{why}; the file is not a ddpp-bench run's metrics")
+
+    try:
+        with open(path, newline="") as f:
+            reader = csv.DictReader(f)
+            header, rows = reader.fieldnames, list(reader)
+    except FileNotFoundError:
+        raise InvalidRun(path, "no such file") from None
+    except (OSError, UnicodeDecodeError, csv.Error) as err:
+        bad(f"unreadable ({type(err).__name__}: {err})")
+    if not header:
+        bad("empty, not even a header")
+    if len(set(header)) != len(header):
+        bad(f"a column appears twice ({', '.join(sorted({h for h in header if header.count(h) > 1}))})")
+    if missing := [c for c in REQUIRED_METRICS if c not in header]:
+        bad(f"no {', '.join(missing)} column")
+    samples = -1.0
+    for line, row in enumerate(rows, start=2):  # line 1 is the header
         if None in row or None in row.values():
-            bad("wrong number of columns")
-        if row.get("iteration") != str(line - 1):
-            bad(f"iteration {row.get('iteration')!r} where {line - 1} belongs")
+            bad(f"line {line} has the wrong number of columns")
+        if row["iteration"] != str(line - 1):
+            bad(f"line {line}: iteration {row['iteration']!r} where {line - 1} belongs")
         for key, value in row.items():
             try:
                 finite = value == "" or math.isfinite(float(value))
             except ValueError:
                 finite = False
             if not finite:
-                bad(f"{key} is {value!r}, not a finite number")
+                bad(f"line {line}: {key} is {value!r}, not a finite number")
+            if value == "" and key in REQUIRED_METRICS and not key.startswith(GREEDY_PREFIX):
+                bad(f"line {line}: {key} is blank")
+        if float(row["samples"]) <= samples:
+            bad(f"line {line}: samples {row['samples']} do not grow")
+        samples = float(row["samples"])
     return rows
 
 
+@dataclasses.dataclass(frozen=True)
+class CheckedRun:
+    """A run folder whose config.json and metrics.csv passed checked_run: its record and rows."""
+
+    dir: Path
+    record: dict
+    rows: list[dict[str, str]]
+
+    @property
+    def finished(self) -> bool:
+        return len(self.rows) == self.record["iterations"]
+
+
+def checked_run(run_dir: Path) -> CheckedRun:
+    """A run folder's records, checked against each other before anything reads them: config.json
+    (read_run_record) and metrics.csv (read_metrics) with no more rows than the iterations the
+    record asks for, and a greedy return in every row where the run evaluates. InvalidRun, naming
+    the file and the fault, otherwise."""
+    run_dir = Path(run_dir)
+    record = read_run_record(run_dir)
+    path = run_dir / "metrics.csv"
+    rows = read_metrics(path)
+    if len(rows) > record["iterations"]:
+        raise InvalidRun(path, f"{len(rows)} rows, but config.json asks for {record['iterations']} iterations; "
+                               "one of them is not this run's")
+    if record.get("eval_episodes", 1) != 0:
+        if blank := [line for line, row in enumerate(rows, start=2) if row["greedy_return"] == ""]:
+            raise InvalidRun(path, f"line {blank[0]}: greedy_return blank, but config.json evaluates "
+                                   f"{record.get('eval_episodes', 'the default number of')} greedy episode(s) "
+                                   "every iteration")
+    return CheckedRun(run_dir, record, rows)
+
+
 def read_run_record(run_dir: Path) -> dict:
-    """A run folder's config.json as recorded, refused (SystemExit naming the file) if it is
-    missing, not JSON, or lacks the task, the algorithm or the iterations."""
+    """A run folder's config.json as recorded, refused (InvalidRun naming the file) if it is
+    missing, not JSON, or lacks the task, the algorithm or a whole number of iterations."""
     path = Path(run_dir) / "config.json"
     try:
         record = json.loads(path.read_text())
@@ -76,11 +149,18 @@ def read_run_record(run_dir: Path) -> dict:
             raise TypeError(f"a JSON {type(record).__name__}, not an object")
         missing = [key for key in ("task", "algo", "iterations") if key not in record]
     except FileNotFoundError:
-        raise SystemExit(f"{run_dir} is not a run folder (no config.json)") from None
+        raise InvalidRun(path, "no such file: the folder is not a run folder") from None
     except (OSError, ValueError, TypeError) as err:
-        raise SystemExit(f"{path} is not a run's record ({type(err).__name__}: {err})") from None
+        raise InvalidRun(path, f"not a run's record ({type(err).__name__}: {err})") from None
     if missing:
-        raise SystemExit(f"{path} is not a run's record (no {', '.join(missing)})")
+        raise InvalidRun(path, f"not a run's record (no {', '.join(missing)})")
+    for key in ("task", "algo"):
+        if not isinstance(record[key], str) or not record[key]:
+            raise InvalidRun(path, f"{key} is {record[key]!r}, not a name")
+    for key, least in (("iterations", 1), ("eval_episodes", 0)):
+        value = record.get(key, least)
+        if isinstance(value, bool) or not isinstance(value, int) or value < least:
+            raise InvalidRun(path, f"{key} is {value!r}, not a whole number >= {least}")
     return record
 
 
@@ -102,8 +182,8 @@ def load_run_config(run_dir: Path) -> RunConfig:
             kwargs["reference"] = Path(kwargs["reference"])
         return RunConfig(**kwargs)
     except (KeyError, TypeError, ValueError) as err:
-        raise SystemExit(f"{Path(run_dir) / 'config.json'} does not hold a run's settings "
-                         f"({type(err).__name__}: {err})") from None
+        raise InvalidRun(Path(run_dir) / "config.json", f"does not hold a run's settings "
+                                                        f"({type(err).__name__}: {err})") from None
 
 
 def machine_label(info: dict) -> str:

@@ -303,7 +303,7 @@ def test_a_demonstration_episode_leaves_the_envs_n_step_windows_alone():
 def _diagnosis_run(root: Path, seed: int, greedy: list[float], iterations: int | None = None, algo: str = "dqn",
                    end_loss: list[float] | None = None):
     folder = root / "expt" / "PlanarReach6-v1" / algo / f"seed_{seed}"
-    rows = [dict(iteration=i + 1, samples=150 * (i + 1), greedy_return=g, train_return_mean=-10.0, start_value=-3.0,
+    rows = [dict(iteration=i + 1, samples=150 * (i + 1), greedy_return=g, train_return_mean=-10.0, train_return_std=0.5, start_value=-3.0,
                  planner_start_value=-3.9, start_policy_entropy=0.6, gradient_steps=10 * (i + 1),
                  subproblem_end_loss="" if end_loss is None else end_loss[i], wall_seconds=1.0,
                  train_min_l1_dist=0.3 - 0.01 * i) for i, g in enumerate(greedy)]

@@ -342,7 +342,7 @@ def test_commit_is_dirty_for_changed_code_not_for_changed_results(tmp_path):
 def test_leaderboard_bad_input(tmp_path):
     with pytest.raises(SystemExit, match="no runs folder"):
         build(LeaderboardConfig(runs=tmp_path / "missing"))
-    with pytest.raises(SystemExit, match="no runs with metrics"):
+    with pytest.raises(SystemExit, match="no finished runs"):
         build(LeaderboardConfig(runs=tmp_path))
     with pytest.raises(SystemExit, match="unknown algo 'ppo'"):
         build(LeaderboardConfig(runs=tmp_path, algos=["ppo"]))
@@ -393,9 +393,10 @@ def test_progress_is_what_the_checkpoint_and_the_metrics_agree_on(tmp_path):
     assert finished_iterations(cfg.run_dir) == 2
     good = metrics.read_text()
     metrics.write_text(good + "garbage,row\n")
-    with pytest.raises(SystemExit, match=r"metrics.csv, line 4: wrong number of columns"):
+    with pytest.raises(SystemExit, match=r"metrics.csv: line 4 has the wrong number of columns"):
         finished_iterations(cfg.run_dir)
-    metrics.write_text(good + good.splitlines()[-1].replace("2,", "3,", 1) + "\n")  # a third row, checkpoint at 2
+    iteration, samples, rest = good.splitlines()[-1].split(",", 2)
+    metrics.write_text(good + f"3,{2 * int(samples)},{rest}\n")  # a third row, checkpoint at 2
     with pytest.raises(SystemExit, match=r"checkpoint.pt has done 2 iteration\(s\) and metrics.csv records 3"):
         finished_iterations(cfg.run_dir)
     metrics.write_text("\n".join(good.splitlines()[:2]) + "\n")  # killed between checkpoint and metrics
@@ -450,7 +451,7 @@ def test_a_malformed_run_record_stops_evaluate_in_one_line(tmp_path, record):
     from ddpp_bench.evaluate import EvalConfig, evaluate
 
     (tmp_path / "config.json").write_text(record)
-    with pytest.raises(SystemExit, match="config.json (is not|does not hold) a run's"):
+    with pytest.raises(SystemExit, match="config.json: (not|does not hold) a run's"):
         evaluate(EvalConfig(run=tmp_path))
 
 

@@ -6,6 +6,7 @@ from __future__ import annotations
 import statistics
 import sys
 from collections import defaultdict
+from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
@@ -13,7 +14,8 @@ import numpy as np
 from ddpp_bench.agents import AlgoName
 from ddpp_bench.choices import TaskId, check_choice
 from ddpp_bench.evidence.claims import STABILITY
-from ddpp_bench.run_record import read_metrics, read_run_record, recorded_protocol
+from ddpp_bench.io import atomic_write_csv
+from ddpp_bench.run_record import InvalidRun, checked_run, recorded_protocol
 
 
 # Per-seed scores with an IQM and its interval in the leaderboard: (raw name, normalized name).
@@ -25,21 +27,58 @@ SCORES = {"final_greedy_return": "normalized_score", "last3_greedy_return": "nor
 CLAIM_SCORES = (*SCORES, STABILITY)  # every score a claim may be tested on
 
 
+@dataclass(frozen=True)
+class Skipped:
+    """A run folder left out because its records failed the checks: the file at fault, and why."""
+
+    run: Path
+    file: str
+    why: str
+
+    @classmethod
+    def of(cls, run: Path, err: InvalidRun) -> "Skipped":
+        return cls(run, err.path.name if err.path.parent == run else str(err.path), err.why)
+
+    def line(self) -> str:
+        return f"skipped: {self.run}: {self.file}: {self.why}"
+
+
+SKIPPED_FIELDS = ["run", "file", "why"]
+
+
+def skipped_path(table: Path) -> Path:
+    """Where a table's skipped runs are listed: beside it, <table>_skipped.csv."""
+    return table.with_name(f"{table.stem}_skipped.csv")
+
+
+def write_skipped(path: Path, skipped: list[Skipped]) -> None:
+    """The skipped runs, one row each; no file when none was skipped (an earlier build's is
+    removed: the caller's check_own_table found it to be one)."""
+    if skipped:
+        atomic_write_csv(path, [dict(run=str(s.run), file=s.file, why=s.why) for s in skipped], SKIPPED_FIELDS)
+        print(f"wrote {path} ({len(skipped)} skipped run(s): never averaged)")
+    elif path.exists():
+        path.unlink()
+        print(f"removed {path}: no run was skipped this time")
+
+
 def finished_run(seed_dir: Path) -> dict | None:
-    """A run folder's record as {"seed", "rows", "config", "protocol"} if its metrics.csv holds
-    every iteration its config.json asks for, else None (still running, or stopped)."""
-    config = read_run_record(seed_dir)
-    rows = read_metrics(Path(seed_dir) / "metrics.csv")
-    if len(rows) < config["iterations"]:
+    """A run folder's record as {"seed", "rows", "config", "protocol"} if it passes checked_run and
+    its metrics.csv holds every iteration its config.json asks for, else None (still running, or
+    stopped); InvalidRun if it fails the checks."""
+    run = checked_run(seed_dir)
+    if not run.finished:
         return None
-    return dict(seed=Path(seed_dir).name, rows=rows, config=config, protocol=recorded_protocol(config))
+    return dict(seed=Path(seed_dir).name, rows=run.rows, config=run.record, protocol=recorded_protocol(run.record))
 
 
 def collect(runs: Path, tasks: list[str] | None = None, algos: list[str] | None = None
-            ) -> dict[tuple[str, str], list[dict]]:
+            ) -> tuple[dict[tuple[str, str], list[dict]], list[Skipped]]:
     """{(task, algo): [per-seed {"seed", "rows": metrics rows, "config": config.json, "protocol"}]}:
     the finished runs under ``runs`` (of ``tasks`` and ``algos``, default all), each (task, algo)
-    over the seeds that ran furthest."""
+    over the seeds that ran furthest; and the run folders skipped because they fail checked_run
+    (or repeat a seed), each printed as "skipped: <run>: <why>" on stderr. A skipped run is never
+    averaged, and it never decides which other runs are kept."""
     try:
         for what, wanted, choices in (("task", tasks, TaskId), ("algo", algos, AlgoName)):
             for value in wanted or []:
@@ -49,18 +88,31 @@ def collect(runs: Path, tasks: list[str] | None = None, algos: list[str] | None 
     if not runs.is_dir():
         raise SystemExit(f"no runs folder {runs}; train first (python -m ddpp_bench.run ...)")
     found: dict[tuple[str, str], list[dict]] = defaultdict(list)
-    unfinished = []
-    for metrics_path in sorted(runs.glob("*/*/seed_*/metrics.csv")):
-        seed_dir = metrics_path.parent
-        config = read_run_record(seed_dir)
-        task, algo = config["task"], config["algo"]  # the run's own record, not where the folder lies
+    unfinished, skipped, seen = [], [], {}
+    for seed_dir in sorted(d for d in runs.glob("*/*/seed_*") if d.is_dir()):
+        task_dir, algo_dir = seed_dir.parent.parent.name, seed_dir.parent.name
+        try:
+            run = checked_run(seed_dir)
+        except InvalidRun as err:  # judged by where it lies: its own record cannot be trusted
+            if not ((tasks and task_dir not in tasks) or (algos and algo_dir not in algos)):
+                skipped.append(Skipped.of(seed_dir, err))
+            continue
+        task, algo = run.record["task"], run.record["algo"]  # the run's own record, not where the folder lies
         if (tasks and task not in tasks) or (algos and algo not in algos):
             continue
-        run = finished_run(seed_dir)
-        if run is None:
-            unfinished.append(f"{seed_dir} ({len(read_metrics(metrics_path))} of {config['iterations']} iterations)")
+        key = (task, algo, run.record.get("seed", seed_dir))
+        if key in seen:
+            skipped.append(Skipped(seed_dir, "config.json", f"records seed {key[2]} of {task} {algo}, as "
+                                                            f"{seen[key]} does: a copy is not another seed"))
             continue
-        found[(task, algo)].append(run)
+        seen[key] = seed_dir
+        if not run.finished:
+            unfinished.append(f"{seed_dir} ({len(run.rows)} of {run.record['iterations']} iterations)")
+            continue
+        found[(task, algo)].append(dict(seed=seed_dir.name, rows=run.rows, config=run.record,
+                                        protocol=recorded_protocol(run.record)))
+    for s in skipped:
+        print(s.line(), file=sys.stderr)
     if unfinished:
         print(f"leaderboard: {len(unfinished)} unfinished run(s) left out: {'; '.join(unfinished)}", file=sys.stderr)
     # Rows and claims compare runs of one condition: each protocol has its own --runs folder.
@@ -72,9 +124,9 @@ def collect(runs: Path, tasks: list[str] | None = None, algos: list[str] | None 
             raise SystemExit(f"{runs}/{task} mixes runs of protocols {', '.join(sorted(names))}; "
                              "give each protocol its own runs folder")
     if not found:
-        raise SystemExit(f"no runs with metrics under {runs}" + (" for the given --tasks/--algos"
-                                                                   if tasks or algos else ""))
-    return {pair: longest_runs(pair, seeds) for pair, seeds in found.items()}
+        raise SystemExit(f"no finished runs under {runs}" + (" for the given --tasks/--algos" if tasks or algos else "")
+                         + (f" ({len(skipped)} skipped)" if skipped else ""))
+    return {pair: longest_runs(pair, seeds) for pair, seeds in found.items()}, skipped
 
 
 def longest_runs(pair: tuple[str, str], seeds: list[dict]) -> list[dict]:

@@ -19,13 +19,15 @@ over seeds: a diverging fit shows there first). Runs still in progress are left 
 from __future__ import annotations
 
 import statistics
+import sys
 from dataclasses import dataclass
 from pathlib import Path
 
 import tyro
 
-from ddpp_bench.evidence.collect import finished_run
-from ddpp_bench.io import atomic_write_csv, check_replaceable
+from ddpp_bench.evidence.collect import SKIPPED_FIELDS, Skipped, finished_run, skipped_path, write_skipped
+from ddpp_bench.io import atomic_write_csv, check_own_table, check_replaceable
+from ddpp_bench.run_record import InvalidRun
 from ddpp_bench.reference_table import load_reference
 
 # How far above the never-move return a greedy return must be to beat it: a run that holds still
@@ -33,6 +35,7 @@ from ddpp_bench.reference_table import load_reference
 # against -9.51 on PlanarReach), and any move that beats standing still gains far more than this.
 NEVER_MOVE_TOLERANCE = 1e-3
 CLOSEST_COLUMN = "train_min_l1_dist"  # the smallest tip-to-target distance of an iteration's training
+DIAGNOSED = ("start_value", "start_policy_entropy")  # optional metrics columns the summary reads
 FIELDS = ["experiment", "task", "algo", "seeds", "seeds_running", "samples", "greedy_final_mean", "greedy_final_std",
           "greedy_final_min", "greedy_final_max", "seeds_beating_never_move", "greedy_last5_mean",
           "seeds_last5_beating_never_move", "greedy_best_iteration_mean",
@@ -65,9 +68,19 @@ def summarize(cfg: DiagnosisConfig) -> list[dict]:
         key = (seed_dir.parents[2].name, seed_dir.parents[1].name, seed_dir.parent.name)
         groups.setdefault(key, []).append(seed_dir)
     reference = load_reference(cfg.reference)
-    table = []
+    table, skipped = [], []
     for (experiment, task, algo), seed_dirs in sorted(groups.items()):
-        finished = [finished_run(d) for d in seed_dirs]
+        finished = []
+        for seed_dir in seed_dirs:
+            try:
+                run = finished_run(seed_dir)
+                if run is not None and (missing := [c for c in DIAGNOSED if not run["rows"][-1].get(c)]):
+                    raise InvalidRun(seed_dir / "metrics.csv", f"no {', '.join(missing)} in its last row; "
+                                                                      "the diagnosis reads them")
+                finished.append(run)
+            except InvalidRun as err:
+                skipped.append(Skipped.of(seed_dir, err))
+                print(skipped[-1].line(), file=sys.stderr)
         done = [(run["rows"], run["config"]) for run in finished if run is not None]
         if not done:
             continue
@@ -100,8 +113,10 @@ def summarize(cfg: DiagnosisConfig) -> list[dict]:
         table.append(row)
     out = cfg.runs / "summary.csv" if cfg.out is None else cfg.out
     check_replaceable(out, table, ("experiment", "task", "algo"))
+    check_own_table(skipped_path(out), SKIPPED_FIELDS)
     atomic_write_csv(out, table, FIELDS)
     print(f"wrote {out} ({len(table)} rows)")
+    write_skipped(skipped_path(out), skipped)
     for r in table:
         print(f"  {r['experiment']:<14} {r['algo']:<10} {r['seeds']} seeds  greedy {r['greedy_final_mean']:8.3f} "
               f"± {r['greedy_final_std']:.3f}  beat never-move {r.get('seeds_beating_never_move', '-')}/{r['seeds']}"

@@ -68,8 +68,8 @@ import tyro
 from ddpp_bench.evidence import stats
 from ddpp_bench.agents import AlgoName
 from ddpp_bench.evidence.claims import CLAIMS, Verdict
-from ddpp_bench.evidence.collect import SCORES, collect, seed_scores
-from ddpp_bench.io import atomic_write_csv, atomic_write_text, check_replaceable
+from ddpp_bench.evidence.collect import SCORES, SKIPPED_FIELDS, collect, seed_scores, skipped_path, write_skipped
+from ddpp_bench.io import atomic_write_csv, atomic_write_text, check_own_table, check_replaceable
 from ddpp_bench.reference_table import REFERENCE_POLICIES, load_reference
 from ddpp_bench.run_record import recorded_device_isa
 from ddpp_bench.evidence.report import markdown_tables, plot_profile, plot_task
@@ -205,7 +205,7 @@ def claim_rows(scores: dict[tuple[str, str], dict[str, np.ndarray]], protocols: 
 
 
 def build(cfg: LeaderboardConfig) -> list[dict]:
-    found = collect(cfg.runs, cfg.tasks, cfg.algos)
+    found, skipped = collect(cfg.runs, cfg.tasks, cfg.algos)
     reference = load_reference(cfg.reference)
     scores = {pair: seed_scores(seeds) for pair, seeds in found.items()}
     table = summarize(found, scores, reference, cfg)
@@ -217,6 +217,7 @@ def build(cfg: LeaderboardConfig) -> list[dict]:
     check_replaceable(out, table, ("task", "algo"))  # all checked before any is written
     check_replaceable(claims_path, claims, ("claim", "task", "score"))
     check_replaceable(made_on_path, machines, ("task", "algo", "device", "isa", "commit"))
+    check_own_table(skipped_path(out), SKIPPED_FIELDS)
     atomic_write_csv(out, table, FIELDS)
     print(f"wrote {out} ({len(table)} rows)")
     for row in table:
@@ -231,6 +232,7 @@ def build(cfg: LeaderboardConfig) -> list[dict]:
     print(f"wrote {made_on_path} ({len(machines)} rows)")
     atomic_write_text(out_dir / "leaderboard.md", markdown_tables(table, claims, machines))
     print(f"wrote {out_dir / 'leaderboard.md'}")
+    write_skipped(skipped_path(out), skipped)
     for row in claims:
         print(f"  {row['task']:<18} {row['claim']:<22} {row['score']:<20} P = {row['probability_of_improvement']:.2f} "
               f"[{row['ci_low']:.2f}, {row['ci_high']:.2f}]: {row['verdict']}")

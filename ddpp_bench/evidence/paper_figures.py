@@ -41,7 +41,7 @@ def curve_rows(root: Path) -> list[dict]:
         for folder, task in panels:
             if not (root / folder / task).is_dir():
                 continue
-            found = collect(root / folder, tasks=[task], algos=[a for a in FIGURE_AGENTS
+            found, _ = collect(root / folder, tasks=[task], algos=[a for a in FIGURE_AGENTS
                                                                 if (root / folder / task / a).is_dir()])
             for algo in FIGURE_AGENTS:
                 seeds = found.get((task, algo), [])

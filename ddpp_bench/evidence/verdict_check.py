@@ -25,7 +25,7 @@ from ddpp_bench.agents import AlgoName
 from ddpp_bench.io import atomic_write_csv, commit_label, read_csv
 from ddpp_bench.evidence.leaderboard import SCORES, seed_scores, verdict
 from ddpp_bench.evidence.rerun import RerunConfig, rerun
-from ddpp_bench.run_record import machine_label, read_metrics, read_run_record
+from ddpp_bench.run_record import checked_run, machine_label, read_run_record
 from ddpp_bench.evidence.stats import improvement_interval
 from ddpp_bench.sweep import parse_seeds
 from ddpp_bench.choices import TaskId
@@ -93,9 +93,10 @@ def _committed_runs(runs: Path, claim: CheckedClaim) -> dict[str, list[Path]]:
 
 
 def _require_finished(dirs: list[Path]) -> None:
-    missing = [str(d) for d in dirs if not (d / "metrics.csv").exists()]
-    if missing:
-        raise SystemExit(f"no finished run in {', '.join(missing)}")
+    """Every run checked (checked_run: InvalidRun names the first that fails) and finished."""
+    unfinished = [str(d) for d in dirs if not checked_run(d).finished]
+    if unfinished:
+        raise SystemExit(f"no finished run in {', '.join(unfinished)}")
 
 
 def trained_by(dirs: list[Path]) -> tuple[str, str]:
@@ -110,7 +111,7 @@ def trained_by(dirs: list[Path]) -> tuple[str, str]:
 
 
 def _scores(dirs: list[Path]) -> dict:
-    return seed_scores([{"rows": read_metrics(d / "metrics.csv")} for d in dirs])
+    return seed_scores([{"rows": checked_run(d).rows} for d in dirs])
 
 
 def _estimate(better: dict, worse: dict, score: str, cfg: VerdictCheckConfig) -> tuple[str, str]:
