@@ -5,6 +5,8 @@ per-algorithm hyperparameter groups, planner demonstrations and the named protoc
 from __future__ import annotations
 
 import dataclasses
+import re
+from collections import Counter
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Annotated, Literal
@@ -16,6 +18,40 @@ from ddpp_bench.choices import AgentObs, SimBackend, TaskId, TorchDevice, check_
 
 # Which RunConfig field holds each algorithm's hyperparameters (the CLI groups --ddpp.*, ...).
 CONFIG_FIELDS = {entry.config: entry.group for entry in REGISTRY.values()}
+
+# A run's env seeds (rollout.py): its training episodes count up from seed * SEED_STRIDE, and its
+# greedy evaluations from EVAL_SEED_OFFSET above that (no evaluation reuses a training episode's seed).
+SEED_STRIDE = 100_003
+EVAL_SEED_OFFSET = 1_000_000
+# ManiSkill seeds its episodes with numpy's RandomState, which takes seeds below 2**32: the largest
+# run seed whose env seeds all stay below it (the agent's torch generators take any of these).
+MAX_SEED = (2**32 - EVAL_SEED_OFFSET - SEED_STRIDE) // SEED_STRIDE
+_SEED_PART = re.compile(r"(\d+)(?:(-)(\d*))?")
+
+
+def parse_seeds(text: str, flag: str = "--seeds") -> list[int]:
+    """'0-4' -> [0, 1, 2, 3, 4]; '0,2,7' -> [0, 2, 7]; '100-101,5' -> [100, 101, 5]: the one
+    reading of a seed list (sweep, tune, experiments, the stage table). Refused (ValueError
+    naming ``flag``): an empty or open part ('0-', '-3', '1,,2'), a range that runs backwards,
+    a seed above MAX_SEED (checked before any range is expanded) and a seed given twice."""
+    seeds: list[int] = []
+    for part in text.split(","):
+        match = _SEED_PART.fullmatch(part.strip())
+        if match is None or (match[2] and not match[3]):
+            what = repr(part.strip()) if part.strip() else "an empty part"
+            raise ValueError(f"bad {flag} '{text}': {what} is not a seed or a range low-high of seeds "
+                             "(e.g. 0-4, or 0,2,7)")
+        low, high = int(match[1]), int(match[3] or match[1])
+        if high < low:
+            raise ValueError(f"bad {flag} '{text}': the range {part.strip()} is empty (write it low-high)")
+        if high > MAX_SEED:
+            raise ValueError(f"bad {flag} '{text}': seed {high} is above {MAX_SEED}, the largest whose episode seeds "
+                             "numpy's RandomState (ManiSkill's) takes")
+        seeds += range(low, high + 1)
+    if twice := sorted(seed for seed, n in Counter(seeds).items() if n > 1):
+        raise ValueError(f"bad {flag} '{text}': seed(s) {', '.join(map(str, twice[:5]))} given twice; "
+                         "each seed is one run")
+    return seeds
 
 
 @dataclass
@@ -168,6 +204,9 @@ class RunConfig(Schedule, AgentConfigGroups):
         for name in ("num_envs", "torch_threads"):
             if getattr(self, name) is not None and getattr(self, name) < 1:
                 raise ValueError(f"{name} must be >= 1, got {getattr(self, name)}")
+        if not 0 <= self.seed <= MAX_SEED:
+            raise ValueError(f"seed must be in [0, {MAX_SEED}] (the largest whose episode seeds numpy's RandomState, "
+                             f"ManiSkill's, takes), got {self.seed}")
         if self.protocol != "custom":
             self._apply_protocol(PROTOCOLS[self.protocol])
         if self.episodes_per_iteration % self.num_envs:

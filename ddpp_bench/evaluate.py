@@ -58,6 +58,9 @@ def evaluate(cfg: EvalConfig) -> list[float]:
     if not folder.checkpoint.exists():
         raise SystemExit(f"{cfg.run} has no checkpoint to evaluate")
     state = folder.load_state()  # refused before the (slow) env is built if other settings made it
+    if cfg.seeds_of is not None and cfg.seeds_of[0] > run_cfg.iterations:
+        raise SystemExit(f"--seeds-of: iteration {cfg.seeds_of[0]} is past the run's last, {run_cfg.iterations} "
+                         f"(its config.json)")
     torch.set_num_threads(run_cfg.torch_threads)
     device = resolve_device(run_cfg.device)
     video_dir = Path(cfg.run) / "videos" if cfg.video else None

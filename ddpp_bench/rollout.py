@@ -9,11 +9,7 @@ from typing import NamedTuple
 import torch
 
 from ddpp_bench.choices import TorchDevice, check_choice
-
-# A run's env seeds: its training episodes count up from seed * SEED_STRIDE, and its greedy
-# evaluations from EVAL_SEED_OFFSET above that (no evaluation reuses a training episode's seed).
-SEED_STRIDE = 100_003
-EVAL_SEED_OFFSET = 1_000_000
+from ddpp_bench.config import EVAL_SEED_OFFSET, SEED_STRIDE
 
 
 def evaluation_seed_base(run_seed: int, iteration: int, eval_episodes: int) -> int:

@@ -30,27 +30,9 @@ import tyro
 
 from ddpp_bench.agents import REGISTRY, AlgoName
 from ddpp_bench.config import (CONFIG_FIELDS, AgentConfigGroups, DemoConfig, ProtocolName, RayConfig, RunConfig,
-                               Schedule)
+                               Schedule, parse_seeds)
 from ddpp_bench.run_record import available_cores, check_reportable, differing_settings, load_run_config, with_threads
 from ddpp_bench.choices import AgentObs, TaskId
-
-
-def parse_seeds(text: str) -> list[int]:
-    """'0-4' -> [0, 1, 2, 3, 4]; '0,2,7' -> [0, 2, 7]; '100-101,5' -> [100, 101, 5]."""
-    seeds: list[int] = []
-    try:
-        for part in text.split(","):
-            lo, _, hi = part.strip().partition("-")
-            if hi and int(hi) < int(lo):
-                raise ValueError(f"bad --seeds '{text}': the range {part.strip()} is empty (write it low-high)")
-            seeds += list(range(int(lo), int(hi) + 1)) if hi else [int(lo)]
-    except ValueError as err:
-        if str(err).startswith("bad --seeds"):
-            raise
-        raise ValueError(f"bad --seeds '{text}': use a range like 0-4 or a list like 0,2,7") from None
-    if not seeds:
-        raise ValueError(f"bad --seeds '{text}': no seeds")
-    return seeds
 
 
 @dataclass

@@ -25,11 +25,11 @@ from tqdm import tqdm
 
 from ddpp_bench.agents import make_agent
 from ddpp_bench.agents.base import Agent, DivergenceError
-from ddpp_bench.config import RunConfig
+from ddpp_bench.config import SEED_STRIDE, RunConfig
 from ddpp_bench.envs import make_env
 from ddpp_bench.io import exclusive_lock
 from ddpp_bench.reference_table import REFERENCE_RETURNS, planner_plan
-from ddpp_bench.rollout import (SEED_STRIDE, evaluate_greedy, evaluation_seed_base, planner_episode, resolve_device,
+from ddpp_bench.rollout import (evaluate_greedy, evaluation_seed_base, planner_episode, resolve_device,
                                 run_episodes)
 from ddpp_bench.run_folder import RunFolder, exploration_field
 from ddpp_bench.run_record import check_reportable, with_threads

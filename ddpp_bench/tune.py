@@ -46,7 +46,8 @@ from ddpp_bench.agents import (AgentConfig, AlgoName, AugDDPPConfig, Bootstrappe
 from ddpp_bench.config import CONFIG_FIELDS, AgentConfigGroups, RunConfig, Schedule
 from ddpp_bench.io import atomic_write_csv, exclusive_lock, read_csv
 from ddpp_bench.run_record import check_reportable, with_threads
-from ddpp_bench.sweep import parse_seeds, worker_pool
+from ddpp_bench.config import parse_seeds
+from ddpp_bench.sweep import worker_pool
 from ddpp_bench.choices import TaskId, check_choice
 
 FIRST_TUNING_SEED = 100  # seeds below are reported ones (0-9) or kept for them

@@ -11,6 +11,7 @@ import torch
 from torch import nn
 
 from ddpp_bench.agents import DDPPConfig, DQNConfig, MDQNConfig, make_agent
+from ddpp_bench.agents.configs import ETA_RANGE
 from ddpp_bench.agents.ddpp import dpp_step, dpp_teaching_signal, soft_max_operator
 from ddpp_bench.agents.dqn import dqn_target
 from ddpp_bench.agents.memory import ReplayMemory, Transitions
@@ -218,6 +219,28 @@ def test_duel_ddpp_agent_network_satisfies_eq15():
     with torch.no_grad():
         prefs, value = agent.net(obs), agent.net[1].value(agent.net[0](obs)).squeeze(1)
     assert torch.allclose(soft_max_operator(prefs, 2.0, "lse"), value, atol=1e-5)
+
+
+@pytest.mark.parametrize("algo", ["ddpp", "duel_ddpp"])
+@pytest.mark.parametrize("operator", ["lse", "boltzmann"])
+@pytest.mark.parametrize("eta", ETA_RANGE)
+def test_ddpp_stays_finite_at_both_ends_of_eta(algo, operator, eta):
+    agent, batch = filled_agent(algo, DDPPConfig(eta=eta, operator=operator, batch_size=6))
+    assert torch.isfinite(agent.teaching_signal(batch)).all()
+    with torch.no_grad():
+        prefs = agent.net(batch.obs) * 1e3  # far larger preferences than a reaching run reaches
+    probs = softmax_log_policy(prefs, eta).exp()
+    assert torch.isfinite(probs).all() and torch.allclose(probs.sum(dim=1), torch.ones(len(probs)))
+    assert torch.isfinite(soft_max_operator(prefs, eta, operator)).all()
+    for _ in range(3):
+        assert math.isfinite(agent.fit_minibatch())
+    agent.check_finite()  # raises DivergenceError on a non-finite parameter
+
+
+@pytest.mark.parametrize("eta", [0.0, 1e-4, 1e4, 1e300])
+def test_eta_outside_its_range_is_refused_naming_it(eta):
+    with pytest.raises(ValueError, match=r"DDPPConfig.eta=.*must be in \[0.001, 1000\]"):
+        DDPPConfig(eta=eta)
 
 
 @pytest.mark.parametrize("scale", [1e4, -1e4])

@@ -12,7 +12,7 @@ from hypothesis import strategies as st
 
 from ddpp_bench.agents import REGISTRY, config_type
 from ddpp_bench.cloth import Cloth, ClothConfig
-from ddpp_bench.sweep import parse_seeds
+from ddpp_bench.config import parse_seeds
 from ddpp_bench.tasks.common import validate_discrete_actions
 
 NUMBERS = st.one_of(st.floats(allow_nan=True, allow_infinity=True), st.integers(-10**6, 10**6))

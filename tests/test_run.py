@@ -24,7 +24,8 @@ from ddpp_bench.evidence.leaderboard import FIELDS as LEADERBOARD_FIELDS
 from ddpp_bench.evidence.leaderboard import LeaderboardConfig, build
 from ddpp_bench.training import train, train_seeds
 from ddpp_bench.run_folder import metric_fields
-from ddpp_bench.sweep import SweepConfig, parse_seeds, sweep
+from ddpp_bench.config import parse_seeds
+from ddpp_bench.sweep import SweepConfig, sweep
 
 REPO = Path(__file__).resolve().parent.parent
 # Small and quick: 2 episodes of 10 steps per iteration, few gradient steps.

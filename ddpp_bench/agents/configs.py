@@ -117,6 +117,11 @@ def completed_config(config_cls: type[AgentConfig], recorded: dict) -> dict:
 
 
 Operator = Literal["lse", "boltzmann"]
+# η's valid range. Above it η·P leaves float32 once |P| > 3e35 (nan policies); below it the
+# log-sum-exp operator's (1/η)·log m term, the price of a near-uniform policy, swamps every
+# reward (≈ 3.6e3 per step at m = 36) and the preferences diverge. Inside it every teaching
+# signal and policy is finite (tests/test_agents_targets.py, at both ends).
+ETA_RANGE = (1e-3, 1e3)
 
 
 @dataclass
@@ -127,7 +132,7 @@ class DDPPConfig(AgentConfig):
     (docs/tuning.md: N and the cap are set by that compute budget)."""
 
     eta: float = 1.0
-    """Inverse temperature η > 0 of the KL penalty and of the policy softmax (Eq. 9). Each DPP
+    """Inverse temperature η ∈ [1e-3, 1e3] (ETA_RANGE) of the KL penalty and of the policy softmax (Eq. 9). Each DPP
     step moves P(s,a) by about the advantage (≈ 0.01–0.05 between reaching actions), so after
     ~140 steps η = 1 gives policy ratios of e^(η·140·0.03) ≈ 70 between good and bad actions,
     while the first iterations still explore almost uniformly."""
@@ -153,7 +158,7 @@ class DDPPConfig(AgentConfig):
 
     def __post_init__(self) -> None:
         super().__post_init__()
-        require(self, "eta", self.eta > 0.0, "> 0")
+        require(self, "eta", ETA_RANGE[0] <= self.eta <= ETA_RANGE[1], f"in [{ETA_RANGE[0]:g}, {ETA_RANGE[1]:g}]")
         require(self, "operator", self.operator in ("lse", "boltzmann"), "'lse' or 'boltzmann'")
         require(self, "num_subproblems", self.num_subproblems >= 1, ">= 1")
         require(self, "threshold", self.threshold > 0.0, "> 0")

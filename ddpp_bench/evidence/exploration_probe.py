@@ -38,7 +38,7 @@ from ddpp_bench.envs import make_env
 from ddpp_bench.io import atomic_write_csv, git_commit, read_csv
 from ddpp_bench.machine import device_name
 from ddpp_bench.run_record import check_reportable
-from ddpp_bench.sweep import parse_seeds
+from ddpp_bench.config import parse_seeds
 from ddpp_bench.tasks.planar_reach import EPISODE_STEPS, PlanarReachEnv
 
 BASELINES = ("uniform", "one_action")

@@ -27,7 +27,7 @@ from ddpp_bench.evidence.leaderboard import SCORES, seed_scores, verdict
 from ddpp_bench.evidence.rerun import RerunConfig, rerun
 from ddpp_bench.run_record import checked_run, machine_label, read_run_record
 from ddpp_bench.evidence.stats import improvement_interval
-from ddpp_bench.sweep import parse_seeds
+from ddpp_bench.config import parse_seeds
 from ddpp_bench.choices import TaskId
 from ddpp_bench.evidence.stages import STAGES
 
