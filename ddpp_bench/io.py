@@ -100,14 +100,18 @@ def check_own_table(path: Path, fieldnames: list[str], force: bool = False) -> N
     path = Path(path)
     if force or not path.exists():
         return
-    try:
-        with open(path, newline="") as f:
-            header = next(csv.reader(f), None)
-    except (OSError, UnicodeDecodeError, csv.Error):
-        header = None
-    if header != list(fieldnames):
+    if read_csv_header(path) != list(fieldnames):
         raise SystemExit(f"{path} exists and is not this command's table (its first line is not "
                          f"{','.join(fieldnames)}); write elsewhere, remove it, or pass --force to replace it")
+
+
+def read_csv_header(path: Path) -> list[str] | None:
+    """A CSV file's first line as column names; None if it is not a readable text table."""
+    try:
+        with open(path, newline="") as f:
+            return next(csv.reader(f), None)
+    except (OSError, UnicodeDecodeError, csv.Error):
+        return None
 
 
 def read_csv(path: Path) -> list[dict[str, str]]:

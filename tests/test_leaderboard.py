@@ -192,9 +192,16 @@ def test_runs_are_read_from_their_own_records_and_unfinished_ones_left_out(board
     assert set(table) == {(REACH, "dqn")} and table[(REACH, "dqn")]["seeds"] == "1"
     assert "1 unfinished run(s) left out" in capsys.readouterr().err
     metrics = tmp_path / REACH / "dqn" / "seed_1" / "metrics.csv"
-    metrics.write_text(metrics.read_text() + "4,garbage\n")
-    with pytest.raises(SystemExit, match="metrics.csv, line 5: wrong number of columns"):
-        build(LeaderboardConfig(runs=tmp_path, reference=reference, plots=False))
+    good = metrics.read_text()
+    metrics.write_text(good + "4,garbage\n")  # corrupted: skipped, saying why, and the rest still read
+    build(LeaderboardConfig(runs=tmp_path, reference=reference, plots=False))
+    assert f"skipped: {metrics.parent}: metrics.csv: line 5 has the wrong number of columns" in capsys.readouterr().err
+    assert read_csv(tmp_path / "leaderboard.csv") == [table[(REACH, "dqn")]]
+    (listed,) = read_csv(tmp_path / "leaderboard_skipped.csv")
+    assert (listed["run"], listed["file"]) == (str(metrics.parent), "metrics.csv")
+    metrics.write_text(good)  # mended: the list goes
+    build(LeaderboardConfig(runs=tmp_path, reference=reference, plots=False))
+    assert not (tmp_path / "leaderboard_skipped.csv").exists()
 
 
 def test_a_narrower_rerun_refuses_to_replace_rows_it_did_not_compute(board, tmp_path, capsys):

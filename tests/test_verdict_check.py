@@ -43,7 +43,7 @@ def test_verdict_check_on_this_machine(tmp_path):
     with open(table, newline="") as f:
         written = list(csv.DictReader(f))
     assert [r["claim"] for r in written] == ["mdqn > dqn"] + ["ddpp > dqn"] * len(SCORES)
-    with pytest.raises(SystemExit, match="no finished run"):
+    with pytest.raises(SystemExit, match=r"seed_5/config.json: no such file"):
         check(VerdictCheckConfig(runs=published, task="PlanarReach6-v1", better="ddpp", worse="dqn", seeds="5",
                                  out_root=tmp_path / "check"))
     # the fixed subset's cloth runs are not in this folder: nothing is trained before that is said

@@ -57,8 +57,8 @@ import tyro
 
 from ddpp_bench.config import Schedule
 from ddpp_bench.envs import make_env
-from ddpp_bench.io import atomic_write_csv, atomic_write_json, read_csv
-from ddpp_bench.reference_table import FIELDS, Policy
+from ddpp_bench.io import atomic_write_csv, atomic_write_json, check_own_table, read_csv_header
+from ddpp_bench.reference_table import FIELDS, Policy, read_reference
 from ddpp_bench.tasks import TaskId, flip_cloth, task_class
 from ddpp_bench.tasks.planar_reach import (EPISODE_STEPS, INCREMENTS, action_deltas, paper_reward,
                                            planar_fk, sequence_rewards)
@@ -97,7 +97,10 @@ class ReferenceConfig:
     render threads share the cores (2 threads made the cloth planner over 10x slower on 2
     busy cores)."""
     out: Path = Path("runs/reference_returns.csv")
-    """The table to write into (its rows of other tasks and policies are kept)."""
+    """The table to write into (its rows of other tasks and policies are kept). An existing file
+    that is not a reference table is refused, unless --force."""
+    force: bool = False
+    """Replace --out even when it is not a reference table (nothing of it is kept)."""
 
 
 def random_returns(task: str, episodes: int, seed: int) -> list[float]:
@@ -315,6 +318,11 @@ def beam_search_planner_row(task: str, cfg: ReferenceConfig) -> dict:
 
 
 def check_config(cfg: ReferenceConfig) -> None:
+    if cfg.out.exists() and not cfg.force:
+        if set(read_csv_header(cfg.out) or ()) == set(FIELDS) - {"plan"}:
+            raise SystemExit(f"{cfg.out} is a reference table from before its plan column; write to a new --out "
+                             "(that file is left as it is)")
+        check_own_table(cfg.out, FIELDS)
     for task in cfg.tasks:
         task_class(task)  # raises on an unknown task
     if cfg.random_episodes < 1 or cfg.beam_width < 1 or cfg.torch_threads < 1:
@@ -390,10 +398,7 @@ def compute(cfg: ReferenceConfig) -> list[dict]:
             new_rows.append(row)
             print(f"{task}: {policy} {row['return_mean']} ± {row['return_std']} ({row['episodes']} episodes; "
                   f"{row['settings'][:60]})", flush=True)
-    old = read_csv(cfg.out) if cfg.out.exists() else []
-    if old and "plan" not in old[0]:
-        raise SystemExit(f"{cfg.out} is a reference table from before its plan column; write to a new --out "
-                         "(that file is left as it is)")
+    old = read_reference(cfg.out) if cfg.out.exists() and not cfg.force else []
     atomic_write_csv(cfg.out, merged_rows(old, new_rows), FIELDS)
     searches = [cfg] * ("planner" in cfg.policies) + [replace(cfg, cloth_lookahead_depth=1)] * ("greedy_planner" in cfg.policies)
     for task in cfg.tasks:  # their rows hold the finished episodes now
