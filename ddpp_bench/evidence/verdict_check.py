@@ -25,7 +25,7 @@ from ddpp_bench.agents import AlgoName
 from ddpp_bench.io import atomic_write_csv, commit_label, read_csv
 from ddpp_bench.evidence.leaderboard import SCORES, seed_scores, verdict
 from ddpp_bench.evidence.rerun import RerunConfig, rerun
-from ddpp_bench.run_record import checked_run, machine_label, read_run_record
+from ddpp_bench.run_record import InvalidRun, checked_run, machine_label, read_run_record
 from ddpp_bench.evidence.stats import improvement_interval
 from ddpp_bench.config import parse_seeds
 from ddpp_bench.choices import TaskId
@@ -93,10 +93,16 @@ def _committed_runs(runs: Path, claim: CheckedClaim) -> dict[str, list[Path]]:
 
 
 def _require_finished(dirs: list[Path]) -> None:
-    """Every run checked (checked_run: InvalidRun names the first that fails) and finished."""
-    unfinished = [str(d) for d in dirs if not checked_run(d).finished]
-    if unfinished:
-        raise SystemExit(f"no finished run in {', '.join(unfinished)}")
+    """Every run checked (checked_run) and finished, or one line naming each that is not."""
+    problems = []
+    for d in dirs:
+        try:
+            if not checked_run(d).finished:
+                problems.append(f"{d} (unfinished)")
+        except InvalidRun as err:
+            problems.append(str(err))
+    if problems:
+        raise SystemExit(f"no finished run in: {'; '.join(problems)}")
 
 
 def trained_by(dirs: list[Path]) -> tuple[str, str]:
