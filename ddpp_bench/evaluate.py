@@ -27,6 +27,7 @@ from ddpp_bench.run_folder import RunFolder
 from ddpp_bench.run_record import load_run_config
 from ddpp_bench.choices import SimBackend
 from ddpp_bench.tasks import task_class
+from ddpp_bench.cli import command
 
 EVAL_SEED = 2_000_000  # disjoint from the training and per-iteration evaluation seeds
 
@@ -97,6 +98,7 @@ def evaluate(cfg: EvalConfig) -> list[float]:
     return returns
 
 
+@command
 def main() -> None:
     evaluate(tyro.cli(EvalConfig))
 

@@ -4,16 +4,25 @@ before torch and the simulator load, so that ``--help`` comes at once."""
 
 from __future__ import annotations
 
+import shlex
+import sys
+
 import tyro
 
 from ddpp_bench.config import RunConfig
+from ddpp_bench.cli import command
 
 
+@command
 def main() -> None:
     cfg = tyro.cli(RunConfig)
-    from ddpp_bench.training import train  # loads torch and the simulator
+    from ddpp_bench.training import RunInterrupted, train  # loads torch and the simulator
 
-    train(cfg)
+    try:
+        train(cfg)
+    except RunInterrupted as stop:
+        again = sys.argv[1:] + ([] if cfg.resume else ["--resume"])
+        raise KeyboardInterrupt(f"{stop}; resume with: ddpp-bench run {shlex.join(again)}") from None
     print(f"run folder: {cfg.run_dir}\nevaluate it: ddpp-bench evaluate --run {cfg.run_dir} --episodes 5 --video")
 
 

@@ -22,6 +22,7 @@ import sys
 import threading
 import time
 from concurrent.futures import ProcessPoolExecutor, as_completed
+from contextlib import contextmanager
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Annotated, Iterator, Literal
@@ -33,6 +34,7 @@ from ddpp_bench.config import (CONFIG_FIELDS, AgentConfigGroups, DemoConfig, Pro
                                Schedule, parse_seeds)
 from ddpp_bench.run_record import available_cores, check_reportable, differing_settings, load_run_config, with_threads
 from ddpp_bench.choices import AgentObs, TaskId
+from ddpp_bench.cli import command
 
 
 @dataclass
@@ -114,14 +116,36 @@ def _die_with_parent(parent: int) -> None:
         threading.Thread(target=watch, daemon=True).start()
     if os.getppid() != parent:  # the parent died before the signal was armed
         os._exit(1)
+    signal.signal(signal.SIGINT, signal.SIG_IGN)  # Ctrl-C is the sweep's to answer (worker_pool)
+    signal.signal(signal.SIGTERM, _stop_job)
 
 
-def worker_pool(workers: int) -> ProcessPoolExecutor:
+def _stop_job(signum, frame) -> None:
+    """A pool worker's SIGTERM (worker_pool's answer to Ctrl-C): its job stops as a Python
+    exception, so that its run's files stay whole and the process's resources are released."""
+    raise SystemExit("stopped: the sweep was interrupted")
+
+
+@contextmanager
+def worker_pool(workers: int) -> Iterator[ProcessPoolExecutor]:
     """Spawn-context worker processes for training runs, which die with this process.
     Non-daemonic (unlike multiprocessing.Pool's), so a run's CPU vector env can start its own
-    worker processes (those end when their pipe to the pool worker closes)."""
-    return ProcessPoolExecutor(workers, mp_context=mp.get_context("spawn"), initializer=_die_with_parent,
+    worker processes (those end when their pipe to the pool worker closes). On Ctrl-C (which
+    the workers ignore) their jobs are stopped where they are (SIGTERM, see _stop_job): each run
+    keeps its last whole checkpoint, and leaving the pool would otherwise wait for them to end."""
+    pool = ProcessPoolExecutor(workers, mp_context=mp.get_context("spawn"), initializer=_die_with_parent,
                                initargs=(os.getpid(),))
+    interrupted = False
+    try:
+        yield pool
+    except KeyboardInterrupt:
+        interrupted = True
+        raise
+    finally:
+        if interrupted:
+            for worker in mp.active_children():
+                worker.terminate()
+        pool.shutdown(wait=True, cancel_futures=interrupted)
 
 
 def run_local(cfg: SweepConfig, groups: list[list[RunConfig]]) -> Iterator[list[tuple[str, str]]]:
@@ -130,8 +154,12 @@ def run_local(cfg: SweepConfig, groups: list[list[RunConfig]]) -> Iterator[list[
 
     print(f"local backend: {cfg.workers} worker processes")
     with worker_pool(cfg.workers) as pool:
-        for future in as_completed([pool.submit(run_job, group) for group in groups]):
-            yield future.result()
+        try:
+            for future in as_completed([pool.submit(run_job, group) for group in groups]):
+                yield future.result()
+        except KeyboardInterrupt:
+            raise KeyboardInterrupt("sweep interrupted: the runs in training stopped at their last checkpoint; "
+                                    "the same command resumes them") from None
 
 
 def _ray_backend():
@@ -179,6 +207,7 @@ def sweep(cfg: SweepConfig) -> dict[str, str]:
     return results
 
 
+@command
 def main() -> None:
     sweep(tyro.cli(SweepConfig))
 

@@ -38,6 +38,16 @@ from ddpp_bench.tasks import task_class
 DEMO_SEED = 3_000_000  # the planner's demonstration episode (the reaching tasks ignore it: no randomness)
 
 
+class RunInterrupted(KeyboardInterrupt):
+    """Ctrl-C while runs trained: ``done`` iterations of each are in its checkpoint, so that a
+    resume continues the run exactly as if it had not stopped."""
+
+    def __init__(self, done: int, run_dirs: list[Path]):
+        self.done, self.run_dirs = done, run_dirs
+        super().__init__(f"interrupted at iteration {done + 1}: {', '.join(map(str, run_dirs))} "
+                         f"keep{'s' if len(run_dirs) == 1 else ''} {done} finished iteration(s) in the checkpoint")
+
+
 class RunDiverged(SystemExit):
     """A run stopped because its agent's numbers are no longer finite (its last good checkpoint
     is kept). A SystemExit, so the CLI prints the message and exits; the tuner scores it."""
@@ -101,14 +111,17 @@ def train_seeds(cfgs: list[RunConfig], progress: bool = True, root: Path | None 
         name = f"s{cfg.seed}" if len(cfgs) == 1 else f"seeds {','.join(str(c.seed) for c in cfgs)}"
         bar = tqdm(range(start, cfg.iterations), initial=start, total=cfg.iterations,
                    desc=f"{cfg.task} {cfg.algo} {name}", disable=not progress)
-        for it in bar:
-            _train_iteration(env, runs, it, demo)
-            if on_saved is not None:
-                on_saved()
-            last = runs[0].rows[-1]
-            bar.set_postfix(samples=last["samples"], ret=f"{last['train_return_mean']:.2f}",
-                            greedy=f"{last['greedy_return']:.2f}" if last["greedy_return"] != "" else "-",
-                            grad=last["gradient_steps"])
+        try:
+            for it in bar:
+                _train_iteration(env, runs, it, demo)
+                if on_saved is not None:
+                    on_saved()
+                last = runs[0].rows[-1]
+                bar.set_postfix(samples=last["samples"], ret=f"{last['train_return_mean']:.2f}",
+                                greedy=f"{last['greedy_return']:.2f}" if last["greedy_return"] != "" else "-",
+                                grad=last["gradient_steps"])
+        except KeyboardInterrupt:  # RunFolder.save writes atomically: the last checkpoint is whole
+            raise RunInterrupted(len(runs[0].rows), [r.folder.dir for r in runs]) from None
         bar.close()
     if cfg.video:
         from ddpp_bench.evaluate import EvalConfig, evaluate

@@ -49,6 +49,7 @@ from ddpp_bench.run_record import check_reportable, with_threads
 from ddpp_bench.config import parse_seeds
 from ddpp_bench.sweep import worker_pool
 from ddpp_bench.choices import TaskId, check_choice
+from ddpp_bench.cli import command
 
 FIRST_TUNING_SEED = 100  # seeds below are reported ones (0-9) or kept for them
 
@@ -465,6 +466,7 @@ def best_sweep_flags(cfg: TuneConfig) -> str:
     return made_cfg.sweep_flags(params, with_protocol=False)
 
 
+@command
 def main() -> None:
     cfg = tyro.cli(TuneConfig)
     if cfg.best:

@@ -5,6 +5,7 @@ import dataclasses
 import json
 import os
 import re
+import shlex
 import signal
 import statistics
 import subprocess
@@ -549,3 +550,51 @@ def test_evaluate_plays_the_seeds_of_an_in_training_evaluation(tmp_path, monkeyp
     assert played[-1][0] not in [seeds for seeds, _ in trained]
     with pytest.raises(SystemExit, match="--seeds-of takes an iteration and an episode count, both >= 1"):
         evaluate(EvalConfig(run=cfg.run_dir, seeds_of=(0, 2)))
+
+
+def _interrupt_once_trained(cmd: list[str], metrics_glob: str, root: Path) -> tuple[subprocess.CompletedProcess, list]:
+    """Start ``cmd``, press Ctrl-C (SIGINT to its process group, as a terminal does) once a run
+    has finished an iteration; return how it ended and the processes it had started."""
+    import psutil
+
+    proc = subprocess.Popen(cmd, cwd=REPO, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
+                            start_new_session=True)
+    deadline = time.time() + 180
+    while not list(root.glob(metrics_glob)) and proc.poll() is None and time.time() < deadline:
+        time.sleep(0.1)
+    assert proc.poll() is None, "the command ended before Ctrl-C"
+    children = psutil.Process(proc.pid).children(recursive=True)
+    os.killpg(proc.pid, signal.SIGINT)
+    out, err = proc.communicate(timeout=60)
+    return subprocess.CompletedProcess(cmd, proc.returncode, out, err), children
+
+
+@pytest.mark.slow
+def test_ctrl_c_stops_a_run_in_one_line_that_says_how_to_resume_it(tmp_path):
+    args = ["--task", "PlanarReach6-v1", "--algo", "dqn", "--iterations", "1000", "--episodes-per-iteration", "2",
+            "--steps-per-episode", "10", "--sim-backend", "cpu", "--device", "cpu", "--out-root", str(tmp_path)]
+    done, _ = _interrupt_once_trained([sys.executable, "-m", "ddpp_bench.run", *args], "*/*/seed_0/metrics.csv",
+                                      tmp_path)
+    lines = [line for line in done.stderr.splitlines() if line.strip() and "it/s]" not in line and "%|" not in line]
+    assert done.returncode == 130 and "Traceback" not in done.stderr
+    assert len(lines) == 1 and "interrupted at iteration" in lines[0], done.stderr
+    resume = shlex.split(lines[0].split("resume with: ")[1])
+    assert resume[:2] == ["ddpp-bench", "run"] and resume[-1] == "--resume"
+    run_dir = tmp_path / "PlanarReach6-v1" / "dqn" / "seed_0"
+    kept = len(read_rows(run_dir / "metrics.csv"))
+    again = [a if a != "1000" else str(kept + 1) for a in resume[2:]]  # the same run, one iteration further
+    subprocess.run([sys.executable, "-m", "ddpp_bench.run", *again], cwd=REPO, check=True, capture_output=True)
+    assert len(read_rows(run_dir / "metrics.csv")) == kept + 1
+
+
+@pytest.mark.slow
+def test_ctrl_c_stops_a_sweep_and_its_workers_in_one_line(tmp_path):
+    import psutil
+
+    cmd = [sys.executable, "-m", "ddpp_bench.sweep", "--tasks", "PlanarReach6-v1", "--algos", "dqn", "--seeds", "0-1",
+           "--workers", "2", "--iterations", "1000", "--episodes-per-iteration", "2", "--steps-per-episode", "10",
+           "--out-root", str(tmp_path)]
+    done, workers = _interrupt_once_trained(cmd, "*/*/seed_*/metrics.csv", tmp_path)
+    assert done.returncode == 130 and "Traceback" not in done.stderr, done.stderr
+    assert done.stderr.strip().splitlines()[-1].startswith("sweep interrupted")
+    assert workers and not psutil.wait_procs(workers, timeout=10)[1], "a worker outlived the interrupted sweep"

@@ -8,8 +8,10 @@ import tyro
 
 from ddpp_bench.bench.env import EnvBenchConfig
 from ddpp_bench.bench.env import main as env_main
+from ddpp_bench.cli import command
 
 
+@command
 def cli() -> None:
     from ddpp_bench.bench.learner import LearnerBenchConfig
     from ddpp_bench.bench.learner import main as learner_main

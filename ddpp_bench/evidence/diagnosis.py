@@ -29,6 +29,7 @@ from ddpp_bench.evidence.collect import SKIPPED_FIELDS, Skipped, finished_run, s
 from ddpp_bench.io import atomic_write_csv, check_own_table, check_replaceable
 from ddpp_bench.run_record import InvalidRun
 from ddpp_bench.reference_table import load_reference
+from ddpp_bench.cli import command
 
 # How far above the never-move return a greedy return must be to beat it: a run that holds still
 # sums 30 float32 rewards, which lands up to about 1e-5 from the table's exact return (-9.509996
@@ -124,6 +125,7 @@ def summarize(cfg: DiagnosisConfig) -> list[dict]:
     return table
 
 
+@command
 def main() -> None:
     summarize(tyro.cli(DiagnosisConfig))
 

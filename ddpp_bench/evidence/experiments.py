@@ -26,6 +26,7 @@ from ddpp_bench.config import CONFIG_FIELDS
 from ddpp_bench.evidence.stages import FINAL_ROOT, REPORTED, STAGES, TUNED_ON, TUNING_ROOT, Stage, StageName
 from ddpp_bench.sweep import SweepConfig, sweep
 from ddpp_bench.tune import TuneConfig, best_agent_config
+from ddpp_bench.cli import command
 
 @dataclass
 class ExperimentsConfig:
@@ -77,6 +78,7 @@ def describe(sweep_cfg: SweepConfig) -> str:
             f"{' '.join(sweep_cfg.algos)}" + (f" with {changed}" if len(sweep_cfg.algos) == 1 and changed else ""))
 
 
+@command
 def main() -> None:
     cfg = tyro.cli(ExperimentsConfig)
     sweeps = plan(cfg)

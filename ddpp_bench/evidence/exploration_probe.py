@@ -40,6 +40,7 @@ from ddpp_bench.machine import device_name
 from ddpp_bench.run_record import check_reportable
 from ddpp_bench.config import parse_seeds
 from ddpp_bench.tasks.planar_reach import EPISODE_STEPS, PlanarReachEnv
+from ddpp_bench.cli import command
 
 BASELINES = ("uniform", "one_action")
 FIELDS = ["task", "policy", "settings", "episodes", "start_l1_dist", "closest_mean", "closest_p10", "closest_min",
@@ -147,6 +148,7 @@ def probe(cfg: ProbeConfig) -> list[dict]:
     return rows
 
 
+@command
 def main() -> None:
     probe(tyro.cli(ProbeConfig))
 

@@ -74,6 +74,7 @@ from ddpp_bench.reference_table import REFERENCE_POLICIES, load_reference
 from ddpp_bench.run_record import recorded_device_isa
 from ddpp_bench.evidence.report import markdown_tables, plot_profile, plot_task
 from ddpp_bench.choices import TaskId
+from ddpp_bench.cli import command
 
 FIELDS = (["task", "algo", "protocol", "seeds", "samples", "final_train_return_mean", "final_train_return_std",
            "final_greedy_return_mean", "final_greedy_return_std", "normalized_score_mean",
@@ -246,6 +247,7 @@ def build(cfg: LeaderboardConfig) -> list[dict]:
     return table
 
 
+@command
 def main() -> None:
     build(tyro.cli(LeaderboardConfig))
 

@@ -62,6 +62,7 @@ from ddpp_bench.reference_table import FIELDS, Policy, read_reference
 from ddpp_bench.tasks import TaskId, flip_cloth, task_class
 from ddpp_bench.tasks.planar_reach import (EPISODE_STEPS, INCREMENTS, action_deltas, paper_reward,
                                            planar_fk, sequence_rewards)
+from ddpp_bench.cli import command
 
 
 @dataclass
@@ -417,6 +418,7 @@ def merged_rows(old: list[dict], new: list[dict]) -> list[dict]:
     return [pending.pop((r["task"], r["policy"]), r) for r in old] + list(pending.values())
 
 
+@command
 def main() -> None:
     compute(tyro.cli(ReferenceConfig))
 

@@ -22,6 +22,7 @@ import tyro
 
 from ddpp_bench.training import train
 from ddpp_bench.run_record import load_run_config
+from ddpp_bench.cli import command
 
 UNCOMPARED = {"wall_seconds"}  # the only column a machine's speed changes
 
@@ -75,6 +76,7 @@ def rerun(cfg: RerunConfig) -> list[tuple[Path, str | None]]:
     return out
 
 
+@command
 def main() -> None:
     rerun(tyro.cli(RerunConfig))
 

@@ -37,6 +37,7 @@ from ddpp_bench.evidence.stages import READING_STAGES, STAGES, TUNED_ON
 from ddpp_bench.io import atomic_write_text, read_csv
 from ddpp_bench.run_record import read_run_record, short_machine
 from ddpp_bench.config import parse_seeds
+from ddpp_bench.cli import command
 
 # (folder under the root, what its runs are) for the verdicts: the tuned agents' reported runs.
 VERDICT_FOLDERS = (("final/planner_demos", "`planner_demos`"), ("final/paper", "`paper`"),
@@ -363,6 +364,7 @@ def regenerate(cfg: ResultsConfig) -> None:
             print(f"wrote the generated blocks of {doc}")
 
 
+@command
 def main() -> None:
     regenerate(tyro.cli(ResultsConfig))
 

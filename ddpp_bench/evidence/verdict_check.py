@@ -30,6 +30,7 @@ from ddpp_bench.evidence.stats import improvement_interval
 from ddpp_bench.config import parse_seeds
 from ddpp_bench.choices import TaskId
 from ddpp_bench.evidence.stages import STAGES
+from ddpp_bench.cli import command
 
 FIELDS = ["task", "runs", "claim", "seeds", "score", "committed", "committed_verdict", "rerun", "rerun_verdict", "match",
           "cpu", "commit"]
@@ -162,6 +163,7 @@ def check(cfg: VerdictCheckConfig) -> list[dict]:
     return [row for claim in claims for row in check_claim(cfg, claim)]
 
 
+@command
 def main() -> None:
     check(tyro.cli(VerdictCheckConfig))
 

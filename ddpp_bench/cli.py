@@ -1,0 +1,24 @@
+"""What every command line of the project shares: Ctrl-C ends a command with one line and exit
+status 130, never a traceback (the files it writes are written atomically, so none is left
+half-written)."""
+
+from __future__ import annotations
+
+import functools
+import sys
+from typing import Callable
+
+INTERRUPTED = 130  # 128 + SIGINT, as a shell reports a command that Ctrl-C stopped
+
+
+def command(main: Callable[[], None]) -> Callable[[], None]:
+    """A CLI entry point that answers Ctrl-C with one line (the interrupt's own message where it
+    has one, e.g. where a run stopped and how to resume it) and exit status 130."""
+    @functools.wraps(main)
+    def run() -> None:
+        try:
+            main()
+        except KeyboardInterrupt as stop:
+            print(str(stop) or f"{sys.argv[0]}: interrupted", file=sys.stderr)
+            raise SystemExit(INTERRUPTED) from None
+    return run
