@@ -68,7 +68,8 @@ def finished_iterations(run_dir: Path) -> int:
 
 def read_checkpoint(path: Path) -> dict:
     """A checkpoint's contents, on the CPU: ``identity`` (RunConfig.identity() of its run),
-    ``iteration`` (iterations done), ``metrics`` (their rows), ``wall_seconds`` and ``agent`` (the
+    ``iteration`` (iterations done), ``metrics`` (their rows), ``wall_seconds``, ``record`` (the
+    run's config.json when it was saved; absent from older checkpoints) and ``agent`` (the
     agent's state_dict, which ``load_state_dict`` moves onto the agent's device; the generator's
     state must stay a CPU tensor). Raises SystemExit naming the file if it is not a readable
     ddpp-bench checkpoint."""
@@ -98,6 +99,8 @@ class RunFolder:
         self.checkpoint = self.dir / "checkpoint.pt"
         self.metrics = self.dir / "metrics.csv"
         self._tensorboard: SummaryWriter | None = None
+        self.record: dict | None = None  # config.json as written, kept in every checkpoint
+        self._checkpointed_record: dict | None = None  # the resumed checkpoint's copy
 
     def resume(self, agent) -> tuple[int, list[dict], float]:
         """(iterations done, metric rows, wall seconds) from the checkpoint, loaded into
@@ -113,6 +116,7 @@ class RunFolder:
                              "or choose another --out-root/--seed")
         state = self.load_state()
         agent.load_state_dict(state["agent"])
+        self._checkpointed_record = state.get("record")
         return state["iteration"], state["metrics"], state["wall_seconds"]
 
     def load_state(self) -> dict:
@@ -150,7 +154,7 @@ class RunFolder:
         run (the iteration it began at, its code: commit, dirty flag and diff hash, and the
         machine); ``commit`` names the first start's code, ``versions``, ``hardware`` and
         ``machine`` the latest start's."""
-        previous = read_run_record(self.dir) if start and (self.dir / "config.json").exists() else {}
+        previous = self._previous_record() if start else {}
         starts = previous.get("starts")
         if starts is None:  # a record made before starts were kept names only its latest start's code
             starts = [{"iteration": None, "commit": previous["commit"]}] if "commit" in previous else []
@@ -164,6 +168,18 @@ class RunFolder:
             "hardware": device_name(device), "torch_device": str(device), "machine": here, "starts": starts,
         }
         atomic_write_json(self.dir / "config.json", record)
+        self.record = json.loads(json.dumps(record, default=str))  # as config.json holds it
+
+    def _previous_record(self) -> dict:
+        """The resumed run's record: its config.json, else the copy in its checkpoint (a lost
+        config.json is restored with every start it recorded); refused when neither is there."""
+        if (self.dir / "config.json").exists():
+            return read_run_record(self.dir)
+        if self._checkpointed_record is None:
+            raise SystemExit(f"{self.dir} has lost its config.json and its checkpoint holds no copy (a checkpoint "
+                             "from before it kept one): restore config.json to resume, or move the folder away")
+        print(f"{self.dir}: config.json was missing; restored from the checkpoint's copy of the run's record")
+        return self._checkpointed_record
 
     def save(self, agent, iteration: int, rows: list[dict], wall: float):
         # Events, then checkpoint, then metrics: a crash in between leaves a checkpoint that
@@ -172,7 +188,7 @@ class RunFolder:
         self.log_scalars(rows[-1])
         atomic_torch_save(self.checkpoint, dict(
             format=CHECKPOINT_FORMAT, identity=self.cfg.identity(), iteration=iteration,
-            metrics=rows, wall_seconds=wall, agent=agent.state_dict()))
+            metrics=rows, wall_seconds=wall, agent=agent.state_dict(), record=self.record))
         atomic_write_csv(self.metrics, rows, metric_fields(self.cfg.task))
 
     def tensorboard(self, purge_step: int | None = None) -> SummaryWriter:

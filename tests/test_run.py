@@ -598,3 +598,22 @@ def test_ctrl_c_stops_a_sweep_and_its_workers_in_one_line(tmp_path):
     assert done.returncode == 130 and "Traceback" not in done.stderr, done.stderr
     assert done.stderr.strip().splitlines()[-1].startswith("sweep interrupted")
     assert workers and not psutil.wait_procs(workers, timeout=10)[1], "a worker outlived the interrupted sweep"
+
+
+def test_a_lost_config_json_is_restored_from_the_checkpoint_with_every_start(tmp_path):
+    cfg = tiny(tmp_path, algo="dqn", iterations=1)
+    train(cfg, progress=False)
+    config = cfg.run_dir / "config.json"
+    first = json.loads(config.read_text())
+    config.unlink()
+    train(dataclasses.replace(cfg, iterations=2, resume=True), progress=False)
+    restored = json.loads(config.read_text())
+    assert [s["iteration"] for s in restored["starts"]] == [0, 1]
+    assert restored["starts"][0] == first["starts"][0] and restored["commit"] == first["commit"]
+    # a checkpoint from before it kept the record cannot restore it: the resume is refused
+    state = torch.load(cfg.run_dir / "checkpoint.pt", weights_only=False)
+    state.pop("record")
+    torch.save(state, cfg.run_dir / "checkpoint.pt")
+    config.unlink()
+    with pytest.raises(SystemExit, match="lost its config.json and its checkpoint holds no copy"):
+        train(dataclasses.replace(cfg, iterations=3, resume=True), progress=False)
