@@ -113,8 +113,7 @@ class LeaderboardConfig:
 
     def __post_init__(self):
         for name in ("bootstrap_reps", "profile_reps"):
-            if getattr(self, name) < 1:
-                raise ValueError(f"{name} must be >= 1, got {getattr(self, name)}")
+            stats.check_draws(name, getattr(self, name))
 
 
 def _mean_std(values: list[float]) -> tuple[float, float]:

@@ -31,6 +31,7 @@ import tyro
 from ddpp_bench.evidence import paper_figures
 from ddpp_bench.agents import REGISTRY
 from ddpp_bench.choices import PRINTED_REWARD_TASKS, TASK_SCHEDULE_DEFAULTS
+from ddpp_bench.evidence import stats
 from ddpp_bench.evidence.claims import CLAIMS, PAPER_CLAIMS, STABILITY
 from ddpp_bench.config import PROTOCOLS, Schedule
 from ddpp_bench.evidence.stages import READING_STAGES, STAGES, TUNED_ON
@@ -72,6 +73,9 @@ class ResultsConfig:
     plots: bool = True
     bootstrap_reps: int = 50_000
     """Bootstrap draws per interval (the leaderboard's default, which the committed tables use)."""
+
+    def __post_init__(self):
+        stats.check_draws("bootstrap_reps", self.bootstrap_reps)
 
 
 def _label(claim: str) -> str:

@@ -25,6 +25,12 @@ CONFIDENCE = 0.95
 BLOCK = 5_000  # draws per block: bounds the (draws x n x m) comparison array's memory
 
 
+def check_draws(name: str, draws: int) -> None:
+    """A bootstrap's number of draws, refused (ValueError naming the setting) below 1."""
+    if draws < 1:
+        raise ValueError(f"{name} must be >= 1 (bootstrap draws per interval), got {draws}")
+
+
 def _percentile_interval(draws: np.ndarray) -> tuple[float, float]:
     low, high = np.percentile(draws, [50 * (1 - CONFIDENCE), 50 * (1 + CONFIDENCE)])
     return float(low), float(high)

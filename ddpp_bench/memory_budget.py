@@ -1,0 +1,56 @@
+"""What the replay memories of a lockstep of runs will take, estimated from the settings before
+anything is allocated, against what this machine has: a run that cannot fit is refused in one
+line instead of ending in an allocator's traceback, or swapping, hours later."""
+
+from __future__ import annotations
+
+import os
+
+from ddpp_bench.config import CONFIG_FIELDS, RunConfig
+from ddpp_bench.tasks import task_class
+
+# A memory slot besides its two observations (agents/memory.py): action, reward, discount,
+# target(s), flags, bootstrap masks; an upper bound.
+SLOT_EXTRA_BYTES = 256
+JOINT_ANGLES_BYTES = 4 * 64  # float32 joint angles, up to 64 joints
+
+
+def machine_memory() -> tuple[int, int]:
+    """(bytes available to a new allocation now, bytes of memory and swap in all)."""
+    try:
+        with open("/proc/meminfo") as f:
+            info = {line.split(":")[0]: int(line.split()[1]) * 1024 for line in f}
+        return info["MemAvailable"], info["MemTotal"] + info.get("SwapTotal", 0)
+    except (OSError, KeyError, ValueError, IndexError):  # not Linux: free pages, physical memory
+        page = os.sysconf("SC_PAGE_SIZE")
+        return os.sysconf("SC_AVPHYS_PAGES") * page, os.sysconf("SC_PHYS_PAGES") * page
+
+
+def slot_bytes(cfg: RunConfig) -> int:
+    """Bytes of one memory slot of ``cfg``'s agent: two observations (s, s') and the rest."""
+    cls = task_class(cfg.task)
+    obs = JOINT_ANGLES_BYTES if cfg.agent_obs == "joint_angles" else cls.obs_channels * cls.image_size ** 2
+    return 2 * obs + SLOT_EXTRA_BYTES
+
+
+def check_replay_memory(cfgs: list[RunConfig]) -> None:
+    """Refuse (SystemExit naming the setting, the estimate and the limit) runs whose memories'
+    preallocation exceeds this machine's memory and swap, or whose samples would fill more than
+    is available now. The memories are preallocated at memory_capacity slots (pages count once
+    written), and each run writes at most its samples and demonstrations."""
+    cfg, runs = cfgs[0], len(cfgs)
+    capacity = cfg.agent_config().memory_capacity
+    steps = cfg.iterations * cfg.steps_per_episode * (cfg.episodes_per_iteration + cfg.demos.episodes_per_iteration)
+    per_slot = slot_bytes(cfg)
+    reserved, filled = runs * capacity * per_slot, runs * min(capacity, steps) * per_slot
+    available, total = machine_memory()
+    group = f"--{CONFIG_FIELDS[type(cfg.agent_config())]}.memory-capacity"
+    gib = lambda n: f"{n / 2**30:.3g} GiB"  # noqa: E731
+    if reserved > total:
+        raise SystemExit(f"memory_capacity={capacity} preallocates {gib(reserved)} for {runs} run(s) "
+                         f"({per_slot} bytes a slot), more than this machine's memory and swap ({gib(total)}); "
+                         f"lower {group} (the runs write at most {steps} slots each)")
+    if filled > available:
+        raise SystemExit(f"the replay memories of {runs} run(s) would fill {gib(filled)} ({min(capacity, steps)} "
+                         f"slots of {per_slot} bytes each), more than the {gib(available)} available now; "
+                         f"lower {group} or train fewer seeds at once")
