@@ -65,13 +65,14 @@ def test_no_import_cycles():
 # own group and any lower layer; groups of one layer (the agents and the envs) do not know each
 # other.
 LAYERS = [
-    (0, "foundation", ("ddpp_bench", "ddpp_bench.choices", "ddpp_bench.io", "ddpp_bench.machine", "ddpp_bench.package_data",
+    (0, "foundation", ("ddpp_bench", "ddpp_bench.choices", "ddpp_bench.io", "ddpp_bench.machine", "ddpp_bench.cli",
+                       "ddpp_bench.package_data",
                        "ddpp_bench.observations", "ddpp_bench.assets", "ddpp_bench.reference_table")),
     (1, "simulation", ("ddpp_bench.tasks", "ddpp_bench.robots", "ddpp_bench.cloth")),
     (2, "agents", ("ddpp_bench.agents",)),
     (2, "envs", ("ddpp_bench.task_env", "ddpp_bench.cpu_vector_env", "ddpp_bench.envs")),
     (3, "experiment", ("ddpp_bench.config", "ddpp_bench.rollout", "ddpp_bench.run_record", "ddpp_bench.run_folder",
-                       "ddpp_bench.evaluate")),
+                       "ddpp_bench.memory_budget", "ddpp_bench.evaluate")),
     (4, "training", ("ddpp_bench.training",)),
     (5, "commands", ("ddpp_bench.run", "ddpp_bench.sweep", "ddpp_bench.ray_backend", "ddpp_bench.tune", "ddpp_bench.bench")),
     # the evidence layer (what the benchmark publishes), in its own order; nothing below imports it
