@@ -65,4 +65,5 @@ STAGES: dict[str, Stage] = {
 # The paper's reaching experiment on each arm under each reading of its reward (docs/method.md
 # §5.1): (as a distance, as printed), the columns of the README's claims and of Figs. 5-6 redrawn.
 READING_STAGES = {6: ("reach6_paper", "reach6_printed"), 15: ("reach15_paper", "reach15_printed")}
-REPORTED = ("reach6_demos", "reach6_paper", "cloth", "reach15_demos", "reach15_paper", "cloth_transfer")
+REPORTED = ("reach6_demos", "reach6_paper", "reach6_printed", "cloth", "reach15_demos", "reach15_paper",
+            "reach15_printed", "cloth_transfer")
