@@ -1,6 +1,6 @@
 """What every command line of the project shares: Ctrl-C ends a command with one line and exit
 status 130, never a traceback (the files it writes are written atomically, so none is left
-half-written)."""
+half-written); counts are checked the same way everywhere."""
 
 from __future__ import annotations
 
@@ -22,3 +22,13 @@ def command(main: Callable[[], None]) -> Callable[[], None]:
             print(str(stop) or f"{sys.argv[0]}: interrupted", file=sys.stderr)
             raise SystemExit(INTERRUPTED) from None
     return run
+
+
+def check_counts(config, *names: str) -> None:
+    """Refuse (ValueError naming the setting) a count below 1: each of ``names`` is an int, or a
+    list of them (each checked), or None (not given)."""
+    for name in names:
+        value = getattr(config, name)
+        for count in value if isinstance(value, list) else [value]:
+            if count is not None and count < 1:
+                raise ValueError(f"{type(config).__name__}.{name}={value}: must be >= 1")

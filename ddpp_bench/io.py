@@ -82,6 +82,9 @@ def check_replaceable(path: Path, rows: Iterable[dict], key: Iterable[str]) -> N
     path, key = Path(path), tuple(key)
     if not path.exists():
         return
+    if missing := [k for k in key if k not in (read_csv_header(path) or [])]:
+        raise SystemExit(f"{path} exists and is not a readable table of this command's kind (no {', '.join(missing)} "
+                         "column); write elsewhere or remove it")
     computed = {tuple(str(row.get(k, "")) for k in key) for row in rows}
     try:
         others = [row for row in read_csv(path) if tuple(row.get(k) or "" for k in key) not in computed]

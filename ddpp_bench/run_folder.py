@@ -24,7 +24,7 @@ from ddpp_bench.config import CONFIG_FIELDS, DemoConfig, RunConfig
 from ddpp_bench.io import (atomic_write_bytes, atomic_write_csv, atomic_write_json, code_state, commit_label,
                            package_versions, publishes, read_csv)
 from ddpp_bench.machine import device_name, machine
-from ddpp_bench.run_record import differing_settings, read_metrics, read_run_record
+from ddpp_bench.run_record import InvalidRun, differing_settings, read_metrics, read_run_record
 from ddpp_bench.tasks import task_class
 
 CHECKPOINT_FORMAT = 1
@@ -117,7 +117,22 @@ class RunFolder:
         state = self.load_state()
         agent.load_state_dict(state["agent"])
         self._checkpointed_record = state.get("record")
+        self._repair_metrics(state)
         return state["iteration"], state["metrics"], state["wall_seconds"]
+
+    def _repair_metrics(self, state: dict) -> None:
+        """Rewrite metrics.csv from the checkpoint's rows when it is missing, malformed or not
+        those rows (the checkpoint is the run's state; metrics.csv its copy), saying so."""
+        rows = [{k: str(v) for k, v in row.items()} for row in state["metrics"]]
+        try:
+            on_disk = read_metrics(self.metrics)
+            if [row for row in on_disk] == rows:
+                return
+            why = f"holds {len(on_disk)} row(s) that are not the checkpoint's {len(rows)}"
+        except InvalidRun as err:
+            why = err.why
+        atomic_write_csv(self.metrics, state["metrics"], metric_fields(self.cfg.task))
+        print(f"{self.metrics}: {why}; repaired from the checkpoint ({len(rows)} iterations)")
 
     def load_state(self) -> dict:
         """The checkpoint's contents (see read_checkpoint), refused if other settings than

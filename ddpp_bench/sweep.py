@@ -68,10 +68,13 @@ class SweepConfig(Schedule, AgentConfigGroups):
     def __post_init__(self) -> None:
         """Every setting checked before anything runs (tyro reports a ValueError in one line)."""
         super().__post_init__()
-        parse_seeds(self.seeds)
+        first_seed = parse_seeds(self.seeds)[0]
         for name in ("workers", "seeds_per_process", "num_envs"):
             if getattr(self, name) < 1:
                 raise ValueError(f"{name} must be >= 1, got {getattr(self, name)}")
+        for task in self.tasks:  # each (task, algo) makes a run, its seeds aside
+            for algo in self.algos:
+                self.run_config(task, algo, first_seed)
         if self.backend == "local" and self.ray != RayConfig():
             raise ValueError("the --ray-* options apply to --backend ray only")
         if self.ray.ray_max_retries < 0:
@@ -83,13 +86,17 @@ class SweepConfig(Schedule, AgentConfigGroups):
         # The cores are shared among the workers (a Ray task has one CPU); a run started before
         # keeps its recorded thread count.
         processes = self.workers if self.backend == "local" else available_cores()
-        return [with_threads(RunConfig(task=t, algo=a, seed=s, num_envs=self.num_envs, **self.schedule(),
-                          sim_backend="cpu" if self.workers > 1 and self.backend == "local" else "auto",
-                          out_root=self.out_root,
-                          resume=True, protocol=self.protocol, agent_obs=self.agent_obs, demos=self.demos,
-                          allow_dirty=self.allow_dirty,
-                          **{group: getattr(self, group) for group in CONFIG_FIELDS.values()}), processes)
+        return [with_threads(self.run_config(t, a, s), processes)
                 for t in self.tasks for a in self.algos for s in parse_seeds(self.seeds)]
+
+    def run_config(self, task: str, algo: str, seed: int) -> RunConfig:
+        """One run of the grid (ValueError, naming the setting, where the sweep's settings do not
+        make one)."""
+        return RunConfig(task=task, algo=algo, seed=seed, num_envs=self.num_envs, **self.schedule(),
+                         sim_backend="cpu" if self.workers > 1 and self.backend == "local" else "auto",
+                         out_root=self.out_root, resume=True, protocol=self.protocol, agent_obs=self.agent_obs,
+                         demos=self.demos, allow_dirty=self.allow_dirty,
+                         **{group: getattr(self, group) for group in CONFIG_FIELDS.values()})
 
     def groups(self, runs: list[RunConfig]) -> list[list[RunConfig]]:
         """Runs of the same (task, algo) in chunks of seeds_per_process, trained together."""

@@ -28,6 +28,7 @@ from ddpp_bench.cloth import pbd
 from ddpp_bench.io import atomic_write_csv, check_replaceable, git_commit
 from ddpp_bench.machine import device_name
 from ddpp_bench.rollout import resolve_device
+from ddpp_bench.cli import check_counts
 
 
 @dataclass
@@ -49,6 +50,9 @@ class ClothBenchConfig:
     baseline: str | None = None
     """A git revision whose cloth (its ``ddpp_bench/cloth/pbd.py``) acts alternately with this one,
     same seeds, in this process; rows add its median and the speed-up."""
+
+    def __post_init__(self) -> None:
+        check_counts(self, "envs", "reps", "threads")
 
 
 def cloth_module_at(rev: str):

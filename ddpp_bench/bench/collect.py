@@ -27,6 +27,7 @@ from ddpp_bench.machine import device_name
 from ddpp_bench.rollout import run_episodes
 from ddpp_bench.task_env import SimBackend, resolve_backend
 from ddpp_bench.tasks import TaskId, task_class
+from ddpp_bench.cli import check_counts
 
 FIELDS = ["task", "algo", "sim_backend", "device", "episodes", "steps_per_episode", "repeats",
           "sequential_s_median", "parallel_envs", "workers", "parallel_s_median", "speedup", "commit"]
@@ -49,6 +50,9 @@ class CollectBenchConfig:
     repeats: int = 15
     sim_backend: SimBackend = "auto"
     out_dir: Path = Path("runs/bench")
+
+    def __post_init__(self) -> None:
+        check_counts(self, "episodes", "steps_per_episode", "num_envs", "num_workers", "repeats")
 
 
 def _time_iteration(env, agent, cfg: CollectBenchConfig, rep: int) -> float:

@@ -23,6 +23,7 @@ from ddpp_bench.task_env import SimBackend, render_backend, resolve_backend
 from ddpp_bench.tasks import TaskId, task_class
 from ddpp_bench.io import atomic_write_csv, check_replaceable, git_commit
 from ddpp_bench.machine import device_name
+from ddpp_bench.cli import check_counts
 
 FIELDS = ["task", "num_envs", "sim_backend", "device", "repeats", "steps_per_repeat",
           "median_steps_per_s", "min_steps_per_s", "max_steps_per_s", "median_steps_per_cpu_s", "median_ms_per_step",
@@ -45,6 +46,9 @@ class EnvBenchConfig:
     """ManiSkill anchor task (default: PushCube-v1 on CPU, PickCube-v1 on GPU; 'none' to skip)."""
     seed: int = 0
     out_dir: Path = Path("runs/bench")
+
+    def __post_init__(self) -> None:
+        check_counts(self, "num_envs", "repeats", "steps")
 
 
 def _time_steps(step_fn, steps: int, repeats: int, sync) -> tuple[list[float], list[float]]:

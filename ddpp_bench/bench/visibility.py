@@ -20,6 +20,7 @@ import ddpp_bench.tasks  # noqa: F401  (registers the tasks)
 from ddpp_bench.tasks import TaskId, task_class
 from ddpp_bench.io import atomic_write_csv, check_replaceable, git_commit
 from ddpp_bench.tasks.planar_reach import EPISODE_STEPS, INCREMENTS
+from ddpp_bench.cli import check_counts
 
 FIELDS = ["task", "poses", "nonzero_moves", "invisible_moves", "invisible_share", "zero_moves_that_changed_the_image",
           "commit"]
@@ -34,6 +35,9 @@ class VisibilityBenchConfig:
     """Poses besides the start pose, each reached by 30 random actions."""
     seed: int = 0
     out_dir: Path = Path("runs/bench")
+
+    def __post_init__(self) -> None:
+        check_counts(self, "random_poses")
 
 
 def random_poses(n_links: int, count: int, seed: int) -> list[torch.Tensor]:

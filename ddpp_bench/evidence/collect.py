@@ -15,7 +15,7 @@ from ddpp_bench.agents import AlgoName
 from ddpp_bench.choices import TaskId, check_choice
 from ddpp_bench.evidence.claims import STABILITY
 from ddpp_bench.io import atomic_write_csv
-from ddpp_bench.run_record import InvalidRun, checked_run, recorded_protocol
+from ddpp_bench.run_record import CheckedRun, InvalidRun, checked_run, recorded_protocol
 
 
 # Per-seed scores with an IQM and its interval in the leaderboard: (raw name, normalized name).
@@ -62,14 +62,24 @@ def write_skipped(path: Path, skipped: list[Skipped]) -> None:
         print(f"removed {path}: no run was skipped this time")
 
 
-def finished_run(seed_dir: Path) -> dict | None:
-    """A run folder's record as {"seed", "rows", "config", "protocol"} if it passes checked_run and
-    its metrics.csv holds every iteration its config.json asks for, else None (still running, or
-    stopped); InvalidRun if it fails the checks."""
-    run = checked_run(seed_dir)
-    if not run.finished:
-        return None
-    return dict(seed=Path(seed_dir).name, rows=run.rows, config=run.record, protocol=recorded_protocol(run.record))
+def checked_runs(seed_dirs: list[Path]) -> tuple[list[CheckedRun], list[Skipped]]:
+    """The run folders that pass checked_run, and those skipped: failing it (judged by where
+    they lie, since their own records cannot be trusted) or repeating a seed of a run before them."""
+    checked, skipped, seen = [], [], {}
+    for seed_dir in seed_dirs:
+        try:
+            run = checked_run(seed_dir)
+        except InvalidRun as err:
+            skipped.append(Skipped.of(seed_dir, err))
+            continue
+        key = (run.record["task"], run.record["algo"], run.record.get("seed", seed_dir))
+        if key in seen:
+            skipped.append(Skipped(seed_dir, "config.json", f"records seed {key[2]} of {key[0]} {key[1]}, as "
+                                                            f"{seen[key]} does: a copy is not another seed"))
+            continue
+        seen[key] = seed_dir
+        checked.append(run)
+    return checked, skipped
 
 
 def collect(runs: Path, tasks: list[str] | None = None, algos: list[str] | None = None
@@ -88,28 +98,18 @@ def collect(runs: Path, tasks: list[str] | None = None, algos: list[str] | None 
     if not runs.is_dir():
         raise SystemExit(f"no runs folder {runs}; train first (python -m ddpp_bench.run ...)")
     found: dict[tuple[str, str], list[dict]] = defaultdict(list)
-    unfinished, skipped, seen = [], [], {}
-    for seed_dir in sorted(d for d in runs.glob("*/*/seed_*") if d.is_dir()):
-        task_dir, algo_dir = seed_dir.parent.parent.name, seed_dir.parent.name
-        try:
-            run = checked_run(seed_dir)
-        except InvalidRun as err:  # judged by where it lies: its own record cannot be trusted
-            if not ((tasks and task_dir not in tasks) or (algos and algo_dir not in algos)):
-                skipped.append(Skipped.of(seed_dir, err))
-            continue
+    unfinished = []
+    seed_dirs = [d for d in sorted(runs.glob("*/*/seed_*")) if d.is_dir()
+                 and not ((tasks and d.parent.parent.name not in tasks) or (algos and d.parent.name not in algos))]
+    checked, skipped = checked_runs(seed_dirs)
+    for run in checked:
         task, algo = run.record["task"], run.record["algo"]  # the run's own record, not where the folder lies
         if (tasks and task not in tasks) or (algos and algo not in algos):
             continue
-        key = (task, algo, run.record.get("seed", seed_dir))
-        if key in seen:
-            skipped.append(Skipped(seed_dir, "config.json", f"records seed {key[2]} of {task} {algo}, as "
-                                                            f"{seen[key]} does: a copy is not another seed"))
-            continue
-        seen[key] = seed_dir
         if not run.finished:
-            unfinished.append(f"{seed_dir} ({len(run.rows)} of {run.record['iterations']} iterations)")
+            unfinished.append(f"{run.dir} ({len(run.rows)} of {run.record['iterations']} iterations)")
             continue
-        found[(task, algo)].append(dict(seed=seed_dir.name, rows=run.rows, config=run.record,
+        found[(task, algo)].append(dict(seed=run.dir.name, rows=run.rows, config=run.record,
                                         protocol=recorded_protocol(run.record)))
     for s in skipped:
         print(s.line(), file=sys.stderr)

@@ -25,9 +25,8 @@ from pathlib import Path
 
 import tyro
 
-from ddpp_bench.evidence.collect import SKIPPED_FIELDS, Skipped, finished_run, skipped_path, write_skipped
+from ddpp_bench.evidence.collect import SKIPPED_FIELDS, Skipped, checked_runs, skipped_path, write_skipped
 from ddpp_bench.io import atomic_write_csv, check_own_table, check_replaceable
-from ddpp_bench.run_record import InvalidRun
 from ddpp_bench.reference_table import load_reference
 from ddpp_bench.cli import command
 
@@ -64,31 +63,30 @@ def summarize(cfg: DiagnosisConfig) -> list[dict]:
         raise SystemExit(f"no diagnosis folder {cfg.runs}; run scripts/diagnose_reach.sh or "
                          "scripts/diagnose_cloth.sh first")
     groups: dict[tuple[str, str, str], list[Path]] = {}
-    for metrics in sorted(cfg.runs.glob("*/*/*/seed_*/metrics.csv")):
-        seed_dir = metrics.parent
+    for seed_dir in sorted(d for d in cfg.runs.glob("*/*/*/seed_*") if d.is_dir()):
         key = (seed_dir.parents[2].name, seed_dir.parents[1].name, seed_dir.parent.name)
         groups.setdefault(key, []).append(seed_dir)
     reference = load_reference(cfg.reference)
     table, skipped = [], []
     for (experiment, task, algo), seed_dirs in sorted(groups.items()):
+        checked, left_out = checked_runs(seed_dirs)
         finished = []
-        for seed_dir in seed_dirs:
-            try:
-                run = finished_run(seed_dir)
-                if run is not None and (missing := [c for c in DIAGNOSED if not run["rows"][-1].get(c)]):
-                    raise InvalidRun(seed_dir / "metrics.csv", f"no {', '.join(missing)} in its last row; "
-                                                                      "the diagnosis reads them")
-                finished.append(run)
-            except InvalidRun as err:
-                skipped.append(Skipped.of(seed_dir, err))
-                print(skipped[-1].line(), file=sys.stderr)
+        for run in checked:
+            if run.finished and (missing := [c for c in DIAGNOSED if not run.rows[-1].get(c)]):
+                left_out.append(Skipped(run.dir, "metrics.csv", f"no {', '.join(missing)} in its last row; "
+                                                                "the diagnosis reads them"))
+            else:
+                finished.append(dict(rows=run.rows, config=run.record) if run.finished else None)
+        for s in left_out:
+            print(s.line(), file=sys.stderr)
+        skipped += left_out
         done = [(run["rows"], run["config"]) for run in finished if run is not None]
         if not done:
             continue
         final = [rows[-1] for rows, _ in done]
         greedy = [float(r["greedy_return"]) for r in final]
         last5 = [statistics.mean(float(r["greedy_return"]) for r in rows[-5:]) for rows, _ in done]
-        row = dict(experiment=experiment, task=task, algo=algo, seeds=len(done), seeds_running=len(seed_dirs) - len(done),
+        row = dict(experiment=experiment, task=task, algo=algo, seeds=len(done), seeds_running=len(finished) - len(done),
                    samples=int(final[0]["samples"]), greedy_final_mean=_mean(greedy),
                    greedy_final_std=round(statistics.pstdev(greedy), 4), greedy_final_min=min(greedy),
                    greedy_final_max=max(greedy),

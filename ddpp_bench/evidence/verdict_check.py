@@ -26,7 +26,7 @@ from ddpp_bench.io import atomic_write_csv, commit_label, read_csv
 from ddpp_bench.evidence.leaderboard import SCORES, seed_scores, verdict
 from ddpp_bench.evidence.rerun import RerunConfig, rerun
 from ddpp_bench.run_record import InvalidRun, checked_run, machine_label, read_run_record
-from ddpp_bench.evidence.stats import improvement_interval
+from ddpp_bench.evidence.stats import check_draws, improvement_interval
 from ddpp_bench.config import parse_seeds
 from ddpp_bench.choices import TaskId
 from ddpp_bench.evidence.stages import STAGES
@@ -67,6 +67,11 @@ class VerdictCheckConfig:
     bootstrap_reps: int = 50_000
     """Bootstrap draws per interval (the leaderboard's)."""
     bootstrap_seed: int = 0
+
+    def __post_init__(self):
+        if self.seeds is not None:
+            parse_seeds(self.seeds)
+        check_draws("bootstrap_reps", self.bootstrap_reps)
 
     def claims(self) -> tuple[CheckedClaim, ...]:
         named = dict(task=self.task, better=self.better, worse=self.worse, seeds=self.seeds)

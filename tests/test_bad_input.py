@@ -1,0 +1,367 @@
+"""Bad input, one case per line, through ``ddpp-bench <command>`` as a user types it: every case
+ends with its exit status and a message that names the problem (one line, where the project
+writes it; tyro's usage box names the flag), never a traceback, and changes no file outside the
+folder that the command was told to write. The corrupted run folders are read by the
+leaderboard and the diagnosis (the run is listed as skipped, never averaged) and resumed by a
+run (the checkpoint repairs metrics.csv, or the resume is refused, saying which)."""
+
+from __future__ import annotations
+
+import csv
+import json
+import re
+import shutil
+import sys
+from dataclasses import dataclass
+from pathlib import Path
+
+import pytest
+
+from ddpp_bench.__main__ import main as ddpp_bench
+from ddpp_bench.agents import DQNConfig
+from ddpp_bench.config import MAX_SEED, RunConfig
+from ddpp_bench.io import atomic_write_csv, read_csv
+from ddpp_bench.run_folder import metric_fields
+
+REACH = "PlanarReach6-v1"
+TYRO = 2  # tyro's exit status for a flag it refuses
+OURS = 1  # a command's one-line refusal (SystemExit with a message)
+SKIPS = 0  # a reader that lists a corrupted run as skipped and reads the others
+
+
+@dataclass
+class Outcome:
+    code: int
+    message: str  # the one-line refusal, or everything printed
+
+
+def invoke(argv: list[str], capsys, monkeypatch) -> Outcome:
+    monkeypatch.setattr(sys, "argv", ["ddpp-bench", *argv])
+    try:
+        ddpp_bench(argv)
+        code, message = 0, ""
+    except SystemExit as stop:  # any other exception fails the case with its traceback
+        code, message = (OURS, stop.code) if isinstance(stop.code, str) else (stop.code or 0, "")
+    out = capsys.readouterr()
+    return Outcome(code, message or out.err + out.out)
+
+
+def flat(text: str) -> str:
+    """Text with tyro's box drawing and line wrapping taken out."""
+    return " ".join(re.sub(r"[│─╭╮╰╯]", " ", text).split())
+
+
+def snapshot(root: Path, outside: Path | None = None) -> dict[str, tuple[int, int]]:
+    return {str(p.relative_to(root)): (p.stat().st_size, p.stat().st_mtime_ns) for p in root.rglob("*")
+            if p.is_file() and not (outside and (p == outside or outside in p.parents))}
+
+
+def write_run(runs: Path, seed: int, greedy: list[float], task: str = REACH, algo: str = "dqn") -> Path:
+    rows = [dict.fromkeys(metric_fields(task), "") | dict(
+        iteration=i + 1, samples=150 * (i + 1), train_return_mean=g, train_return_std=0.0, greedy_return=g,
+        start_value=-3.0, start_policy_entropy=0.5, train_min_l1_dist=0.3, gradient_steps=10 * (i + 1),
+        wall_seconds=1.0) for i, g in enumerate(greedy)]
+    folder = runs / task / algo / f"seed_{seed}"
+    atomic_write_csv(folder / "metrics.csv", rows, metric_fields(task))
+    (folder / "config.json").write_text(json.dumps(dict(task=task, algo=algo, seed=seed, iterations=len(greedy),
+                                                        eval_episodes=1, commit="abc1234")))
+    return folder
+
+
+@pytest.fixture(scope="module")
+def workspace(tmp_path_factory) -> Path:
+    """A user's folder: runs to read, a trained run to resume and evaluate, files of other kinds."""
+    from ddpp_bench.training import train
+
+    ws = tmp_path_factory.mktemp("ws")
+    for seed in range(3):
+        write_run(ws / "runs", seed, [-10.0, -9.0 + seed / 10])
+    for seed in range(3):
+        write_run(ws / "diag" / "expt", seed, [-10.0, -9.0 + seed / 10])
+    train(RunConfig(task=REACH, algo="dqn", iterations=1, episodes_per_iteration=2, steps_per_episode=10,
+                    out_root=ws / "trained", sim_backend="cpu", device="cpu",
+                    dqn=DQNConfig(learning_starts=8, batch_size=8)), progress=False)
+    (ws / "notes.txt").write_text("my notes, not a table\n")
+    (ws / "table.csv").write_text("a,b\n1,2\n")
+    (ws / "binary.bin").write_bytes(bytes(range(256)) * 4)
+    (ws / "reference_no_columns.csv").write_text("task,policy\nPlanarReach6-v1,random\n")
+    (ws / "reference_bad_policy.csv").write_text("task,policy,episodes,return_mean,return_std,settings,plan\n"
+                                                 "PlanarReach6-v1,lucky,1,0.0,0.0,,\n")
+    (ws / "reference_text_return.csv").write_text("task,policy,episodes,return_mean,return_std,settings,plan\n"
+                                                  "PlanarReach6-v1,random,1,lots,0.0,,\n")
+    (ws / "reference_nan_return.csv").write_text("task,policy,episodes,return_mean,return_std,settings,plan\n"
+                                                 "PlanarReach6-v1,random,1,nan,0.0,,\n")
+    (ws / "reference_bad_plan.csv").write_text("task,policy,episodes,return_mean,return_std,settings,plan\n"
+                                               "PlanarReach6-v1,planner,1,1.0,0.0,,up up\n")
+    (ws / "empty.csv").write_text("")
+    (ws / "a_folder.csv").mkdir()
+    return ws
+
+
+TRAIN = ["--task", REACH, "--algo", "dqn", "--iterations", "1", "--episodes-per-iteration", "2",
+         "--steps-per-episode", "10", "--sim-backend", "cpu", "--device", "cpu", "--out-root", "out"]
+
+# (command line, exit status, what the message names). "out" is where a case may write.
+FLAG_CASES = [
+    # run: the run's own settings
+    *[(["run", *TRAIN, "--seed", seed], TYRO, fragment) for seed, fragment in [
+        ("-1", f"seed must be in [0, {MAX_SEED}]"), (str(MAX_SEED + 1), f"seed must be in [0, {MAX_SEED}]"),
+        (str(2**63), f"seed must be in [0, {MAX_SEED}]"), ("abc", "--seed"), ("1.5", "--seed"), ("", "--seed")]],
+    *[(["run", *TRAIN, flag, value], TYRO, fragment) for flag, value, fragment in [
+        ("--num-envs", "0", "num_envs must be >= 1"), ("--num-envs", "-3", "num_envs must be >= 1"),
+        ("--num-envs", "3", "num_envs=3 must divide episodes_per_iteration=2"),
+        ("--num-envs", "1000000", "num_envs=1000000 must divide"),
+        ("--iterations", "0", "iterations"), ("--iterations", "-5", "iterations"),
+        ("--episodes-per-iteration", "0", "episodes_per_iteration"), ("--steps-per-episode", "0", "steps_per_episode"),
+        ("--eval-episodes", "-1", "eval_episodes must be >= 0"), ("--torch-threads", "0", "torch_threads must be >= 1"),
+        ("--task", "PlanarReach7-v1", "--task"), ("--algo", "ppo", "--algo"), ("--protocol", "mine", "--protocol"),
+        ("--device", "tpu", "--device"), ("--sim-backend", "physx", "--sim-backend"),
+        ("--agent-obs", "depth", "--agent-obs")]],
+    *[(["run", *TRAIN[:3], "ddpp", *TRAIN[4:], flag, value], TYRO, fragment) for flag, value, fragment in [
+        ("--ddpp.eta", "1e300", "DDPPConfig.eta=1e+300: must be in [0.001, 1000]"),
+        ("--ddpp.eta", "1e-300", "DDPPConfig.eta=1e-300: must be in [0.001, 1000]"),
+        ("--ddpp.eta", "0", "DDPPConfig.eta=0.0"), ("--ddpp.eta", "-1", "DDPPConfig.eta=-1.0"),
+        ("--ddpp.eta", "nan", "DDPPConfig.eta=nan: must be a finite number"),
+        ("--ddpp.eta", "inf", "DDPPConfig.eta=inf: must be a finite number"),
+        ("--ddpp.gamma", "1", "DDPPConfig.gamma=1.0: must be in [0, 1)"),
+        ("--ddpp.gamma", "-0.1", "DDPPConfig.gamma=-0.1"), ("--ddpp.lr", "0", "DDPPConfig.lr=0.0: must be > 0"),
+        ("--ddpp.lr", "-inf", "DDPPConfig.lr=-inf"), ("--ddpp.threshold", "0", "DDPPConfig.threshold=0.0"),
+        ("--ddpp.ratio", "1", "DDPPConfig.ratio=1.0"), ("--ddpp.min-steps", "0", "DDPPConfig.min_steps=0"),
+        ("--ddpp.max-steps", "1", "DDPPConfig.max_steps=1: must be >= min_steps (10)"),
+        ("--ddpp.memory-iterations", "0", "DDPPConfig.memory_iterations=0"),
+        ("--ddpp.num-subproblems", "0", "DDPPConfig.num_subproblems=0"),
+        ("--ddpp.batch-size", "0", "DDPPConfig.batch_size=0"), ("--ddpp.operator", "max", "--ddpp.operator"),
+        ("--ddpp.memory-capacity", "0", "DDPPConfig.memory_capacity=0"),
+        ("--ddpp.augment-intensity", "0.5", "DDPPConfig.augment_intensity=0.5"),
+        ("--ddpp.hold-mu", "1", "DDPPConfig.hold_mu=1.0"), ("--ddpp.rnd-weight", "-1", "DDPPConfig.rnd_weight=-1.0")]],
+    *[(["run", *TRAIN, flag, value], TYRO, fragment) for flag, value, fragment in [
+        ("--dqn.epsilon-start", "2", "DQNConfig.epsilon_start=2.0"), ("--dqn.n-step", "0", "DQNConfig.n_step=0"),
+        ("--dqn.replay-ratio", "0", "DQNConfig.replay_ratio=0.0"),
+        ("--dqn.target-update-interval", "0", "DQNConfig.target_update_interval=0"),
+        ("--dqn.learning-starts", "0", "DQNConfig.learning_starts=0"), ("--dqn.loss", "l1", "--dqn.loss"),
+        ("--dqn.optimizer", "sgd", "--dqn.optimizer"), ("--dqn.rms-eps", "0", "DQNConfig.rms_eps=0.0"),
+        ("--dqn.exploration-steps", "0", "DQNConfig.exploration_steps=0")]],
+    # run: sizes, checked before anything is allocated or written
+    (["run", *TRAIN, "--dqn.memory-capacity", str(10**12)], OURS, "lower --dqn.memory-capacity"),
+    (["run", *TRAIN, "--dqn.memory-capacity", str(10**9)], OURS, "more than this machine's memory and swap"),
+    # run: named inputs
+    (["run", *TRAIN, "--reference", "missing.csv"], OURS, "reference table missing.csv does not exist"),
+    (["run", *TRAIN, "--reference", "notes.txt"], OURS, "notes.txt is not a reference table"),
+    (["run", *TRAIN, "--reference", "binary.bin"], OURS, "binary.bin is unreadable"),
+    (["run", *TRAIN, "--reference", "empty.csv"], OURS, "empty.csv is not a reference table"),
+    (["run", *TRAIN, "--reference", "a_folder.csv"], OURS, "a_folder.csv is unreadable"),
+    (["run", *TRAIN, "--reference", "reference_no_columns.csv"], OURS, "no return_mean column"),
+    (["run", *TRAIN, "--reference", "reference_bad_policy.csv"], OURS, "policy 'lucky' is none of"),
+    (["run", *TRAIN, "--reference", "reference_text_return.csv"], OURS, "return_mean 'lots' is not a finite number"),
+    (["run", *TRAIN, "--reference", "reference_nan_return.csv"], OURS, "return_mean 'nan' is not a finite number"),
+    (["run", *TRAIN, "--reference", "reference_bad_plan.csv"], OURS, "is not space-separated action indices"),
+    # sweep: seed lists and sizes
+    *[(["sweep", "--tasks", REACH, "--algos", "dqn", "--seeds", seeds, "--out-root", "out"], TYRO, fragment)
+      for seeds, fragment in [
+          ("0-", "bad --seeds '0-': '0-' is not a seed"), ("-3", "bad --seeds '-3'"), ("1,,2", "an empty part"),
+          ("", "an empty part"), ("3,3", "seed(s) 3 given twice"), ("0-2,1", "seed(s) 1 given twice"),
+          ("5-2", "the range 5-2 is empty"), ("a", "'a' is not a seed"), ("0-1000000000", "seed 1000000000 is above"),
+          (f"0-{10**30}", "is above 42937"), ("0 - 3", "'0 - 3' is not a seed"), ("0x10", "'0x10' is not a seed"),
+          ("1e3", "'1e3' is not a seed"), ("0-4-8", "'0-4-8' is not a seed"), (",", "an empty part")]],
+    *[(["sweep", "--tasks", REACH, "--algos", "dqn", "--seeds", "0", flag, value, "--out-root", "out"], TYRO, fragment)
+      for flag, value, fragment in [
+          ("--workers", "0", "workers must be >= 1"), ("--seeds-per-process", "0", "seeds_per_process must be >= 1"),
+          ("--num-envs", "0", "num_envs must be >= 1"), ("--num-envs", "4", "num_envs=4 must divide"),
+          ("--iterations", "0", "iterations"), ("--dqn.gamma", "2", "DQNConfig.gamma=2.0")]],
+    (["sweep", "--tasks", "Nope-v0", "--seeds", "0"], TYRO, "--tasks"),
+    (["sweep", "--algos", "ppo", "--seeds", "0"], TYRO, "--algos"),
+    # tune
+    *[(["tune", "--algo", "dqn", "--seeds", seeds, "--out-root", "out"], TYRO, fragment) for seeds, fragment in [
+        ("100-", "'100-' is not a seed"), ("100,100", "seed(s) 100 given twice"), ("5", "tuning seeds must be >= 100"),
+        ("100-1000000", "is above 42937"), ("", "an empty part")]],
+    (["tune", "--algo", "dqn", "--trials", "0", "--out-root", "out"], TYRO, "trials must be >= 1"),
+    (["tune", "--algo", "dqn", "--workers", "0", "--out-root", "out"], TYRO, "workers must be >= 1"),
+    (["tune", "--algo", "dqn", "--study", "../escape", "--out-root", "out"], TYRO, "must be a plain file name"),
+    # experiments
+    (["experiments", "--stages", "nope"], TYRO, "--stages"),
+    (["experiments", "--algos", "ppo"], TYRO, "--algos"),
+    # evaluate
+    (["evaluate", "--run", "missing"], OURS, "missing/config.json: no such file"),
+    (["evaluate", "--run", "notes.txt"], OURS, "notes.txt/config.json"),
+    (["evaluate", "--run", "runs/PlanarReach6-v1/dqn/seed_0"], OURS, "config.json: does not hold a run's settings"),
+    (["evaluate", "--run", "trained/PlanarReach6-v1/dqn/seed_0", "--episodes", "0"], OURS, "--episodes must be >= 1"),
+    (["evaluate", "--run", "trained/PlanarReach6-v1/dqn/seed_0", "--seeds-of", "0", "1"], OURS, "--seeds-of takes"),
+    (["evaluate", "--run", "trained/PlanarReach6-v1/dqn/seed_0", "--seeds-of", "9", "1"], OURS,
+     "--seeds-of: iteration 9 is past the run's last, 1"),
+    (["evaluate", "--run", "trained/PlanarReach6-v1/dqn/seed_0", "--episodes", "x"], TYRO, "--episodes"),
+    # leaderboard
+    (["leaderboard", "--runs", "missing"], OURS, "no runs folder missing"),
+    (["leaderboard", "--runs", "notes.txt"], OURS, "no runs folder notes.txt"),
+    (["leaderboard", "--runs", "trained", "--tasks", "FlipCloth-v0"], OURS, "no finished runs under trained"),
+    (["leaderboard", "--runs", "runs", "--reference", "missing.csv", "--out", "out"], OURS, "missing.csv does not exist"),
+    (["leaderboard", "--runs", "runs", "--reference", "notes.txt", "--out", "out"], OURS, "not a reference table"),
+    (["leaderboard", "--runs", "runs", "--reference", "reference_text_return.csv", "--out", "out"], OURS,
+     "return_mean 'lots'"),
+    (["leaderboard", "--runs", "runs", "--bootstrap-reps", "0"], TYRO, "bootstrap_reps must be >= 1"),
+    (["leaderboard", "--runs", "runs", "--profile-reps", "-1"], TYRO, "profile_reps must be >= 1"),
+    (["leaderboard", "--runs", "runs", "--tasks", "Nope"], TYRO, "--tasks"),
+    (["leaderboard", "--runs", "runs", "--algos", "ppo"], TYRO, "--algos"),
+    # diagnosis and results
+    (["diagnosis", "--runs", "missing"], OURS, "no diagnosis folder missing"),
+    (["diagnosis", "--runs", "diag", "--reference", "missing.csv", "--out", "out/summary.csv"], OURS,
+     "missing.csv does not exist"),
+    (["diagnosis", "--runs", "diag", "--out", "notes.txt"], OURS, "notes.txt exists and is not a readable table"),
+    (["results", "--bootstrap-reps", "0"], TYRO, "bootstrap_reps must be >= 1"),
+    (["results", "--root", "missing", "--docs-root", "out"], OURS, "no results folder missing"),
+    # reference: refused before anything is computed, nothing replaced
+    (["reference", "--tasks", REACH, "--out", "notes.txt"], OURS, "notes.txt exists and is not this command's table"),
+    (["reference", "--tasks", REACH, "--out", "table.csv"], OURS, "table.csv exists and is not this command's table"),
+    (["reference", "--tasks", REACH, "--out", "a_folder.csv"], OURS, "a_folder.csv exists and is not"),
+    (["reference", "--tasks", REACH, "--out", "out/r.csv", "--random-episodes", "0"], OURS, "random_episodes"),
+    (["reference", "--tasks", REACH, "--out", "out/r.csv", "--beam-width", "0"], OURS, "beam_width"),
+    (["reference", "--tasks", "Nope", "--out", "out/r.csv"], TYRO, "--tasks"),
+    # verdict-check
+    (["verdict-check", "--runs", "runs", "--task", REACH, "--better", "dqn", "--worse", "ddpp", "--seeds", "0-"], TYRO,
+     "'0-' is not a seed"),
+    (["verdict-check", "--runs", "runs", "--task", REACH, "--better", "dqn"], OURS, "--worse, --seeds missing"),
+    (["verdict-check", "--runs", "runs", "--task", REACH, "--better", "dqn", "--worse", "ddpp", "--seeds", "0-1",
+      "--out-root", "out"], OURS, "no finished run in"),
+    # the dispatcher
+    (["trian"], OURS, "unknown command 'trian'"),
+    (["bench", "env", "--num-envs", "1", "0", "--out-dir", "out"], TYRO, "EnvBenchConfig.num_envs=[1, 0]: must be >= 1"),
+    (["bench", "env", "--steps", "0", "--out-dir", "out"], TYRO, "EnvBenchConfig.steps=0: must be >= 1"),
+    (["bench", "collect", "--repeats", "0", "--out-dir", "out"], TYRO, "CollectBenchConfig.repeats=0"),
+    (["bench", "collect", "--num-workers", "2", "-1", "--out-dir", "out"], TYRO, "CollectBenchConfig.num_workers"),
+    (["bench", "cloth", "--envs", "0"], TYRO, "ClothBenchConfig.envs=[0]: must be >= 1"),
+    (["bench", "cloth", "--reps", "0"], TYRO, "ClothBenchConfig.reps=0"),
+    (["bench", "visibility", "--random-poses", "0", "--out-dir", "out"], TYRO, "VisibilityBenchConfig.random_poses=0"),
+    (["bench", "learner", "--steps", "0", "--out-dir", "out"], TYRO, "LearnerBenchConfig.steps=0"),
+]
+
+
+@pytest.mark.parametrize("argv, code, fragment", FLAG_CASES, ids=[" ".join(c[0])[:90] for c in FLAG_CASES])
+def test_a_bad_command_line_is_refused_in_one_line(workspace, argv, code, fragment, capsys, monkeypatch):
+    monkeypatch.chdir(workspace)
+    before = snapshot(workspace, workspace / "out")
+    outcome = invoke(argv, capsys, monkeypatch)
+    shutil.rmtree(workspace / "out", ignore_errors=True)
+    assert outcome.code == code, outcome.message
+    assert "Traceback" not in outcome.message and fragment in flat(outcome.message), outcome.message
+    if code == OURS:
+        assert "\n" not in outcome.message.strip(), outcome.message
+    assert snapshot(workspace, workspace / "out") == before, "a file outside the command's output changed"
+
+
+# --- corrupted run folders ----------------------------------------------------------------
+def _rewrite_metrics(edit):
+    def corrupt(run: Path) -> None:
+        lines = (run / "metrics.csv").read_text().splitlines()
+        (run / "metrics.csv").write_text("\n".join(edit(lines)) + "\n")
+    return corrupt
+
+
+def _cell(column: str, value: str, line: int = -1):
+    def edit(lines):
+        header = next(csv.reader([lines[0]]))
+        cells = next(csv.reader([lines[line]]))
+        cells[header.index(column)] = value
+        lines[line] = ",".join(cells)
+        return lines
+    return _rewrite_metrics(edit)
+
+
+def _record(change):
+    def corrupt(run: Path) -> None:
+        path = run / "config.json"
+        path.write_text(change(path.read_text()))
+    return corrupt
+
+
+def _record_field(key, value):
+    return _record(lambda text: json.dumps(json.loads(text) | {key: value}))
+
+
+CORRUPTIONS = {  # name -> (what it does to a run folder, the file at fault, what the message says)
+    "truncated line": (_rewrite_metrics(lambda ls: ls[:-1] + [ls[-1][:8]]), "metrics.csv", "wrong number of columns"),
+    "missing column": (_rewrite_metrics(lambda ls: [",".join(l.split(",")[1:]) for l in ls]), "metrics.csv",
+                       "no iteration column"),
+    "text cell": (_cell("train_return_mean", "high"), "metrics.csv", "train_return_mean is 'high', not a finite number"),
+    "blank cell": (_cell("samples", ""), "metrics.csv", "samples is blank"),
+    "blank greedy return": (_cell("greedy_return", ""), "metrics.csv", "greedy_return blank"),
+    "nan cell": (_cell("greedy_return", "nan"), "metrics.csv", "greedy_return is 'nan'"),
+    "inf cell": (_cell("wall_seconds", "inf"), "metrics.csv", "wall_seconds is 'inf'"),
+    "extra row": (_rewrite_metrics(lambda ls: ls + ["3,450" + ls[-1][ls[-1].index(",", 2):]]), "metrics.csv",
+                  "3 rows, but config.json asks for 2 iterations"),
+    "missing row": (_rewrite_metrics(lambda ls: [ls[0], ls[2]]), "metrics.csv", "iteration '2' where 1 belongs"),
+    "samples that do not grow": (_cell("samples", "150"), "metrics.csv", "samples 150 do not grow"),
+    "a column twice": (_rewrite_metrics(lambda ls: [l + "," + l.split(",")[0] for l in ls]), "metrics.csv",
+                       "a column appears twice (iteration)"),
+    "empty metrics": (lambda run: (run / "metrics.csv").write_text(""), "metrics.csv", "empty, not even a header"),
+    "binary metrics": (lambda run: (run / "metrics.csv").write_bytes(b"\xff\xfe\x00" * 50), "metrics.csv",
+                       "unreadable"),
+    "missing metrics": (lambda run: (run / "metrics.csv").unlink(), "metrics.csv", "no such file"),
+    "missing config.json": (lambda run: (run / "config.json").unlink(), "config.json", "no such file"),
+    "invalid JSON": (_record(lambda text: text[:-5]), "config.json", "not a run's record (JSONDecodeError"),
+    "JSON list": (_record(lambda text: "[1, 2]"), "config.json", "a JSON list, not an object"),
+    "no iterations": (_record(lambda text: json.dumps({k: v for k, v in json.loads(text).items() if k != "iterations"})),
+                      "config.json", "not a run's record (no iterations)"),
+    "iterations as text": (_record_field("iterations", "2"), "config.json", "iterations is '2', not a whole number"),
+    "zero iterations": (_record_field("iterations", 0), "config.json", "iterations is 0, not a whole number >= 1"),
+    "negative eval episodes": (_record_field("eval_episodes", -1), "config.json", "eval_episodes is -1"),
+    "task not a name": (_record_field("task", 7), "config.json", "task is 7, not a name"),
+    "a copied seed": (_record_field("seed", 0), "config.json", "records seed 0 of PlanarReach6-v1 dqn"),
+}
+
+
+@pytest.mark.parametrize("reader", ["leaderboard", "diagnosis"])
+@pytest.mark.parametrize("kind", list(CORRUPTIONS))
+def test_a_corrupted_run_is_skipped_saying_why_and_never_averaged(workspace, tmp_path, reader, kind, capsys,
+                                                                   monkeypatch):
+    corrupt, file, fragment = CORRUPTIONS[kind]
+    runs = tmp_path / "runs"
+    base = runs / "expt" if reader == "diagnosis" else runs
+    for seed in range(3):
+        write_run(base, seed, [-10.0, -9.0 + seed / 10])
+    bad = base / REACH / "dqn" / "seed_1"
+    corrupt(bad)
+    out = tmp_path / "out"
+    argv = (["leaderboard", "--runs", str(runs), "--out", str(out), "--no-plots", "--bootstrap-reps", "100"]
+            if reader == "leaderboard" else ["diagnosis", "--runs", str(runs), "--out", str(out / "summary.csv")])
+    before = snapshot(tmp_path, out)
+    outcome = invoke(argv, capsys, monkeypatch)
+    assert outcome.code == SKIPS and "Traceback" not in outcome.message, outcome.message
+    [line] = [l for l in outcome.message.splitlines() if l.startswith("skipped: ")]
+    assert line.startswith(f"skipped: {bad}: {file}: ") and fragment in line, line
+    table = read_csv(out / ("leaderboard.csv" if reader == "leaderboard" else "summary.csv"))
+    assert [int(r["seeds"]) for r in table] == [2]  # the intact seeds, the corrupted one never averaged
+    (listed,) = read_csv(out / ("leaderboard_skipped.csv" if reader == "leaderboard" else "summary_skipped.csv"))
+    assert (listed["run"], listed["file"]) == (str(bad), file)
+    assert snapshot(tmp_path, out) == before
+
+
+RESUMES = {  # what is done to a trained run's folder -> (exit status, what is said)
+    "empty checkpoint": (lambda run: (run / "checkpoint.pt").write_bytes(b""), OURS, "is corrupt or not a ddpp-bench"),
+    "truncated checkpoint": (lambda run: (run / "checkpoint.pt").write_bytes((run / "checkpoint.pt").read_bytes()[:999]),
+                             OURS, "is corrupt or not a ddpp-bench checkpoint"),
+    "text checkpoint": (lambda run: (run / "checkpoint.pt").write_text("not a checkpoint"), OURS, "is corrupt"),
+    "other settings": (_record_field("seed", 0), OURS, "--resume"),  # placeholder replaced below
+    "truncated metrics": (_rewrite_metrics(lambda ls: [ls[0], ls[1][:5]]), SKIPS,
+                          "wrong number of columns; the file is not a ddpp-bench run's metrics; repaired from the checkpoint"),
+    "lost metrics": (lambda run: (run / "metrics.csv").unlink(), SKIPS, "no such file; repaired from the checkpoint"),
+    "metrics of another run": (_cell("train_return_mean", "99.0"), SKIPS,
+                               "holds 1 row(s) that are not the checkpoint's 1; repaired from the checkpoint"),
+    "lost config.json": (lambda run: (run / "config.json").unlink(), SKIPS, "restored from the checkpoint's copy"),
+    "invalid config.json": (_record(lambda text: text[:10]), OURS, "config.json: not a run's record"),
+}
+RESUMES["other settings"] = (lambda run: None, OURS, "already holds a checkpoint; pass --resume")
+
+
+@pytest.mark.parametrize("kind", list(RESUMES))
+def test_a_resume_repairs_from_the_checkpoint_or_refuses_saying_which(workspace, tmp_path, kind, capsys, monkeypatch):
+    damage, code, fragment = RESUMES[kind]
+    shutil.copytree(workspace / "trained", tmp_path / "trained")
+    run = tmp_path / "trained" / REACH / "dqn" / "seed_0"
+    damage(run)
+    monkeypatch.chdir(tmp_path)
+    args = [*TRAIN[:-1], "trained", "--iterations", "2", "--dqn.learning-starts", "8", "--dqn.batch-size", "8"]
+    args += [] if kind == "other settings" else ["--resume"]
+    outcome = invoke(["run", *args], capsys, monkeypatch)
+    assert outcome.code == code and "Traceback" not in outcome.message, outcome.message
+    assert fragment in outcome.message, outcome.message
+    if code == SKIPS:  # repaired: the run went on to its second iteration
+        assert len(read_csv(run / "metrics.csv")) == 2 and json.loads((run / "config.json").read_text())["starts"]
