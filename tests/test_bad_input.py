@@ -201,6 +201,11 @@ FLAG_CASES = [
     (["leaderboard", "--runs", "runs", "--profile-reps", "-1"], TYRO, "profile_reps must be >= 1"),
     (["leaderboard", "--runs", "runs", "--tasks", "Nope"], TYRO, "--tasks"),
     (["leaderboard", "--runs", "runs", "--algos", "ppo"], TYRO, "--algos"),
+    # rerun: every original checked before anything trains
+    (["rerun", "missing", "--out-root", "out"], OURS, "missing/config.json: no such file"),
+    (["rerun", "notes.txt", "--out-root", "out"], OURS, "notes.txt/config.json"),
+    (["rerun", "runs/PlanarReach6-v1/dqn/seed_0", "--out-root", "out"], OURS,
+     "config.json: does not hold a run's settings"),
     # diagnosis and results
     (["diagnosis", "--runs", "missing"], OURS, "no diagnosis folder missing"),
     (["diagnosis", "--runs", "diag", "--reference", "missing.csv", "--out", "out/summary.csv"], OURS,
@@ -226,7 +231,7 @@ FLAG_CASES = [
     (["bench", "env", "--num-envs", "1", "0", "--out-dir", "out"], TYRO, "EnvBenchConfig.num_envs=[1, 0]: must be >= 1"),
     (["bench", "env", "--steps", "0", "--out-dir", "out"], TYRO, "EnvBenchConfig.steps=0: must be >= 1"),
     (["bench", "collect", "--repeats", "0", "--out-dir", "out"], TYRO, "CollectBenchConfig.repeats=0"),
-    (["bench", "collect", "--num-workers", "2", "-1", "--out-dir", "out"], TYRO, "CollectBenchConfig.num_workers"),
+    (["bench", "collect", "--num-workers", "2", "-1", "--out-dir", "out"], TYRO, "CollectBenchConfig.num_workers=[2, -1]: must be >= 0"),
     (["bench", "cloth", "--envs", "0"], TYRO, "ClothBenchConfig.envs=[0]: must be >= 1"),
     (["bench", "cloth", "--reps", "0"], TYRO, "ClothBenchConfig.reps=0"),
     (["bench", "visibility", "--random-poses", "0", "--out-dir", "out"], TYRO, "VisibilityBenchConfig.random_poses=0"),

@@ -52,7 +52,9 @@ class CollectBenchConfig:
     out_dir: Path = Path("runs/bench")
 
     def __post_init__(self) -> None:
-        check_counts(self, "episodes", "steps_per_episode", "num_envs", "num_workers", "repeats")
+        check_counts(self, "episodes", "steps_per_episode", "num_envs", "repeats")
+        if any(workers < 0 for workers in self.num_workers or []):  # 0: every env in this process
+            raise ValueError(f"CollectBenchConfig.num_workers={self.num_workers}: must be >= 0")
 
 
 def _time_iteration(env, agent, cfg: CollectBenchConfig, rep: int) -> float:

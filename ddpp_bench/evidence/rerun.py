@@ -13,7 +13,6 @@ that a published run reproduces.
 
 from __future__ import annotations
 
-import csv
 import dataclasses
 from dataclasses import dataclass
 from pathlib import Path
@@ -21,7 +20,7 @@ from pathlib import Path
 import tyro
 
 from ddpp_bench.training import train
-from ddpp_bench.run_record import load_run_config
+from ddpp_bench.run_record import checked_run, load_run_config
 from ddpp_bench.cli import command
 
 UNCOMPARED = {"wall_seconds"}  # the only column a machine's speed changes
@@ -41,14 +40,9 @@ class RerunConfig:
     evaluation episodes have seeds of their own and greedy acting draws no random numbers."""
 
 
-def _rows(path: Path) -> list[dict[str, str]]:
-    with open(path, newline="") as f:
-        return list(csv.DictReader(f))
-
-
 def first_difference(original: Path, rerun: Path) -> str | None:
     """Where two runs' metrics.csv first differ (None when every compared value is equal)."""
-    a, b = _rows(original / "metrics.csv"), _rows(rerun / "metrics.csv")
+    a, b = checked_run(original).rows, checked_run(rerun).rows
     if len(a) != len(b):
         return f"{len(a)} iterations in the original, {len(b)} in the rerun"
     for i, (ra, rb) in enumerate(zip(a, b), start=1):
@@ -60,7 +54,8 @@ def first_difference(original: Path, rerun: Path) -> str | None:
 
 def rerun(cfg: RerunConfig) -> list[tuple[Path, str | None]]:
     """Train every run again; returns (rerun folder, first difference or None) per run."""
-    recorded = [load_run_config(run) for run in cfg.runs]  # every config.json is read before any training
+    # every original is checked before any training: its record, and metrics to compare with
+    recorded = [load_run_config(checked_run(run).dir) for run in cfg.runs]
     out = []
     for original, run_cfg in zip(cfg.runs, recorded):
         again = dataclasses.replace(run_cfg, out_root=cfg.out_root, resume=True, video=False,
