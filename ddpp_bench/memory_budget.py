@@ -1,18 +1,24 @@
-"""What the replay memories of a lockstep of runs will take, estimated from the settings before
-anything is allocated, against what this machine has: a run that cannot fit is refused in one
-line instead of ending in an allocator's traceback, or swapping, hours later."""
+"""What a lockstep of runs will take, estimated from the settings before anything is allocated
+(its replay memories and, on the CPU simulation, its envs), against what this machine has: a run
+that cannot fit is refused in one line instead of ending in an allocator's traceback, or
+swapping, hours later."""
 
 from __future__ import annotations
 
 import os
 
 from ddpp_bench.config import CONFIG_FIELDS, RunConfig
+from ddpp_bench.task_env import resolve_backend
 from ddpp_bench.tasks import task_class
 
 # A memory slot besides its two observations (agents/memory.py): action, reward, discount,
 # target(s), flags, bootstrap masks; an upper bound.
 SLOT_EXTRA_BYTES = 256
 JOINT_ANGLES_BYTES = 4 * 64  # float32 joint angles, up to 64 joints
+# One env of the CPU simulation (a SAPIEN scene with its camera, in a worker process): measured
+# at 172 MB (PlanarReach6-v1) and 251 MB (FlipCloth-v0) per env from 1 to 4 envs, here rounded up.
+# The torch path's envs are a few KB each; the GPU simulation's are GPU memory (not estimated).
+CPU_ENV_BYTES = 256 * 2**20
 
 
 def machine_memory() -> tuple[int, int]:
@@ -33,11 +39,11 @@ def slot_bytes(cfg: RunConfig) -> int:
     return 2 * obs + SLOT_EXTRA_BYTES
 
 
-def check_replay_memory(cfgs: list[RunConfig]) -> None:
+def check_memory(cfgs: list[RunConfig]) -> None:
     """Refuse (SystemExit naming the setting, the estimate and the limit) runs whose memories'
-    preallocation exceeds this machine's memory and swap, or whose samples would fill more than
-    is available now. The memories are preallocated at memory_capacity slots (pages count once
-    written), and each run writes at most its samples and demonstrations."""
+    preallocation exceeds this machine's memory and swap, or whose samples and envs would fill
+    more than is available now. The memories are preallocated at memory_capacity slots (pages
+    count once written), and each run writes at most its samples and demonstrations."""
     cfg, runs = cfgs[0], len(cfgs)
     capacity = cfg.agent_config().memory_capacity
     steps = cfg.iterations * cfg.steps_per_episode * (cfg.episodes_per_iteration + cfg.demos.episodes_per_iteration)
@@ -50,7 +56,11 @@ def check_replay_memory(cfgs: list[RunConfig]) -> None:
         raise SystemExit(f"memory_capacity={capacity} preallocates {gib(reserved)} for {runs} run(s) "
                          f"({per_slot} bytes a slot), more than this machine's memory and swap ({gib(total)}); "
                          f"lower {group} (the runs write at most {steps} slots each)")
-    if filled > available:
+    envs = runs * cfg.num_envs
+    env_bytes = envs * CPU_ENV_BYTES if resolve_backend(cfg.sim_backend, envs) == "cpu" else 0
+    if filled + env_bytes > available:
         raise SystemExit(f"the replay memories of {runs} run(s) would fill {gib(filled)} ({min(capacity, steps)} "
-                         f"slots of {per_slot} bytes each), more than the {gib(available)} available now; "
-                         f"lower {group} or train fewer seeds at once")
+                         f"slots of {per_slot} bytes each)" + (f" and their {envs} CPU envs {gib(env_bytes)}"
+                                                              if env_bytes else "")
+                         + f", more than the {gib(available)} available now; lower {group} or --num-envs, "
+                           "or train fewer seeds at once")

@@ -28,7 +28,7 @@ from ddpp_bench.agents.base import Agent, DivergenceError
 from ddpp_bench.config import SEED_STRIDE, RunConfig
 from ddpp_bench.envs import make_env
 from ddpp_bench.io import exclusive_lock
-from ddpp_bench.memory_budget import check_replay_memory
+from ddpp_bench.memory_budget import check_memory
 from ddpp_bench.reference_table import REFERENCE_RETURNS, planner_plan, read_reference
 from ddpp_bench.rollout import (evaluate_greedy, evaluation_seed_base, planner_episode, resolve_device,
                                 run_episodes)
@@ -98,7 +98,7 @@ def train_seeds(cfgs: list[RunConfig], progress: bool = True, root: Path | None 
     cfg = cfgs[0]
     check_reportable(cfg.out_root, cfg.allow_dirty)
     read_reference(cfg.reference)  # a named table that is missing or malformed stops the run before it writes
-    check_replay_memory(cfgs)
+    check_memory(cfgs)
     torch.set_num_threads(cfg.torch_threads)
     device = resolve_device(cfg.device)
     with ExitStack() as cleanup:

@@ -144,6 +144,8 @@ FLAG_CASES = [
     # run: sizes, checked before anything is allocated or written
     (["run", *TRAIN, "--dqn.memory-capacity", str(10**12)], OURS, "lower --dqn.memory-capacity"),
     (["run", *TRAIN, "--dqn.memory-capacity", str(10**9)], OURS, "more than this machine's memory and swap"),
+    (["run", *TRAIN[:6], "--episodes-per-iteration", "1000", *TRAIN[8:], "--num-envs", "1000"], OURS,
+     "and their 1000 CPU envs 250 GiB"),
     # run: named inputs
     (["run", *TRAIN, "--reference", "missing.csv"], OURS, "reference table missing.csv does not exist"),
     (["run", *TRAIN, "--reference", "notes.txt"], OURS, "notes.txt is not a reference table"),
