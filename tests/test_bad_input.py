@@ -372,3 +372,13 @@ def test_a_resume_repairs_from_the_checkpoint_or_refuses_saying_which(workspace,
     assert fragment in outcome.message, outcome.message
     if code == SKIPS:  # repaired: the run went on to its second iteration
         assert len(read_csv(run / "metrics.csv")) == 2 and json.loads((run / "config.json").read_text())["starts"]
+
+
+def test_the_cli_page_states_the_limits_the_code_enforces():
+    from ddpp_bench.agents.configs import ETA_RANGE
+    from ddpp_bench.memory_budget import CPU_ENV_BYTES
+
+    page = flat((Path(__file__).resolve().parent.parent / "docs" / "cli.md").read_text())
+    assert f"seeds lie in 0..{MAX_SEED}" in page
+    assert f"envs ({CPU_ENV_BYTES // 2**20} MiB each)" in page
+    assert f"η lies in [{ETA_RANGE[0]:g}, {ETA_RANGE[1]:g}]" in page
