@@ -1,6 +1,7 @@
 """What every command line of the project shares: Ctrl-C ends a command with one line and exit
-status 130, never a traceback (the files it writes are written atomically, so none is left
-half-written); counts are checked the same way everywhere."""
+status 130, and a file the system refuses (too long a name, no permission, a folder where a file
+belongs) with one line naming it, never a traceback (the files it writes are written atomically,
+so none is left half-written); counts are checked the same way everywhere."""
 
 from __future__ import annotations
 
@@ -13,7 +14,8 @@ INTERRUPTED = 130  # 128 + SIGINT, as a shell reports a command that Ctrl-C stop
 
 def command(main: Callable[[], None]) -> Callable[[], None]:
     """A CLI entry point that answers Ctrl-C with one line (the interrupt's own message where it
-    has one, e.g. where a run stopped and how to resume it) and exit status 130."""
+    has one, e.g. where a run stopped and how to resume it) and exit status 130, and an
+    OSError about a named file with one line naming it."""
     @functools.wraps(main)
     def run() -> None:
         try:
@@ -21,7 +23,25 @@ def command(main: Callable[[], None]) -> Callable[[], None]:
         except KeyboardInterrupt as stop:
             print(str(stop) or f"{sys.argv[0]}: interrupted", file=sys.stderr)
             raise SystemExit(INTERRUPTED) from None
+        except OSError as err:
+            if err.filename is None:  # not about a file the user named: a fault to see whole
+                raise
+            raise SystemExit(f"{err.filename}: {err.strerror or err}") from None
     return run
+
+
+def one_line(text: str, limit: int = 240) -> str:
+    """``text`` (a library's message, which may run over lines) as one line of at most ``limit``
+    characters, for a refusal that quotes it."""
+    text = " ".join(str(text).split())
+    return text if len(text) <= limit else text[:limit - 1] + "…"
+
+
+def check_nonempty(config, *names: str) -> None:
+    """Refuse (ValueError naming the setting) an empty list: a flag given with no values."""
+    for name in names:
+        if getattr(config, name) is not None and len(getattr(config, name)) == 0:
+            raise ValueError(f"--{name.replace('_', '-')} is given no values; name at least one")
 
 
 def check_counts(config, *names: str) -> None:

@@ -21,15 +21,16 @@ import tyro
 
 from ddpp_bench.agents import make_agent
 from ddpp_bench.envs import make_env
-from ddpp_bench.io import atomic_write_csv
+from ddpp_bench.io import atomic_write_csv, check_own_table
 from ddpp_bench.rollout import evaluate_greedy, evaluation_seed_base, resolve_device
-from ddpp_bench.run_folder import RunFolder
+from ddpp_bench.run_folder import RunFolder, load_agent
 from ddpp_bench.run_record import load_run_config
 from ddpp_bench.choices import SimBackend
 from ddpp_bench.tasks import task_class
 from ddpp_bench.cli import command
 
 EVAL_SEED = 2_000_000  # disjoint from the training and per-iteration evaluation seeds
+EVAL_FIELDS = ["episode", "greedy_return"]
 
 
 @dataclass
@@ -62,6 +63,13 @@ def evaluate(cfg: EvalConfig) -> list[float]:
     if cfg.seeds_of is not None and cfg.seeds_of[0] > run_cfg.iterations:
         raise SystemExit(f"--seeds-of: iteration {cfg.seeds_of[0]} is past the run's last, {run_cfg.iterations} "
                          f"(its config.json)")
+    first_seed = EVAL_SEED if cfg.seeds_of is None else evaluation_seed_base(run_cfg.seed, cfg.seeds_of[0] - 1,
+                                                                             cfg.seeds_of[1])
+    if first_seed + cfg.episodes > 2**32:
+        raise SystemExit(f"--episodes {cfg.episodes}" + (f" with --seeds-of {cfg.seeds_of[0]} {cfg.seeds_of[1]}"
+                                                         if cfg.seeds_of else "")
+                         + f": episode seeds from {first_seed} would pass 2**32, what ManiSkill's RandomState takes")
+    check_own_table(Path(cfg.run) / "eval.csv", EVAL_FIELDS)
     torch.set_num_threads(run_cfg.torch_threads)
     device = resolve_device(run_cfg.device)
     video_dir = Path(cfg.run) / "videos" if cfg.video else None
@@ -71,10 +79,8 @@ def evaluate(cfg: EvalConfig) -> list[float]:
     metrics = task_class(run_cfg.task).episode_metrics
     try:
         agent = make_agent(run_cfg.algo, env.obs_shape, env.num_actions, run_cfg.agent_config(), device, run_cfg.seed)
-        agent.load_state_dict(state["agent"])
+        load_agent(agent, state, folder.checkpoint)
         iteration = state["iteration"]
-        first_seed = EVAL_SEED if cfg.seeds_of is None else evaluation_seed_base(run_cfg.seed, cfg.seeds_of[0] - 1,
-                                                                                 cfg.seeds_of[1])
         [(returns, finals)] = evaluate_greedy(env, [agent], [first_seed], cfg.episodes, run_cfg.steps_per_episode,
                                               metrics)
     finally:
@@ -94,7 +100,7 @@ def evaluate(cfg: EvalConfig) -> list[float]:
     if video_dir is not None:
         print(f"videos in {video_dir}/")
     rows = [dict(episode=i, greedy_return=round(r, 6)) for i, r in enumerate(returns)]
-    atomic_write_csv(Path(cfg.run) / "eval.csv", rows, ["episode", "greedy_return"])
+    atomic_write_csv(Path(cfg.run) / "eval.csv", rows, EVAL_FIELDS)
     return returns
 
 

@@ -7,6 +7,7 @@ from __future__ import annotations
 
 import os
 
+from ddpp_bench.agents.configs import DDPPConfig
 from ddpp_bench.config import CONFIG_FIELDS, RunConfig
 from ddpp_bench.task_env import resolve_backend
 from ddpp_bench.tasks import task_class
@@ -49,8 +50,14 @@ def check_memory(cfgs: list[RunConfig]) -> None:
     steps = cfg.iterations * cfg.steps_per_episode * (cfg.episodes_per_iteration + cfg.demos.episodes_per_iteration)
     per_slot = slot_bytes(cfg)
     reserved, filled = runs * capacity * per_slot, runs * min(capacity, steps) * per_slot
-    available, total = machine_memory()
     group = f"--{CONFIG_FIELDS[type(cfg.agent_config())]}.memory-capacity"
+    if isinstance(cfg.agent_config(), DDPPConfig):  # its local memory holds E whole iterations, never overwritten
+        needed = cfg.agent_config().memory_iterations * cfg.steps_per_episode * (
+            cfg.episodes_per_iteration + cfg.demos.episodes_per_iteration)
+        if capacity < needed:
+            raise SystemExit(f"memory_capacity={capacity} is below the {needed} slots DDPP's local memory holds "
+                             f"(memory_iterations x (M + demonstrations) x T); raise {group}")
+    available, total = machine_memory()
     gib = lambda n: f"{n / 2**30:.3g} GiB"  # noqa: E731
     if reserved > total:
         raise SystemExit(f"memory_capacity={capacity} preallocates {gib(reserved)} for {runs} run(s) "

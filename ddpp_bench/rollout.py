@@ -22,6 +22,8 @@ def resolve_device(device: TorchDevice) -> torch.device:
     """"auto" -> CUDA where present, else the CPU."""
     if check_choice(device, TorchDevice, "device") == "auto":
         return torch.device("cuda" if torch.cuda.is_available() else "cpu")
+    if device == "cuda" and not torch.cuda.is_available():
+        raise SystemExit("--device cuda needs a CUDA device, and torch sees none (--device cpu or auto)")
     return torch.device(device)
 
 

@@ -20,6 +20,7 @@ from torch.utils.tensorboard import SummaryWriter
 
 from ddpp_bench.agents import config_type
 from ddpp_bench.agents.configs import completed_config
+from ddpp_bench.cli import one_line
 from ddpp_bench.config import CONFIG_FIELDS, DemoConfig, RunConfig
 from ddpp_bench.io import (atomic_write_bytes, atomic_write_csv, atomic_write_json, code_state, commit_label,
                            package_versions, publishes, read_csv)
@@ -75,11 +76,42 @@ def read_checkpoint(path: Path) -> dict:
     ddpp-bench checkpoint."""
     try:
         state = torch.load(path, map_location="cpu", weights_only=False)
-        assert isinstance(state, dict) and state.get("format") == CHECKPOINT_FORMAT
+        fault = checkpoint_fault(state)
     except Exception as err:
-        raise SystemExit(f"checkpoint {path} is corrupt or not a ddpp-bench checkpoint "
-                         f"({type(err).__name__}: {err}); remove the run folder to start over") from None
+        fault = f"{type(err).__name__}: {one_line(err)}"
+    if fault:
+        raise SystemExit(f"checkpoint {path} is corrupt or not a ddpp-bench checkpoint ({fault}); "
+                         "remove the run folder to start over") from None
     return state
+
+
+def checkpoint_fault(state) -> str | None:
+    """What makes ``state`` not a whole checkpoint of this format (None when it is one): its
+    fields, iterations done as whole rows of finite metrics, and an agent state."""
+    if not isinstance(state, dict) or state.get("format") != CHECKPOINT_FORMAT:
+        return f"format {state.get('format') if isinstance(state, dict) else type(state).__name__!r}, not {CHECKPOINT_FORMAT}"
+    kinds = dict(identity=dict, iteration=int, metrics=list, wall_seconds=(int, float), agent=dict)
+    for key, kind in kinds.items():
+        if isinstance(state.get(key), bool) or not isinstance(state.get(key), kind):
+            return f"its {key} is {type(state.get(key)).__name__}"
+    if state["iteration"] < 0 or len(state["metrics"]) != state["iteration"]:
+        return f"{len(state['metrics'])} metric rows for {state['iteration']} iterations done"
+    for row in state["metrics"]:
+        if not isinstance(row, dict) or not all(v == "" or (isinstance(v, (int, float)) and math.isfinite(v))
+                                                for v in row.values()):
+            return f"a metrics row that is not finite numbers: {row!r:.80}"
+    if missing := [k for k in ("config", "net", "optimizer", "memory", "counters", "generator") if k not in state["agent"]]:
+        return f"an agent state without {', '.join(missing)}"
+    return None
+
+
+def load_agent(agent, state: dict, path: Path) -> None:
+    """``agent`` set to a checkpoint's agent state; SystemExit naming the file if it does not fit."""
+    try:
+        agent.load_state_dict(state["agent"])
+    except (KeyError, TypeError, ValueError, RuntimeError, AttributeError) as err:
+        raise SystemExit(f"checkpoint {path} does not hold this run's agent ({type(err).__name__}: {one_line(err)}); "
+                         "remove the run folder to start over") from None
 
 
 
@@ -115,7 +147,7 @@ class RunFolder:
             raise SystemExit(f"{self.dir} already holds a checkpoint; pass --resume to continue it, "
                              "or choose another --out-root/--seed")
         state = self.load_state()
-        agent.load_state_dict(state["agent"])
+        load_agent(agent, state, self.checkpoint)
         self._checkpointed_record = state.get("record")
         self._repair_metrics(state)
         return state["iteration"], state["metrics"], state["wall_seconds"]

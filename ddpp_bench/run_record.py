@@ -12,8 +12,11 @@ import math
 import os
 import re
 from pathlib import Path
+from typing import get_args
 
-from ddpp_bench.config import CONFIG_FIELDS, DemoConfig, RunConfig
+from ddpp_bench.agents import REGISTRY
+from ddpp_bench.choices import TaskId
+from ddpp_bench.config import CONFIG_FIELDS, DemoConfig, ProtocolName, RunConfig
 from ddpp_bench.io import code_state, publishes
 
 # Where runs made before the reference table moved into the package recorded it.
@@ -62,6 +65,10 @@ REQUIRED_METRICS = ("iteration", "samples", "train_return_mean", "train_return_s
 # Blank where no greedy episode ran (eval_episodes = 0); the other required columns always hold
 # a number, the optional ones may be blank where they do not apply.
 GREEDY_PREFIX = "greedy_"
+COUNTS = ("samples", "gradient_steps", "subproblem_cap_hits", "subproblems_converged")  # whole numbers >= 0
+# No metric of a run comes near this (returns of 30 rewards of order 1, values of order 1/(1-γ),
+# losses, seconds): a cell beyond it is damage, and would overflow the leaderboard's sums.
+LARGEST_METRIC = 1e12
 
 
 def read_metrics(path: Path) -> list[dict[str, str]]:
@@ -93,13 +100,18 @@ def read_metrics(path: Path) -> list[dict[str, str]]:
             bad(f"line {line}: iteration {row['iteration']!r} where {line - 1} belongs")
         for key, value in row.items():
             try:
-                finite = value == "" or math.isfinite(float(value))
+                number = float(value) if value != "" else 0.0
             except ValueError:
-                finite = False
-            if not finite:
+                number = math.nan
+            if not math.isfinite(number):
                 bad(f"line {line}: {key} is {value!r}, not a finite number")
+            if abs(number) > LARGEST_METRIC:
+                bad(f"line {line}: {key} is {value}, beyond any run's ({LARGEST_METRIC:g})")
             if value == "" and key in REQUIRED_METRICS and not key.startswith(GREEDY_PREFIX):
                 bad(f"line {line}: {key} is blank")
+            if value != "" and ((key in COUNTS and (number < 0 or number != int(number)))
+                                or (key == "wall_seconds" and number < 0)):
+                bad(f"line {line}: {key} is {value}, not a " + ("whole number >= 0" if key in COUNTS else "time >= 0"))
         if float(row["samples"]) <= samples:
             bad(f"line {line}: samples {row['samples']} do not grow")
         samples = float(row["samples"])
@@ -128,6 +140,11 @@ def checked_run(run_dir: Path) -> CheckedRun:
     record = read_run_record(run_dir)
     path = run_dir / "metrics.csv"
     rows = read_metrics(path)
+    per_iteration = record.get("episodes_per_iteration", 1_000_000) * record.get("steps_per_episode", 1_000_000)
+    for line, row in enumerate(rows, start=2):
+        if float(row["samples"]) > (line - 1) * per_iteration:
+            raise InvalidRun(path, f"line {line}: samples {row['samples']} are more than {line - 1} iteration(s) of "
+                                   f"{per_iteration} steps (config.json) hold")
     if len(rows) > record["iterations"]:
         raise InvalidRun(path, f"{len(rows)} rows, but config.json asks for {record['iterations']} iterations; "
                                "one of them is not this run's")
@@ -137,6 +154,11 @@ def checked_run(run_dir: Path) -> CheckedRun:
                                    f"{record.get('eval_episodes', 'the default number of')} greedy episode(s) "
                                    "every iteration")
     return CheckedRun(run_dir, record, rows)
+
+
+RECORD_TYPES = {"commit": str, "hardware": str, "machine": dict, "starts": list, "protocol": str,
+                "agent_obs": str, "demos": dict}
+RECORD_TYPE_NAMES = {str: "text", dict: "JSON object", list: "JSON list"}
 
 
 def read_run_record(run_dir: Path) -> dict:
@@ -154,13 +176,19 @@ def read_run_record(run_dir: Path) -> dict:
         raise InvalidRun(path, f"not a run's record ({type(err).__name__}: {err})") from None
     if missing:
         raise InvalidRun(path, f"not a run's record (no {', '.join(missing)})")
-    for key in ("task", "algo"):
-        if not isinstance(record[key], str) or not record[key]:
-            raise InvalidRun(path, f"{key} is {record[key]!r}, not a name")
-    for key, least in (("iterations", 1), ("eval_episodes", 0)):
+    for key, names, what in (("task", get_args(TaskId), "task"), ("algo", REGISTRY, "algorithm")):
+        if record[key] not in names:
+            raise InvalidRun(path, f"{key} is {record[key]!r}, no {what} of this version of ddpp-bench")
+    for key, least in (("iterations", 1), ("eval_episodes", 0), ("seed", 0), ("episodes_per_iteration", 1),
+                       ("steps_per_episode", 1)):
         value = record.get(key, least)
         if isinstance(value, bool) or not isinstance(value, int) or value < least:
             raise InvalidRun(path, f"{key} is {value!r}, not a whole number >= {least}")
+    for key, kind in RECORD_TYPES.items():  # what the readers take from a record, where it has it
+        if key in record and not isinstance(record[key], kind):
+            raise InvalidRun(path, f"{key} is {record[key]!r}, not a {RECORD_TYPE_NAMES[kind]}")
+    if "protocol" in record and record["protocol"] not in get_args(ProtocolName):
+        raise InvalidRun(path, f"protocol is {record['protocol']!r}, none of {', '.join(get_args(ProtocolName))}")
     return record
 
 

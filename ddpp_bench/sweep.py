@@ -34,6 +34,7 @@ from ddpp_bench.config import (CONFIG_FIELDS, AgentConfigGroups, DemoConfig, Pro
                                Schedule, parse_seeds)
 from ddpp_bench.run_record import available_cores, check_reportable, differing_settings, load_run_config, with_threads
 from ddpp_bench.choices import AgentObs, TaskId
+from ddpp_bench.cli import check_nonempty
 from ddpp_bench.cli import command
 
 
@@ -68,6 +69,7 @@ class SweepConfig(Schedule, AgentConfigGroups):
     def __post_init__(self) -> None:
         """Every setting checked before anything runs (tyro reports a ValueError in one line)."""
         super().__post_init__()
+        check_nonempty(self, "tasks", "algos")
         first_seed = parse_seeds(self.seeds)[0]
         for name in ("workers", "seeds_per_process", "num_envs"):
             if getattr(self, name) < 1:

@@ -46,7 +46,8 @@ class RunInterrupted(KeyboardInterrupt):
     def __init__(self, done: int, run_dirs: list[Path]):
         self.done, self.run_dirs = done, run_dirs
         super().__init__(f"interrupted at iteration {done + 1}: {', '.join(map(str, run_dirs))} "
-                         f"keep{'s' if len(run_dirs) == 1 else ''} {done} finished iteration(s) in the checkpoint")
+                         + (f"keep{'s' if len(run_dirs) == 1 else ''} {done} finished iteration(s) in the checkpoint"
+                            if done else "had no finished iteration to keep; the same command starts again"))
 
 
 class RunDiverged(SystemExit):
@@ -97,7 +98,13 @@ def train_seeds(cfgs: list[RunConfig], progress: bool = True, root: Path | None 
     cfgs = _lockstep_configs(cfgs, root)
     cfg = cfgs[0]
     check_reportable(cfg.out_root, cfg.allow_dirty)
-    read_reference(cfg.reference)  # a named table that is missing or malformed stops the run before it writes
+    # Every check before a folder is made: a named table missing or malformed, demonstrations
+    # without a plan, memories that cannot fit.
+    read_reference(cfg.reference)
+    if cfg.demos.episodes_per_iteration and _planner_plan(cfg) is None:
+        raise SystemExit(f"--demos needs a planner plan for {cfg.task} in {cfg.reference or REFERENCE_RETURNS}; "
+                         f"run ddpp-bench reference --tasks {cfg.task} --out <table> and pass "
+                         "--reference <table> (deterministic reaching tasks only)")
     check_memory(cfgs)
     torch.set_num_threads(cfg.torch_threads)
     device = resolve_device(cfg.device)
@@ -153,8 +160,11 @@ def _open_seed_runs(cfgs: list[RunConfig], root: Path | None, device: torch.devi
     for folder in folders:
         cleanup.enter_context(exclusive_lock(folder.dir / "run.lock", f"another process is training {folder.dir}"))
         cleanup.callback(folder.remove_if_unused, cfg.out_root if root is None else Path(root))
-    env = make_env(cfg.task, num_envs=len(cfgs) * cfg.num_envs, seed=cfg.seed, sim_backend=cfg.sim_backend,
-                   agent_obs=cfg.agent_obs)
+    try:
+        env = make_env(cfg.task, num_envs=len(cfgs) * cfg.num_envs, seed=cfg.seed, sim_backend=cfg.sim_backend,
+                       agent_obs=cfg.agent_obs)
+    except ValueError as err:  # make_env's refusal of settings (e.g. an observation the task has not)
+        raise SystemExit(f"{cfg.task}: {err}") from None
     cleanup.callback(env.close)
     for folder in folders:
         cleanup.callback(folder.close)
@@ -231,12 +241,7 @@ def _planner_plan(cfg: RunConfig) -> list[int] | None:
 
 def demonstration(env, cfg: RunConfig) -> tuple[torch.Tensor, ...]:
     """The planner's episode as transitions (see planner_episode)."""
-    plan = _planner_plan(cfg)
-    if plan is None:
-        raise SystemExit(f"--demos needs a planner plan for {cfg.task} in {cfg.reference or REFERENCE_RETURNS}; "
-                         f"run ddpp-bench reference --tasks {cfg.task} --out <table> and pass "
-                         "--reference <table> (deterministic reaching tasks only)")
-    return planner_episode(env, plan, cfg.steps_per_episode, DEMO_SEED)
+    return planner_episode(env, _planner_plan(cfg), cfg.steps_per_episode, DEMO_SEED)
 
 
 def _belief_fields(belief: dict, planner_value: float | None) -> dict:

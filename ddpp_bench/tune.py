@@ -190,6 +190,8 @@ class TuneConfig(Schedule, AgentConfigGroups):
                 raise ValueError(f"{name} must be >= 1, got {getattr(self, name)}")
         if self.iterations is not None:
             self._check_objective()
+        if self.objective_iterations < 1:
+            raise ValueError(f"objective_iterations must be >= 1, got {self.objective_iterations}")
         if self.startup_trials < 0:
             raise ValueError(f"startup_trials must be >= 0, got {self.startup_trials}")
         low = [s for s in self.seed_list if s < FIRST_TUNING_SEED]
@@ -213,7 +215,10 @@ class TuneConfig(Schedule, AgentConfigGroups):
         """The task's defaults for what the schedule leaves open (this loads the simulator, which
         only a study that trains needs: --best reads the study's own settings)."""
         self.fill_task_defaults(self.task)
-        self._check_objective()
+        try:
+            self._check_objective()
+        except ValueError as err:  # the task's own iterations are known only now
+            raise SystemExit(str(err)) from None
 
     @property
     def seed_list(self) -> list[int]:

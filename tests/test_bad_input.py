@@ -64,7 +64,8 @@ def write_run(runs: Path, seed: int, greedy: list[float], task: str = REACH, alg
     folder = runs / task / algo / f"seed_{seed}"
     atomic_write_csv(folder / "metrics.csv", rows, metric_fields(task))
     (folder / "config.json").write_text(json.dumps(dict(task=task, algo=algo, seed=seed, iterations=len(greedy),
-                                                        eval_episodes=1, commit="abc1234")))
+                                                        eval_episodes=1, episodes_per_iteration=5,
+                                                        steps_per_episode=30, commit="abc1234")))
     return folder
 
 
@@ -81,6 +82,8 @@ def workspace(tmp_path_factory) -> Path:
     train(RunConfig(task=REACH, algo="dqn", iterations=1, episodes_per_iteration=2, steps_per_episode=10,
                     out_root=ws / "trained", sim_backend="cpu", device="cpu",
                     dqn=DQNConfig(learning_starts=8, batch_size=8)), progress=False)
+    shutil.copytree(ws / "trained" / REACH / "dqn" / "seed_0", ws / "evaluated")
+    (ws / "evaluated" / "eval.csv").write_text("my,notes\nimportant,data\n")
     (ws / "notes.txt").write_text("my notes, not a table\n")
     (ws / "table.csv").write_text("a,b\n1,2\n")
     (ws / "binary.bin").write_bytes(bytes(range(256)) * 4)
@@ -199,8 +202,11 @@ FLAG_CASES = [
     (["leaderboard", "--runs", "runs", "--reference", "notes.txt", "--out", "out"], OURS, "not a reference table"),
     (["leaderboard", "--runs", "runs", "--reference", "reference_text_return.csv", "--out", "out"], OURS,
      "return_mean 'lots'"),
-    (["leaderboard", "--runs", "runs", "--bootstrap-reps", "0"], TYRO, "bootstrap_reps must be >= 1"),
-    (["leaderboard", "--runs", "runs", "--profile-reps", "-1"], TYRO, "profile_reps must be >= 1"),
+    (["leaderboard", "--runs", "runs", "--bootstrap-reps", "0"], TYRO, "bootstrap_reps must be in [100, 1000000]"),
+    (["leaderboard", "--runs", "runs", "--bootstrap-reps", "2"], TYRO, "bootstrap_reps must be in [100, 1000000]"),
+    (["leaderboard", "--runs", "runs", "--bootstrap-reps", str(10**11)], TYRO, "bootstrap_reps must be in"),
+    (["leaderboard", "--runs", "runs", "--bootstrap-seed", "-1"], TYRO, "bootstrap_seed must be in [0, 2**32)"),
+    (["leaderboard", "--runs", "runs", "--profile-reps", "-1"], TYRO, "profile_reps must be in [100, 1000000]"),
     (["leaderboard", "--runs", "runs", "--tasks", "Nope"], TYRO, "--tasks"),
     (["leaderboard", "--runs", "runs", "--algos", "ppo"], TYRO, "--algos"),
     # rerun: every original checked before anything trains
@@ -213,7 +219,7 @@ FLAG_CASES = [
     (["diagnosis", "--runs", "diag", "--reference", "missing.csv", "--out", "out/summary.csv"], OURS,
      "missing.csv does not exist"),
     (["diagnosis", "--runs", "diag", "--out", "notes.txt"], OURS, "notes.txt exists and is not a readable table"),
-    (["results", "--bootstrap-reps", "0"], TYRO, "bootstrap_reps must be >= 1"),
+    (["results", "--bootstrap-reps", "0"], TYRO, "bootstrap_reps must be in [100, 1000000]"),
     (["results", "--root", "missing", "--docs-root", "out"], OURS, "no results folder missing"),
     # reference: refused before anything is computed, nothing replaced
     (["reference", "--tasks", REACH, "--out", "notes.txt"], OURS, "notes.txt exists and is not this command's table"),
@@ -228,6 +234,50 @@ FLAG_CASES = [
     (["verdict-check", "--runs", "runs", "--task", REACH, "--better", "dqn"], OURS, "--worse, --seeds missing"),
     (["verdict-check", "--runs", "runs", "--task", REACH, "--better", "dqn", "--worse", "ddpp", "--seeds", "0-1",
       "--out-root", "out"], OURS, "no finished run in"),
+    # found by an independent trial of 358 cases
+    (["run", *TRAIN[:3], "ddpp", *TRAIN[4:], "--ddpp.memory-capacity", "5"], OURS,
+     "below the 60 slots DDPP's local memory holds"),
+    (["run", *TRAIN[:-2], "--device", "cuda", "--out-root", "out"] if not __import__("torch").cuda.is_available()
+     else ["run", *TRAIN, "--device", "tpu"], OURS if not __import__("torch").cuda.is_available() else TYRO, "--device"),
+    (["run", "--task", "FlipCloth-v0", "--algo", "dqn", "--protocol", "custom", "--agent-obs", "joint_angles",
+      *TRAIN[4:]], OURS, "needs a task whose joint angles are its whole state"),
+    (["run", "--task", "FlipCloth-v0", "--algo", "dqn", "--protocol", "planner_demos", *TRAIN[4:]], OURS,
+     "--demos needs a planner plan for FlipCloth-v0"),
+    (["run", *TRAIN[:-1], "out/" + "a" * 300], OURS, "File name too long"),
+    (["leaderboard", "--runs", "runs", "--out", "out/" + "a" * 300, "--no-plots", "--bootstrap-reps", "100"], OURS,
+     "File name too long"),
+    (["sweep", "--tasks", "--algos", "dqn", "--seeds", "0", "--out-root", "out"], TYRO, "--tasks is given no values"),
+    (["sweep", "--algos", "--seeds", "0", "--out-root", "out"], TYRO, "--algos is given no values"),
+    (["experiments", "--stages"], TYRO, "--stages is given no values"),
+    (["experiments", "--stages", "cloth", "--algos"], TYRO, "--algos is given no values"),
+    (["experiments", "--stages", "cloth", "--workers", "0"], TYRO, "ExperimentsConfig.workers=0"),
+    (["rerun", "--out-root", "out"], TYRO, "name at least one run folder"),
+    (["rerun", "trained/PlanarReach6-v1/dqn/seed_0", "--eval-episodes", "-1", "--out-root", "out"], TYRO,
+     "eval_episodes must be >= 0"),
+    (["verdict-check", "--runs", "runs", "--task", REACH, "--better", "dqn", "--worse", "dqn", "--seeds", "0"], TYRO,
+     "--better and --worse are both dqn"),
+    (["verdict-check", "--runs", "runs", "--bootstrap-seed", "-1"], TYRO, "bootstrap_seed must be in [0, 2**32)"),
+    (["tune", "--algo", "dqn", "--objective-iterations", "0", "--out-root", "out"], TYRO,
+     "objective_iterations must be >= 1"),
+    (["reference", "--tasks", REACH, "--policies", "planner", "--joint-strides", "0", "--out", "out/r.csv"], OURS,
+     "--joint-strides must be >= 1"),
+    (["reference", "--tasks", REACH, "--policies", "planner", "--joint-strides", "--out", "out/r.csv"], OURS,
+     "--joint-strides is given no values"),
+    (["reference", "--tasks", REACH, "--policies", "--out", "out/r.csv"], OURS, "--policies is given no values"),
+    (["exploration-probe", "--seeds", "x", "--out", "out/p.csv"], TYRO, "'x' is not a seed"),
+    (["exploration-probe", "--tasks", "--out", "out/p.csv"], TYRO, "--tasks is given no values"),
+    (["exploration-probe", "--episodes", "1", "--seeds", "0", "--out", "notes.txt"], OURS,
+     "notes.txt exists and is not this command's table"),
+    (["exploration-probe", "--episodes", "1", "--seeds", "0", "--out", "a_folder.csv"], OURS, "a_folder.csv exists"),
+    (["diagnosis", "--runs", "runs", "--out", "out/summary.csv"], OURS, "no runs under runs"),
+    (["evaluate", "--run", "trained/PlanarReach6-v1/dqn/seed_0", "--episodes", str(10**23)], OURS,
+     "would pass 2**32"),
+    (["evaluate", "--run", "evaluated"], OURS, "eval.csv exists and is not this command's table"),
+    (["bench", "env", "--num-envs", "--out-dir", "out"], TYRO, "--num-envs is given no values"),
+    (["bench", "env", "--anchor", "NoSuchAnchor-v1", "--out-dir", "out"], TYRO, "is no registered ManiSkill task"),
+    (["bench", "learner", "--threads", "-1", "--out-dir", "out"], TYRO, "LearnerBenchConfig.threads=-1"),
+    (["bench", "learner", "--channels", "0", "--out-dir", "out"], TYRO, "LearnerBenchConfig.channels=0"),
+    (["bench", "collect", "--episodes", "1", "--out-dir", "out"], TYRO, "num_envs=5 must divide episodes=1"),
     # the dispatcher
     (["trian"], OURS, "unknown command 'trian'"),
     (["bench", "env", "--num-envs", "1", "0", "--out-dir", "out"], TYRO, "EnvBenchConfig.num_envs=[1, 0]: must be >= 1"),
@@ -310,8 +360,24 @@ CORRUPTIONS = {  # name -> (what it does to a run folder, the file at fault, wha
     "iterations as text": (_record_field("iterations", "2"), "config.json", "iterations is '2', not a whole number"),
     "zero iterations": (_record_field("iterations", 0), "config.json", "iterations is 0, not a whole number >= 1"),
     "negative eval episodes": (_record_field("eval_episodes", -1), "config.json", "eval_episodes is -1"),
-    "task not a name": (_record_field("task", 7), "config.json", "task is 7, not a name"),
+    "task not a name": (_record_field("task", 7), "config.json", "task is 7, no task of this version"),
     "a copied seed": (_record_field("seed", 0), "config.json", "records seed 0 of PlanarReach6-v1 dqn"),
+    "seed as a list": (_record_field("seed", [1]), "config.json", "seed is [1], not a whole number"),
+    "protocol as a number": (_record_field("protocol", 3), "config.json", "protocol is 3, not a text"),
+    "unknown protocol": (_record_field("protocol", "mine"), "config.json", "protocol is 'mine', none of"),
+    "machine as text": (_record_field("machine", "x"), "config.json", "machine is 'x', not a JSON object"),
+    "machine null": (_record_field("machine", None), "config.json", "machine is None, not a JSON object"),
+    "hardware a number": (_record_field("hardware", 5), "config.json", "hardware is 5, not a text"),
+    "commit a number": (_record_field("commit", 1234), "config.json", "commit is 1234, not a text"),
+    "unknown task": (_record_field("task", "Foo-v1"), "config.json", "task is 'Foo-v1', no task of this version"),
+    "look-alike task": (_record_field("task", "PlanarReach6-v1\u200b"), "config.json", "no task of this version"),
+    "unknown algo": (_record_field("algo", "foo"), "config.json", "algo is 'foo', no algorithm"),
+    "huge return": (_cell("greedy_return", "1e308"), "metrics.csv", "greedy_return is 1e308, beyond any run's"),
+    "negative counter": (_cell("gradient_steps", "-3"), "metrics.csv", "gradient_steps is -3, not a whole number"),
+    "fractional counter": (_cell("gradient_steps", "3.5"), "metrics.csv", "gradient_steps is 3.5, not a whole number"),
+    "negative time": (_cell("wall_seconds", "-5"), "metrics.csv", "wall_seconds is -5, not a time >= 0"),
+    "samples beyond the schedule": (_cell("samples", "99999"), "metrics.csv",
+                                    "samples 99999 are more than 2 iteration(s) of 150 steps"),
 }
 
 
@@ -358,6 +424,34 @@ RESUMES = {  # what is done to a trained run's folder -> (exit status, what is s
 RESUMES["other settings"] = (lambda run: None, OURS, "already holds a checkpoint; pass --resume")
 
 
+def _checkpoint(edit):
+    def damage(run: Path) -> None:
+        import torch
+
+        state = torch.load(run / "checkpoint.pt", weights_only=False)
+        edit(state)
+        torch.save(state, run / "checkpoint.pt")
+    return damage
+
+
+CHECKPOINT_FAULTS = {  # a checkpoint edit -> what the refusal says
+    "no agent config": (lambda s: s["agent"].pop("config"), "an agent state without config"),
+    "agent None": (lambda s: s.update(agent=None), "its agent is NoneType"),
+    "no identity": (lambda s: s.pop("identity"), "its identity is NoneType"),
+    "negative iteration": (lambda s: s.update(iteration=-1), "1 metric rows for -1 iterations done"),
+    "iteration as text": (lambda s: s.update(iteration="1"), "its iteration is str"),
+    "iteration past its rows": (lambda s: s.update(iteration=99), "1 metric rows for 99 iterations done"),
+    "no metrics": (lambda s: s.pop("metrics"), "its metrics is NoneType"),
+    "nan metrics": (lambda s: s["metrics"][0].update(greedy_return=float("nan")), "not finite numbers"),
+    "wall as text": (lambda s: s.update(wall_seconds="x"), "its wall_seconds is str"),
+    "format 2": (lambda s: s.update(format=2), "format 2, not 1"),
+    "net of another shape": (lambda s: s["agent"]["net"].update({k: v[:1] for k, v in s["agent"]["net"].items()}),
+                             "does not hold this run's agent"),
+}
+for name, (edit, fragment) in CHECKPOINT_FAULTS.items():
+    RESUMES[f"checkpoint: {name}"] = (_checkpoint(edit), OURS, fragment)
+
+
 @pytest.mark.parametrize("kind", list(RESUMES))
 def test_a_resume_repairs_from_the_checkpoint_or_refuses_saying_which(workspace, tmp_path, kind, capsys, monkeypatch):
     damage, code, fragment = RESUMES[kind]
@@ -372,6 +466,9 @@ def test_a_resume_repairs_from_the_checkpoint_or_refuses_saying_which(workspace,
     assert fragment in outcome.message, outcome.message
     if code == SKIPS:  # repaired: the run went on to its second iteration
         assert len(read_csv(run / "metrics.csv")) == 2 and json.loads((run / "config.json").read_text())["starts"]
+    if kind.startswith("checkpoint: "):  # evaluate refuses the same checkpoint
+        outcome = invoke(["evaluate", "--run", str(run), "--episodes", "1", "--sim-backend", "cpu"], capsys, monkeypatch)
+        assert outcome.code == OURS and fragment in outcome.message and "\n" not in outcome.message, outcome.message
 
 
 def test_the_cli_page_states_the_limits_the_code_enforces():

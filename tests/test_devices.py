@@ -145,7 +145,8 @@ def test_checkpoint_resumes_onto_another_device(tmp_path, algo):
     folder = RunFolder(cfg)
     folder.dir.mkdir(parents=True)
     atomic_torch_save(folder.checkpoint, dict(format=CHECKPOINT_FORMAT, identity=cfg.identity(), iteration=1,
-                                              metrics=[], wall_seconds=0.0, agent=trained.state_dict()))
+                                              metrics=[dict(iteration=1, samples=150)], wall_seconds=0.0,
+                                              agent=trained.state_dict()))
     assert read_checkpoint(folder.checkpoint)["agent"]["generator"].device.type == "cpu"
     elsewhere = make_agent(algo, (1, 84, 84), 30, cfg.agent_config(), META, seed=0)
     assert folder.resume(elsewhere)[0] == 1  # a CUDA agent resumed as a meta one does

@@ -404,8 +404,8 @@ def test_exploration_probe_rows_are_seeded_and_replace_only_what_was_computed(tm
     probe(dataclasses.replace(cfg, episodes=2, algos=[]))
     with open(out) as f:  # another sample size is another measurement: a row beside
         assert sum(r["policy"] == "uniform" and r["task"] == "PlanarReach6-v1" for r in csv.DictReader(f)) == 2
-    with pytest.raises(SystemExit, match="--episodes"):
-        probe(ProbeConfig(episodes=0, out=out))
+    with pytest.raises(ValueError, match="ProbeConfig.episodes=0: must be >= 1"):
+        ProbeConfig(episodes=0, out=out)
     assert {r["commit"] for r in rows} == {exploration_probe.git_commit()} and rows[0]["device"]
     for task in ("PlanarReach6-v0", "FlipCloth-v0"):  # SAPIEN's camera; the cloth: no torch path
         with pytest.raises(SystemExit, match=f"--tasks {task}: the probe runs a reaching task's batched torch path"):

@@ -151,7 +151,7 @@ def test_profiles_plotted_and_everything_reproducible(board):
     build(LeaderboardConfig(runs=cfg.runs, reference=cfg.reference, bootstrap_reps=500, plots=False))
     assert np.array_equal(np.random.get_state()[1], state), "the bootstrap left numpy's global RNG moved"
     assert {name: (cfg.runs / name).read_bytes() for name in before} == before
-    with pytest.raises(ValueError, match="bootstrap_reps must be >= 1"):
+    with pytest.raises(ValueError, match=r"bootstrap_reps must be in \[100, 1000000\]"):
         LeaderboardConfig(bootstrap_reps=0)
 
 

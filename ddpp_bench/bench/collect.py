@@ -55,6 +55,8 @@ class CollectBenchConfig:
         check_counts(self, "episodes", "steps_per_episode", "num_envs", "repeats")
         if any(workers < 0 for workers in self.num_workers or []):  # 0: every env in this process
             raise ValueError(f"CollectBenchConfig.num_workers={self.num_workers}: must be >= 0")
+        if self.episodes % self.num_envs:
+            raise ValueError(f"num_envs={self.num_envs} must divide episodes={self.episodes}")
 
 
 def _time_iteration(env, agent, cfg: CollectBenchConfig, rep: int) -> float:
@@ -67,8 +69,6 @@ def _time_iteration(env, agent, cfg: CollectBenchConfig, rep: int) -> float:
 
 def main(cfg: CollectBenchConfig) -> list[dict]:
     task_class(cfg.task)  # raises on an unknown task
-    if cfg.episodes % cfg.num_envs:
-        raise ValueError(f"num_envs={cfg.num_envs} must divide episodes={cfg.episodes}")
     torch.set_num_threads(1)
     backend = resolve_backend(cfg.sim_backend, cfg.num_envs)
     if backend == "gpu" and cfg.num_workers:

@@ -66,6 +66,10 @@ class LearnerBenchConfig:
     <variant>_over_eager (the median of the per-round ratios to the plain roof)."""
 
     def __post_init__(self) -> None:
+        if self.threads < 0:
+            raise ValueError(f"LearnerBenchConfig.threads={self.threads}: must be >= 0 (0: torch's default)")
+        if self.channels not in (1, 3):
+            raise ValueError(f"LearnerBenchConfig.channels={self.channels}: must be 1 (grayscale) or 3 (RGB)")
         for name in ("batch_size", "steps", "repeats", "memory_samples", "num_actions"):
             if getattr(self, name) < 1:
                 raise ValueError(f"LearnerBenchConfig.{name}={getattr(self, name)}: must be >= 1")

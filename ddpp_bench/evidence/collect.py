@@ -64,21 +64,22 @@ def write_skipped(path: Path, skipped: list[Skipped]) -> None:
 
 def checked_runs(seed_dirs: list[Path]) -> tuple[list[CheckedRun], list[Skipped]]:
     """The run folders that pass checked_run, and those skipped: failing it (judged by where
-    they lie, since their own records cannot be trusted) or repeating a seed of a run before them."""
-    checked, skipped, seen = [], [], {}
+    they lie, since their own records cannot be trusted) or repeating the seed of another run of
+    the same task and algorithm (the folder named for the seed is kept, else the first)."""
+    checked, skipped, by_seed = [], [], defaultdict(list)
     for seed_dir in seed_dirs:
         try:
             run = checked_run(seed_dir)
         except InvalidRun as err:
             skipped.append(Skipped.of(seed_dir, err))
             continue
-        key = (run.record["task"], run.record["algo"], run.record.get("seed", seed_dir))
-        if key in seen:
-            skipped.append(Skipped(seed_dir, "config.json", f"records seed {key[2]} of {key[0]} {key[1]}, as "
-                                                            f"{seen[key]} does: a copy is not another seed"))
-            continue
-        seen[key] = seed_dir
-        checked.append(run)
+        by_seed[(run.record["task"], run.record["algo"], run.record.get("seed", seed_dir))].append(run)
+    for (task, algo, seed), runs in by_seed.items():
+        kept = next((r for r in runs if r.dir.name == f"seed_{seed}"), runs[0])
+        checked.append(kept)
+        skipped += [Skipped(r.dir, "config.json", f"records seed {seed} of {task} {algo}, as {kept.dir} does: "
+                                                  "a copy is not another seed") for r in runs if r is not kept]
+    checked.sort(key=lambda r: r.dir)
     return checked, skipped
 
 

@@ -66,6 +66,9 @@ def summarize(cfg: DiagnosisConfig) -> list[dict]:
     for seed_dir in sorted(d for d in cfg.runs.glob("*/*/*/seed_*") if d.is_dir()):
         key = (seed_dir.parents[2].name, seed_dir.parents[1].name, seed_dir.parent.name)
         groups.setdefault(key, []).append(seed_dir)
+    if not groups:
+        raise SystemExit(f"no runs under {cfg.runs}: a diagnosis folder holds <experiment>/<task>/<algo>/seed_<k>/ "
+                         "(a leaderboard's runs folder is read by ddpp-bench leaderboard)")
     reference = load_reference(cfg.reference)
     table, skipped = [], []
     for (experiment, task, algo), seed_dirs in sorted(groups.items()):

@@ -26,7 +26,7 @@ from ddpp_bench.config import CONFIG_FIELDS
 from ddpp_bench.evidence.stages import FINAL_ROOT, REPORTED, STAGES, TUNED_ON, TUNING_ROOT, Stage, StageName
 from ddpp_bench.sweep import SweepConfig, sweep
 from ddpp_bench.tune import TuneConfig, best_agent_config
-from ddpp_bench.cli import command
+from ddpp_bench.cli import check_counts, check_nonempty, command
 
 @dataclass
 class ExperimentsConfig:
@@ -43,6 +43,10 @@ class ExperimentsConfig:
     """Where the stages' runs folders are."""
     dry_run: bool = False
     """Print each sweep's task, protocol, folder, algorithms and settings; train nothing."""
+
+    def __post_init__(self):
+        check_nonempty(self, "stages", "algos")
+        check_counts(self, "workers")
 
 
 def stage_sweeps(stage: Stage, cfg: ExperimentsConfig) -> list[SweepConfig]:

@@ -35,12 +35,12 @@ from ddpp_bench.agents.configs import changed_fields
 from ddpp_bench.choices import TaskId
 from ddpp_bench.config import CONFIG_FIELDS, AgentConfigGroups
 from ddpp_bench.envs import make_env
-from ddpp_bench.io import atomic_write_csv, git_commit, read_csv
+from ddpp_bench.io import atomic_write_csv, check_own_table, git_commit, read_csv
 from ddpp_bench.machine import device_name
 from ddpp_bench.run_record import check_reportable
 from ddpp_bench.config import parse_seeds
 from ddpp_bench.tasks.planar_reach import EPISODE_STEPS, PlanarReachEnv
-from ddpp_bench.cli import command
+from ddpp_bench.cli import check_counts, check_nonempty, command
 
 BASELINES = ("uniform", "one_action")
 FIELDS = ["task", "policy", "settings", "episodes", "start_l1_dist", "closest_mean", "closest_p10", "closest_min",
@@ -65,6 +65,11 @@ class ProbeConfig(AgentConfigGroups):
     allow_dirty: bool = False
     """Write into results/, the published archive, from a tree with uncommitted code (refused by
     default: a published row names the code that made it)."""
+
+    def __post_init__(self):
+        check_nonempty(self, "tasks")
+        check_counts(self, "episodes")
+        parse_seeds(self.seeds)
 
 
 def closest_approaches(task: str, policy: str, episodes: int, seed: int, agent_config=None) -> tuple[torch.Tensor, float]:
@@ -110,14 +115,13 @@ def row_key(row: dict) -> tuple[str, ...]:
 
 def probe(cfg: ProbeConfig) -> list[dict]:
     seeds = parse_seeds(cfg.seeds)
-    if cfg.episodes < 1:
-        raise SystemExit(f"--episodes must be at least 1, got {cfg.episodes}")
     for task in cfg.tasks:
         try:
             make_env(task, num_envs=1, sim_backend="torch", device="cpu")
         except ValueError as err:
             raise SystemExit(f"--tasks {task}: the probe runs a reaching task's batched torch path ({err})") from None
     check_reportable(cfg.out.parent, cfg.allow_dirty)
+    check_own_table(cfg.out, FIELDS)  # before anything is computed: the table it would merge into
     made_by = dict(device=device_name("cpu"), commit=git_commit())
     rows = []
     for task in cfg.tasks:

@@ -114,6 +114,7 @@ class LeaderboardConfig:
     def __post_init__(self):
         for name in ("bootstrap_reps", "profile_reps"):
             stats.check_draws(name, getattr(self, name))
+        stats.check_bootstrap_seed(self.bootstrap_seed)
 
 
 def _mean_std(values: list[float]) -> tuple[float, float]:

@@ -319,6 +319,11 @@ def beam_search_planner_row(task: str, cfg: ReferenceConfig) -> dict:
 
 
 def check_config(cfg: ReferenceConfig) -> None:
+    for name in ("tasks", "policies", "joint_strides", "stop_weights"):
+        if not getattr(cfg, name):
+            raise SystemExit(f"--{name.replace('_', '-')} is given no values; name at least one")
+    if min(cfg.joint_strides) < 1:
+        raise SystemExit(f"--joint-strides must be >= 1 (every k-th joint moves), got {cfg.joint_strides}")
     if cfg.out.exists() and not cfg.force:
         if set(read_csv_header(cfg.out) or ()) == set(FIELDS) - {"plan"}:
             raise SystemExit(f"{cfg.out} is a reference table from before its plan column; write to a new --out "

@@ -39,6 +39,12 @@ class RerunConfig:
     cloth's runs made with 3, before 10 became its default). Training is the same either way:
     evaluation episodes have seeds of their own and greedy acting draws no random numbers."""
 
+    def __post_init__(self):
+        if not self.runs:
+            raise ValueError("name at least one run folder to rerun")
+        if self.eval_episodes is not None and self.eval_episodes < 0:
+            raise ValueError(f"eval_episodes must be >= 0, got {self.eval_episodes}")
+
 
 def first_difference(original: Path, rerun: Path) -> str | None:
     """Where two runs' metrics.csv first differ (None when every compared value is equal)."""
@@ -60,7 +66,8 @@ def rerun(cfg: RerunConfig) -> list[tuple[Path, str | None]]:
     for original, run_cfg in zip(cfg.runs, recorded):
         again = dataclasses.replace(run_cfg, out_root=cfg.out_root, resume=True, video=False,
                                     allow_dirty=cfg.allow_dirty,
-                                    eval_episodes=cfg.eval_episodes or run_cfg.eval_episodes)
+                                    eval_episodes=run_cfg.eval_episodes if cfg.eval_episodes is None
+                                    else cfg.eval_episodes)
         if again.run_dir.resolve() == Path(original).resolve():
             raise SystemExit(f"{original}: the rerun would train into the original's folder; choose another --out-root")
         train(again)

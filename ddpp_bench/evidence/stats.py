@@ -25,10 +25,22 @@ CONFIDENCE = 0.95
 BLOCK = 5_000  # draws per block: bounds the (draws x n x m) comparison array's memory
 
 
+# Bootstrap draws per interval: below MIN_DRAWS a percentile interval is noise (2 draws can put
+# the interval beside its own estimate); above MAX_DRAWS, (draws x seeds^2) floats of the
+# improvement bootstrap outgrow a laptop's memory (the default, rliable's, is 50,000).
+MIN_DRAWS, MAX_DRAWS = 100, 1_000_000
+
+
 def check_draws(name: str, draws: int) -> None:
-    """A bootstrap's number of draws, refused (ValueError naming the setting) below 1."""
-    if draws < 1:
-        raise ValueError(f"{name} must be >= 1 (bootstrap draws per interval), got {draws}")
+    """A bootstrap's number of draws, refused (ValueError naming the setting) outside
+    [MIN_DRAWS, MAX_DRAWS]."""
+    if not MIN_DRAWS <= draws <= MAX_DRAWS:
+        raise ValueError(f"{name} must be in [{MIN_DRAWS}, {MAX_DRAWS}] (bootstrap draws per interval), got {draws}")
+
+
+def check_bootstrap_seed(seed: int) -> None:
+    if not 0 <= seed < 2**32:
+        raise ValueError(f"bootstrap_seed must be in [0, 2**32) (numpy's seeds), got {seed}")
 
 
 def _percentile_interval(draws: np.ndarray) -> tuple[float, float]:

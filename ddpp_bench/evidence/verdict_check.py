@@ -26,7 +26,7 @@ from ddpp_bench.io import atomic_write_csv, commit_label, read_csv
 from ddpp_bench.evidence.leaderboard import SCORES, seed_scores, verdict
 from ddpp_bench.evidence.rerun import RerunConfig, rerun
 from ddpp_bench.run_record import InvalidRun, checked_run, machine_label, read_run_record
-from ddpp_bench.evidence.stats import check_draws, improvement_interval
+from ddpp_bench.evidence.stats import check_bootstrap_seed, check_draws, improvement_interval
 from ddpp_bench.config import parse_seeds
 from ddpp_bench.choices import TaskId
 from ddpp_bench.evidence.stages import STAGES
@@ -71,7 +71,10 @@ class VerdictCheckConfig:
     def __post_init__(self):
         if self.seeds is not None:
             parse_seeds(self.seeds)
+        if self.better is not None and self.better == self.worse:
+            raise ValueError(f"--better and --worse are both {self.better}: a claim compares two algorithms")
         check_draws("bootstrap_reps", self.bootstrap_reps)
+        check_bootstrap_seed(self.bootstrap_seed)
 
     def claims(self) -> tuple[CheckedClaim, ...]:
         named = dict(task=self.task, better=self.better, worse=self.worse, seeds=self.seeds)
