@@ -79,6 +79,10 @@ def workspace(tmp_path_factory) -> Path:
         write_run(ws / "runs", seed, [-10.0, -9.0 + seed / 10])
     for seed in range(3):
         write_run(ws / "diag" / "expt", seed, [-10.0, -9.0 + seed / 10])
+    for seed in range(3):  # a folder whose third seed was trained with another learning rate
+        mixed = write_run(ws / "mixed", seed, [-10.0, -9.0 + seed / 10])
+    record = json.loads((mixed / "config.json").read_text())
+    (mixed / "config.json").write_text(json.dumps(record | {"dqn": {"lr": 0.01}}))
     train(RunConfig(task=REACH, algo="dqn", iterations=1, episodes_per_iteration=2, steps_per_episode=10,
                     out_root=ws / "trained", sim_backend="cpu", device="cpu",
                     dqn=DQNConfig(learning_starts=8, batch_size=8)), progress=False)
@@ -202,6 +206,8 @@ FLAG_CASES = [
     (["leaderboard", "--runs", "runs", "--reference", "notes.txt", "--out", "out"], OURS, "not a reference table"),
     (["leaderboard", "--runs", "runs", "--reference", "reference_text_return.csv", "--out", "out"], OURS,
      "return_mean 'lots'"),
+    (["leaderboard", "--runs", "mixed", "--out", "out", "--no-plots", "--bootstrap-reps", "100"], OURS,
+     "mixed/PlanarReach6-v1/dqn mixes runs of other settings (agent.lr differ between seed_0 and seed_2)"),
     (["leaderboard", "--runs", "runs", "--bootstrap-reps", "0"], TYRO, "bootstrap_reps must be in [100, 1000000]"),
     (["leaderboard", "--runs", "runs", "--bootstrap-reps", "2"], TYRO, "bootstrap_reps must be in [100, 1000000]"),
     (["leaderboard", "--runs", "runs", "--bootstrap-reps", str(10**11)], TYRO, "bootstrap_reps must be in"),

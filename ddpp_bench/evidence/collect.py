@@ -11,11 +11,13 @@ from pathlib import Path
 
 import numpy as np
 
-from ddpp_bench.agents import AlgoName
+from ddpp_bench.agents import AlgoName, config_type
+from ddpp_bench.agents.configs import completed_config
 from ddpp_bench.choices import TaskId, check_choice
 from ddpp_bench.evidence.claims import STABILITY
 from ddpp_bench.io import atomic_write_csv
-from ddpp_bench.run_record import CheckedRun, InvalidRun, checked_run, recorded_protocol
+from ddpp_bench.config import CONFIG_FIELDS
+from ddpp_bench.run_record import CheckedRun, InvalidRun, checked_run, differing_settings, recorded_protocol
 
 
 # Per-seed scores with an IQM and its interval in the leaderboard: (raw name, normalized name).
@@ -116,6 +118,15 @@ def collect(runs: Path, tasks: list[str] | None = None, algos: list[str] | None 
         print(s.line(), file=sys.stderr)
     if unfinished:
         print(f"leaderboard: {len(unfinished)} unfinished run(s) left out: {'; '.join(unfinished)}", file=sys.stderr)
+    # A row is one setting's seeds: runs of other settings (another learning rate, schedule,
+    # observation) in the same folder would be averaged with them.
+    for (task, algo), seeds in found.items():
+        settings = [run_settings(s["config"]) for s in seeds]
+        if diff := next((differing_settings(settings[0], other) for other in settings[1:]
+                         if other != settings[0]), None):
+            other = next(s for s, kind in zip(seeds, settings) if kind != settings[0])
+            raise SystemExit(f"{runs}/{task}/{algo} mixes runs of other settings ({', '.join(diff)} differ between "
+                             f"{seeds[0]['seed']} and {other['seed']}); give each setting its own runs folder")
     # Rows and claims compare runs of one condition: each protocol has its own --runs folder.
     protocols = defaultdict(set)
     for (task, _), seeds in found.items():
@@ -128,6 +139,18 @@ def collect(runs: Path, tasks: list[str] | None = None, algos: list[str] | None 
         raise SystemExit(f"no finished runs under {runs}" + (" for the given --tasks/--algos" if tasks or algos else "")
                          + (f" ({len(skipped)} skipped)" if skipped else ""))
     return {pair: longest_runs(pair, seeds) for pair, seeds in found.items()}, skipped
+
+
+# The settings a row's seeds share (RunConfig.identity()'s, read from the records, which may be
+# older than a field: an agent's new fields take their defaults, the behaviour from before them).
+SETTINGS = ("episodes_per_iteration", "steps_per_episode", "num_envs", "agent_obs", "eval_episodes", "demos")
+
+
+def run_settings(record: dict) -> dict:
+    """What a run was made with besides its seed, from its config.json."""
+    agent = config_type(record["algo"])
+    return {k: record.get(k) for k in SETTINGS} | {
+        "agent": completed_config(agent, record.get(CONFIG_FIELDS[agent], {}))}
 
 
 def longest_runs(pair: tuple[str, str], seeds: list[dict]) -> list[dict]:
