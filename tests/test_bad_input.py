@@ -477,6 +477,14 @@ def test_a_resume_repairs_from_the_checkpoint_or_refuses_saying_which(workspace,
         assert outcome.code == OURS and fragment in outcome.message and "\n" not in outcome.message, outcome.message
 
 
+def test_a_run_whose_record_names_no_commit_is_diagnosed(workspace, tmp_path, capsys, monkeypatch):
+    run = write_run(tmp_path / "diag" / "expt", 0, [-10.0, -9.0])
+    _record(lambda text: json.dumps({k: v for k, v in json.loads(text).items() if k != "commit"}))(run)
+    outcome = invoke(["diagnosis", "--runs", str(tmp_path / "diag"), "--out", str(tmp_path / "s.csv")], capsys,
+                     monkeypatch)
+    assert outcome.code == 0 and read_csv(tmp_path / "s.csv")[0]["commits"] == "unrecorded"
+
+
 def test_the_cli_page_states_the_limits_the_code_enforces():
     from ddpp_bench.agents.configs import ETA_RANGE
     from ddpp_bench.memory_budget import CPU_ENV_BYTES

@@ -101,7 +101,7 @@ def summarize(cfg: DiagnosisConfig) -> list[dict]:
                    start_policy_entropy_final_mean=_mean([float(r["start_policy_entropy"]) for r in final]),
                    gradient_steps=_mean([float(r["gradient_steps"]) for r in final]),
                    wall_seconds_mean=_mean([float(r["wall_seconds"]) for r in final]),
-                   commits=" ".join(sorted({c["commit"] for _, c in done})))
+                   commits=" ".join(sorted({c.get("commit", "unrecorded") for _, c in done})))
         if final[0].get("subproblem_end_loss"):  # the DDPP family's sub-problems
             losses = [float(r["subproblem_end_loss"]) for r in final]
             row["subproblem_end_loss_final_median"] = round(statistics.median(losses), 4)
