@@ -16,7 +16,7 @@ from typing import get_args
 
 from ddpp_bench.agents import REGISTRY
 from ddpp_bench.choices import TaskId
-from ddpp_bench.config import CONFIG_FIELDS, DemoConfig, ProtocolName, RunConfig
+from ddpp_bench.config import CONFIG_FIELDS, PROTOCOLS, DemoConfig, ProtocolName, RunConfig
 from ddpp_bench.io import code_state, publishes
 
 # Where runs made before the reference table moved into the package recorded it.
@@ -32,10 +32,13 @@ def with_threads(cfg: RunConfig, processes: int = 1, run_dir: Path | None = None
     recorded it (a resumed run keeps its numbers); else this machine's cores shared among
     ``processes`` processes training side by side. ``run_dir``: where the run's folder lies
     (default cfg.run_dir)."""
-    if cfg.torch_threads is not None:
-        return cfg
     run_dir = Path(run_dir or cfg.run_dir)
     recorded = read_run_record(run_dir).get("torch_threads") if (run_dir / "config.json").exists() else None
+    if cfg.torch_threads is not None:
+        if recorded not in (None, cfg.torch_threads):
+            print(f"{run_dir}: resumed with {cfg.torch_threads} torch threads where it started with {recorded}: its "
+                  "numbers may differ in their last bits from an uninterrupted run's (its record lists both)")
+        return cfg
     return dataclasses.replace(cfg, torch_threads=recorded or max(1, available_cores() // processes))
 
 
@@ -189,6 +192,10 @@ def read_run_record(run_dir: Path) -> dict:
             raise InvalidRun(path, f"{key} is {record[key]!r}, not a {RECORD_TYPE_NAMES[kind]}")
     if "protocol" in record and record["protocol"] not in get_args(ProtocolName):
         raise InvalidRun(path, f"protocol is {record['protocol']!r}, none of {', '.join(get_args(ProtocolName))}")
+    preset = PROTOCOLS.get(record.get("protocol"))
+    if preset is not None and record.get("agent_obs", preset.agent_obs) != preset.agent_obs:
+        raise InvalidRun(path, f"agent_obs is {record['agent_obs']!r}, but protocol {record['protocol']!r} "
+                               f"observes {preset.agent_obs!r}")
     return record
 
 

@@ -89,6 +89,7 @@ def workspace(tmp_path_factory) -> Path:
     shutil.copytree(ws / "trained" / REACH / "dqn" / "seed_0", ws / "evaluated")
     (ws / "evaluated" / "eval.csv").write_text("my,notes\nimportant,data\n")
     (ws / "notes.txt").write_text("my notes, not a table\n")
+    (ws / "leaderboard.md").write_text("# my leaderboard notes\n")
     (ws / "table.csv").write_text("a,b\n1,2\n")
     (ws / "binary.bin").write_bytes(bytes(range(256)) * 4)
     (ws / "reference_no_columns.csv").write_text("task,policy\nPlanarReach6-v1,random\n")
@@ -206,6 +207,8 @@ FLAG_CASES = [
     (["leaderboard", "--runs", "runs", "--reference", "notes.txt", "--out", "out"], OURS, "not a reference table"),
     (["leaderboard", "--runs", "runs", "--reference", "reference_text_return.csv", "--out", "out"], OURS,
      "return_mean 'lots'"),
+    (["leaderboard", "--runs", "runs", "--out", ".", "--no-plots", "--bootstrap-reps", "100"], OURS,
+     "leaderboard.md exists and is not a leaderboard's tables"),
     (["leaderboard", "--runs", "mixed", "--out", "out", "--no-plots", "--bootstrap-reps", "100"], OURS,
      "mixed/PlanarReach6-v1/dqn mixes runs of other settings (agent.lr differ between seed_0 and seed_2)"),
     (["leaderboard", "--runs", "runs", "--bootstrap-reps", "0"], TYRO, "bootstrap_reps must be in [100, 1000000]"),
@@ -368,6 +371,12 @@ CORRUPTIONS = {  # name -> (what it does to a run folder, the file at fault, wha
     "negative eval episodes": (_record_field("eval_episodes", -1), "config.json", "eval_episodes is -1"),
     "task not a name": (_record_field("task", 7), "config.json", "task is 7, no task of this version"),
     "a copied seed": (_record_field("seed", 0), "config.json", "records seed 0 of PlanarReach6-v1 dqn"),
+    "a linked metrics.csv": (lambda run: ((run / "metrics.csv").unlink(),
+                                          (run / "metrics.csv").symlink_to(run.parent / "seed_0" / "metrics.csv")),
+                             "metrics.csv", "seed_0's (a link), not another run"),
+    "agent_obs against its protocol": (_record_field("protocol", "paper") and _record(lambda text: json.dumps(
+        json.loads(text) | {"protocol": "paper", "agent_obs": "joint_angles"})), "config.json",
+        "agent_obs is 'joint_angles', but protocol 'paper' observes 'pixels'"),
     "seed as a list": (_record_field("seed", [1]), "config.json", "seed is [1], not a whole number"),
     "protocol as a number": (_record_field("protocol", 3), "config.json", "protocol is 3, not a text"),
     "unknown protocol": (_record_field("protocol", "mine"), "config.json", "protocol is 'mine', none of"),
@@ -493,3 +502,16 @@ def test_the_cli_page_states_the_limits_the_code_enforces():
     assert f"seeds lie in 0..{MAX_SEED}" in page
     assert f"envs ({CPU_ENV_BYTES // 2**20} MiB each)" in page
     assert f"η lies in [{ETA_RANGE[0]:g}, {ETA_RANGE[1]:g}]" in page
+
+
+def test_a_resume_with_another_thread_count_says_so(tmp_path, capsys):
+    import dataclasses
+
+    from ddpp_bench.run_record import with_threads
+
+    cfg = RunConfig(task=REACH, algo="dqn", out_root=tmp_path)
+    cfg.run_dir.mkdir(parents=True)
+    (cfg.run_dir / "config.json").write_text(json.dumps(dict(task=REACH, algo="dqn", iterations=14, torch_threads=2)))
+    assert with_threads(cfg).torch_threads == 2 and capsys.readouterr().out == ""  # the recorded count kept
+    assert with_threads(dataclasses.replace(cfg, torch_threads=1)).torch_threads == 1
+    assert "resumed with 1 torch threads where it started with 2" in capsys.readouterr().out

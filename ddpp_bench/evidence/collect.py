@@ -68,13 +68,18 @@ def checked_runs(seed_dirs: list[Path]) -> tuple[list[CheckedRun], list[Skipped]
     """The run folders that pass checked_run, and those skipped: failing it (judged by where
     they lie, since their own records cannot be trusted) or repeating the seed of another run of
     the same task and algorithm (the folder named for the seed is kept, else the first)."""
-    checked, skipped, by_seed = [], [], defaultdict(list)
+    checked, skipped, by_seed, by_file = [], [], defaultdict(list), {}
     for seed_dir in seed_dirs:
         try:
             run = checked_run(seed_dir)
         except InvalidRun as err:
             skipped.append(Skipped.of(seed_dir, err))
             continue
+        file = (seed_dir / "metrics.csv").resolve()  # a link to another run's file
+        if file in by_file:
+            skipped.append(Skipped(seed_dir, "metrics.csv", f"is {by_file[file]}'s (a link), not another run"))
+            continue
+        by_file[file] = seed_dir
         by_seed[(run.record["task"], run.record["algo"], run.record.get("seed", seed_dir))].append(run)
     for (task, algo, seed), runs in by_seed.items():
         kept = next((r for r in runs if r.dir.name == f"seed_{seed}"), runs[0])

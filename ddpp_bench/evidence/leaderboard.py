@@ -72,7 +72,7 @@ from ddpp_bench.evidence.collect import SCORES, SKIPPED_FIELDS, collect, seed_sc
 from ddpp_bench.io import atomic_write_csv, atomic_write_text, check_own_table, check_replaceable
 from ddpp_bench.reference_table import REFERENCE_POLICIES, load_reference
 from ddpp_bench.run_record import recorded_device_isa
-from ddpp_bench.evidence.report import markdown_tables, plot_profile, plot_task
+from ddpp_bench.evidence.report import check_own_markdown, markdown_tables, plot_profile, plot_task
 from ddpp_bench.choices import TaskId
 from ddpp_bench.cli import command
 
@@ -219,6 +219,7 @@ def build(cfg: LeaderboardConfig) -> list[dict]:
     check_replaceable(claims_path, claims, ("claim", "task", "score"))
     check_replaceable(made_on_path, machines, ("task", "algo", "device", "isa", "commit"))
     check_own_table(skipped_path(out), SKIPPED_FIELDS)
+    check_own_markdown(out_dir / "leaderboard.md")
     atomic_write_csv(out, table, FIELDS)
     print(f"wrote {out} ({len(table)} rows)")
     for row in table:

@@ -39,6 +39,21 @@ def machines_text(made_on: list[dict]) -> str:
     return ", ".join(f"{row['runs']} {short_machine(row['device'], row['isa'])} {row['commit']}" for row in made_on)
 
 
+TABLE_HEADER = ("| algo | seeds | final greedy IQM [95% CI] | normalized IQM [CI] | normalized last-3 IQM [CI] "
+                "| normalized greedy AUC IQM [CI] | normalized training AUC IQM [CI] | grad steps | wall s | made on |")
+
+
+def check_own_markdown(path: Path) -> None:
+    """Refuse (SystemExit naming the file) to replace a leaderboard.md that markdown_tables did
+    not write (it holds none of its tables)."""
+    try:
+        ours = not path.exists() or TABLE_HEADER in path.read_text()
+    except (OSError, UnicodeDecodeError):
+        ours = False
+    if not ours:
+        raise SystemExit(f"{path} exists and is not a leaderboard's tables; write elsewhere (--out) or remove it")
+
+
 def markdown_tables(table: list[dict], claims: list[dict], made_on: list[dict]) -> str:
     """Per task, the leaderboard's interval estimates (best normalized IQM first) and where the
     runs were made (made_on.csv's rows); then every claim with its probabilities of improvement,
@@ -46,9 +61,7 @@ def markdown_tables(table: list[dict], claims: list[dict], made_on: list[dict]) 
     lines = []
     for task in sorted({r["task"] for r in table}):
         rows = sorted((r for r in table if r["task"] == task), key=_rank)
-        lines += [f"**{task}** ({rows[0]['protocol']}, {rows[0]['samples']} samples)", "",
-                  "| algo | seeds | final greedy IQM [95% CI] | normalized IQM [CI] | normalized last-3 IQM [CI] "
-                  "| normalized greedy AUC IQM [CI] | normalized training AUC IQM [CI] | grad steps | wall s | made on |",
+        lines += [f"**{task}** ({rows[0]['protocol']}, {rows[0]['samples']} samples)", "", TABLE_HEADER,
                   "|---|---|---|---|---|---|---|---|---|---|"]
         lines += [f"| {r['algo']} | {r['seeds']} | {_interval(r, 'final_greedy_return_iqm')} "
                   f"| {_interval(r, 'normalized_score_iqm')} | {_interval(r, 'normalized_last3_iqm')} "
