@@ -25,8 +25,9 @@ def one_torch_thread():
 # --no-loadscope-reorder`), so these start first. xdist's default order, by test count, started
 # them last, and they ran alone at the end while the other worker idled. A file missing here only
 # starts later; a name that is no longer a file stops the suite (below).
-LONGEST_FIRST = ("test_run.py", "test_ray_sweep.py", "test_deep_exploration.py", "test_agents_training.py",
-                 "test_diagnosis.py", "test_flip_cloth.py", "test_planar_reach.py", "test_tune.py")
+LONGEST_FIRST = ("test_run.py", "test_ray_sweep.py", "test_deep_exploration.py", "test_gpu_bundle.py",
+                 "test_agents_training.py", "test_bad_input.py", "test_diagnosis.py", "test_flip_cloth.py",
+                 "test_planar_reach.py", "test_tune.py")
 
 
 def start_longest_files_first(items):
