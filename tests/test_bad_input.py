@@ -90,6 +90,8 @@ def workspace(tmp_path_factory) -> Path:
     (ws / "evaluated" / "eval.csv").write_text("my,notes\nimportant,data\n")
     (ws / "notes.txt").write_text("my notes, not a table\n")
     (ws / "leaderboard.md").write_text("# my leaderboard notes\n")
+    (ws / "figures" / "plots").mkdir(parents=True)
+    (ws / "figures" / "plots" / "PlanarReach6-v1.png").write_bytes(b"\x89PNG my own picture")
     (ws / "table.csv").write_text("a,b\n1,2\n")
     (ws / "binary.bin").write_bytes(bytes(range(256)) * 4)
     (ws / "reference_no_columns.csv").write_text("task,policy\nPlanarReach6-v1,random\n")
@@ -209,6 +211,8 @@ FLAG_CASES = [
      "return_mean 'lots'"),
     (["leaderboard", "--runs", "runs", "--out", ".", "--no-plots", "--bootstrap-reps", "100"], OURS,
      "leaderboard.md exists and is not a leaderboard's tables"),
+    (["leaderboard", "--runs", "runs", "--out", "figures", "--bootstrap-reps", "100"], OURS,
+     "figures/plots/PlanarReach6-v1.png exists and is not a figure this project drew"),
     (["leaderboard", "--runs", "mixed", "--out", "out", "--no-plots", "--bootstrap-reps", "100"], OURS,
      "mixed/PlanarReach6-v1/dqn mixes runs of other settings (agent.lr differ between seed_0 and seed_2)"),
     (["leaderboard", "--runs", "runs", "--bootstrap-reps", "0"], TYRO, "bootstrap_reps must be in [100, 1000000]"),

@@ -72,7 +72,7 @@ from ddpp_bench.evidence.collect import SCORES, SKIPPED_FIELDS, collect, seed_sc
 from ddpp_bench.io import atomic_write_csv, atomic_write_text, check_own_table, check_replaceable
 from ddpp_bench.reference_table import REFERENCE_POLICIES, load_reference
 from ddpp_bench.run_record import recorded_device_isa
-from ddpp_bench.evidence.report import check_own_markdown, markdown_tables, plot_profile, plot_task
+from ddpp_bench.evidence.report import check_own_figure, check_own_markdown, markdown_tables, plot_profile, plot_task
 from ddpp_bench.choices import TaskId
 from ddpp_bench.cli import command
 
@@ -220,6 +220,9 @@ def build(cfg: LeaderboardConfig) -> list[dict]:
     check_replaceable(made_on_path, machines, ("task", "algo", "device", "isa", "commit"))
     check_own_table(skipped_path(out), SKIPPED_FIELDS)
     check_own_markdown(out_dir / "leaderboard.md")
+    for task in sorted({t for t, _ in found}) if cfg.plots else ():
+        for name in (f"{task}.png", f"{task}_profile.png"):
+            check_own_figure(out_dir / "plots" / name)
     atomic_write_csv(out, table, FIELDS)
     print(f"wrote {out} ({len(table)} rows)")
     for row in table:

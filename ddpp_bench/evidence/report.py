@@ -84,7 +84,19 @@ def markdown_tables(table: list[dict], claims: list[dict], made_on: list[dict]) 
     return "\n".join(lines) + "\n"
 
 
+def check_own_figure(path: Path) -> None:
+    """Refuse (SystemExit naming the file) to replace a file that is not a figure Matplotlib drew
+    (its PNG names Matplotlib as its software, near the start)."""
+    try:
+        ours = not path.exists() or b"Matplotlib" in path.read_bytes()[:256]
+    except OSError:
+        ours = False
+    if not ours:
+        raise SystemExit(f"{path} exists and is not a figure this project drew; write elsewhere (--out) or remove it")
+
+
 def save_figure(fig, path: Path) -> Path:
+    check_own_figure(path)
     path.parent.mkdir(parents=True, exist_ok=True)
     tmp = path.with_name(f".{path.name}.tmp.png")
     fig.savefig(tmp, dpi=110)
