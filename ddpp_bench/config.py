@@ -155,6 +155,11 @@ class Schedule:
                     setattr(self, name, value)
 
 
+# RunConfig.identity()'s fields besides the agent's settings and the demonstrations.
+IDENTITY_FIELDS = ("task", "algo", "seed", "episodes_per_iteration", "steps_per_episode", "num_envs", "agent_obs",
+                   "eval_episodes")
+
+
 @dataclass
 class RunConfig(Schedule, AgentConfigGroups):
     task: TaskId = "PlanarReach6-v1"
@@ -239,9 +244,7 @@ class RunConfig(Schedule, AgentConfigGroups):
 
     def identity(self) -> dict:
         """Settings that must match for a checkpoint to be resumed into this run."""
-        keys = ("task", "algo", "seed", "episodes_per_iteration", "steps_per_episode", "num_envs", "agent_obs",
-                "eval_episodes")
-        return ({k: getattr(self, k) for k in keys} | {"agent": dataclasses.asdict(self.agent_config())}
+        return ({k: getattr(self, k) for k in IDENTITY_FIELDS} | {"agent": dataclasses.asdict(self.agent_config())}
                 | {"demos": dataclasses.asdict(self.demos)})
 
 

@@ -158,7 +158,7 @@ class RunFolder:
         rows = [{k: str(v) for k, v in row.items()} for row in state["metrics"]]
         try:
             on_disk = read_metrics(self.metrics)
-            if [row for row in on_disk] == rows:
+            if on_disk == rows:
                 return
             why = f"holds {len(on_disk)} row(s) that are not the checkpoint's {len(rows)}"
         except InvalidRun as err:

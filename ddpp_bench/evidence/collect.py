@@ -16,7 +16,7 @@ from ddpp_bench.agents.configs import completed_config
 from ddpp_bench.choices import TaskId, check_choice
 from ddpp_bench.evidence.claims import STABILITY
 from ddpp_bench.io import atomic_write_csv
-from ddpp_bench.config import CONFIG_FIELDS
+from ddpp_bench.config import CONFIG_FIELDS, IDENTITY_FIELDS
 from ddpp_bench.run_record import CheckedRun, InvalidRun, checked_run, differing_settings, recorded_protocol
 
 
@@ -146,16 +146,13 @@ def collect(runs: Path, tasks: list[str] | None = None, algos: list[str] | None 
     return {pair: longest_runs(pair, seeds) for pair, seeds in found.items()}, skipped
 
 
-# The settings a row's seeds share (RunConfig.identity()'s, read from the records, which may be
-# older than a field: an agent's new fields take their defaults, the behaviour from before them).
-SETTINGS = ("episodes_per_iteration", "steps_per_episode", "num_envs", "agent_obs", "eval_episodes", "demos")
-
-
 def run_settings(record: dict) -> dict:
-    """What a run was made with besides its seed, from its config.json."""
+    """What a run was made with besides its seed (RunConfig.identity()'s settings), from its
+    config.json, which may be older than a field: an agent's new fields take their defaults,
+    the behaviour from before them."""
     agent = config_type(record["algo"])
-    return {k: record.get(k) for k in SETTINGS} | {
-        "agent": completed_config(agent, record.get(CONFIG_FIELDS[agent], {}))}
+    return {k: record.get(k) for k in IDENTITY_FIELDS if k != "seed"} | {
+        "demos": record.get("demos"), "agent": completed_config(agent, record.get(CONFIG_FIELDS[agent], {}))}
 
 
 def longest_runs(pair: tuple[str, str], seeds: list[dict]) -> list[dict]:

@@ -205,6 +205,11 @@ def claim_rows(scores: dict[tuple[str, str], dict[str, np.ndarray]], protocols: 
     return rows
 
 
+def plot_paths(out_dir: Path, task: str) -> tuple[Path, Path]:
+    """A task's learning curves and performance profile."""
+    return out_dir / "plots" / f"{task}.png", out_dir / "plots" / f"{task}_profile.png"
+
+
 def build(cfg: LeaderboardConfig) -> list[dict]:
     found, skipped = collect(cfg.runs, cfg.tasks, cfg.algos)
     reference = load_reference(cfg.reference)
@@ -221,8 +226,8 @@ def build(cfg: LeaderboardConfig) -> list[dict]:
     check_own_table(skipped_path(out), SKIPPED_FIELDS)
     check_own_markdown(out_dir / "leaderboard.md")
     for task in sorted({t for t, _ in found}) if cfg.plots else ():
-        for name in (f"{task}.png", f"{task}_profile.png"):
-            check_own_figure(out_dir / "plots" / name)
+        for path in plot_paths(out_dir, task):
+            check_own_figure(path)
     atomic_write_csv(out, table, FIELDS)
     print(f"wrote {out} ({len(table)} rows)")
     for row in table:
@@ -244,8 +249,9 @@ def build(cfg: LeaderboardConfig) -> list[dict]:
     if cfg.plots:
         matplotlib.use("Agg")  # files only, no display
         for task in sorted({t for t, _ in found}):
-            written = (plot_task(task, found, reference, out_dir / "plots" / f"{task}.png"),
-                       plot_profile(task, scores, reference, cfg.profile_reps, cfg.bootstrap_seed, out_dir / "plots" / f"{task}_profile.png"))
+            curves, profile = plot_paths(out_dir, task)
+            written = (plot_task(task, found, reference, curves),
+                       plot_profile(task, scores, reference, cfg.profile_reps, cfg.bootstrap_seed, profile))
             for path in filter(None, written):
                 print(f"wrote {path}")
     return table
