@@ -117,7 +117,11 @@ def read_csv_header(path: Path) -> list[str] | None:
         return None
 
 
-def read_csv(path: Path) -> list[dict[str, str]]:
+def read_csv(path: Path, missing_ok: bool = False) -> list[dict[str, str]]:
+    """A CSV table's rows; with ``missing_ok``, none for a file that does not exist (a table a
+    command appends to)."""
+    if missing_ok and not Path(path).exists():
+        return []
     with open(path, newline="") as f:
         return list(csv.DictReader(f))
 

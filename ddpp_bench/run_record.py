@@ -221,13 +221,11 @@ def load_run_config(run_dir: Path) -> RunConfig:
                                                         f"({type(err).__name__}: {err})") from None
 
 
-def machine_label(info: dict) -> str:
-    """A machine as provenance names it (a ``machine.machine()`` record): the device and, on the
-    CPU, the instruction set torch ran its kernels for, e.g. "AMD EPYC (2 cores), AVX2". Two
+def machine_label(device: str, isa: str) -> str:
+    """A machine as provenance names it, from its fields (recorded_device_isa): the device and, on
+    the CPU, the instruction set torch ran its kernels for, e.g. "AMD EPYC (2 cores), AVX2". Two
     machines of one model name may differ there, and runs repeat bit for bit only within one."""
-    if info.get("device") != info.get("cpu") or not info.get("torch_cpu_capability"):
-        return info.get("device", "?")
-    return f"{info['device']}, {info['torch_cpu_capability']}"
+    return f"{device}, {isa}" if isa else device
 
 
 def recorded_device_isa(record: dict) -> tuple[str, str]:

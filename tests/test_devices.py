@@ -205,7 +205,10 @@ def test_the_machine_is_named_without_proc_cpuinfo(monkeypatch):
 
 def test_a_machine_is_labelled_with_the_instruction_set_its_kernels_ran():
     from ddpp_bench.machine import machine
-    from ddpp_bench.run_record import machine_label
+    from ddpp_bench.run_record import machine_label as label, recorded_device_isa
+
+    def machine_label(info):
+        return label(*recorded_device_isa(dict(machine=info)))
 
     # one model name, two instruction sets: the runs of each repeat bit for bit only among themselves
     epyc = dict(device="AMD EPYC (2 cores)", cpu="AMD EPYC (2 cores)")

@@ -62,3 +62,37 @@ def test_the_machines_named_for_the_final_runs_are_the_ones_that_made_them():
                 for path in FINAL.glob("*/made_on.csv") for row in read_csv(path)}
     assert families == {"Intel Xeon", "AMD EPYC"}
     assert "shared 2-core machines without a GPU, an Intel Xeon and AMD EPYCs" in RESULTS_PAGE
+
+
+def _check_row(task: str, claim: str, seeds: str, commit: str, score: str) -> dict:
+    """A cross-machine check's row of a score, the check named by what it retrained and at which commit."""
+    at = {row["check"] for row in read_csv(REPO / "results" / "verdict_check_made_on.csv") if row["commit"] == commit}
+    [row] = [r for r in read_csv(REPO / "results" / "verdict_check.csv") if r["check"] in at
+             and (r["task"], r["claim"], r["seeds"], r["score"]) == (task, claim, seeds, score)]
+    return row
+
+
+def test_the_cross_machine_checks_figures_are_their_rows():
+    """The reaching checks' paragraph quotes verdict_check.csv: each P(A > B) [interval] it gives
+    (or P alone, where it gives only the move) is a check's row, from the committed runs or the reruns."""
+    page = " ".join(RESULTS_PAGE.split())
+    quoted = [("ddpp > dqn", "2-4", "f475864", "auc_train_return", ("committed", "rerun")),
+              ("ddpp > dqn", "0-9", "920adfe", "final_greedy_return", ("committed", "rerun")),
+              ("ddpp > dqn", "0-9", "920adfe", "last3_greedy_return", ("committed", "rerun")),
+              ("ddpp > dqn", "0-9", "464d61b", "final_greedy_return", ("rerun",)),
+              ("ddpp > dqn", "0-9", "464d61b", "last3_greedy_return", ("rerun",)),
+              ("ddpp > dqn", "2-4", "464d61b", "final_greedy_return", ("committed", "rerun")),
+              ("duel_ddpp > ddpp", "0-9", "464d61b", "final_greedy_return", ("committed", "rerun")),
+              ("duel_ddpp > ddpp", "0-9", "464d61b", "last3_greedy_return", ("rerun",)),
+              ("drq > duel_ddpp", "0-9", "464d61b", "final_greedy_return", ("committed", "rerun"))]
+    for claim, seeds, commit, score, sides in quoted:
+        row = _check_row("PlanarReach6-v1", claim, seeds, commit, score)
+        for side in sides:
+            p, low, high = (_num(float(row[f"{side}_{field}"])) for field in ("probability_of_improvement", "ci_low",
+                                                                                "ci_high"))
+            text = f"{p} [{low}, {high}]"
+            assert text in page, (claim, seeds, commit, score, side, text)
+    auc = _check_row("PlanarReach6-v1", "drq > ddpp", "0-9", "464d61b", "auc_train_return")
+    assert (auc["committed_verdict"], auc["rerun_verdict"]) == ("refuted", "refuted")
+    moved = f"{_num(float(auc['committed_probability_of_improvement']))} → {_num(float(auc['rerun_probability_of_improvement']))}"
+    assert f"DrQ(ε) > DDPP keeps every verdict (training AUC refuted, {moved})" in page

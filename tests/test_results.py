@@ -10,6 +10,7 @@ from ddpp_bench.evidence.diagnosis import DiagnosisConfig, summarize
 from ddpp_bench.evidence.results import (BLOCK_BEGIN, BLOCK_END, DOCS, NOT_REPEATED, REPORTED_DIAGNOSIS, REPORTED_RUNS,
                                 VERDICT_FOLDERS, checked_elsewhere, cross_machine_checks,
                                 generated_blocks, not_repeated, verdicts_markdown, with_blocks_filled)
+from ddpp_bench.evidence.verdict_check import record_check
 
 REPO = Path(__file__).resolve().parents[1]
 
@@ -55,27 +56,39 @@ def test_a_table_is_replaced_only_by_a_superset_of_its_rows(tmp_path):
     assert read_csv(path) == [dict(task="a", x="1"), dict(task="b", x="2")]
 
 
-def test_a_verdict_names_the_cross_machine_checks_of_all_its_seeds(tmp_path):
-    row = dict(task="PlanarReach6-v1", runs="final/paper", claim="ddpp > dqn", seeds="0-9", committed="0.91 [0.74, 1.00]",
-               committed_verdict="holds", rerun="0.65 [0.39, 0.88]", rerun_verdict="undecided",
-               match="False", cpu="AMD EPYC (2 cores)", commit="abc1234")
-    rows = [dict(row, score="last3_greedy_return"),
-            dict(row, score="final_greedy_return", rerun_verdict="holds", match="True"),
-            dict(row, seeds="2-4", score="final_greedy_return"),  # a subset's check speaks of its 3 + 3 seeds
-            dict(row, runs="final/cloth_transfer", score="final_greedy_return")]
+CHECK = dict(task="PlanarReach6-v1", runs="final/paper", claim="ddpp > dqn", seeds="0-9",
+             committed_probability_of_improvement=0.91, committed_ci_low=0.74, committed_ci_high=1.0,
+             committed_verdict="holds", rerun_probability_of_improvement=0.65, rerun_ci_low=0.39, rerun_ci_high=0.88,
+             rerun_verdict="undecided", match=False)
+EPYC = [dict(device="AMD EPYC (2 cores)", isa="", commit="abc1234", reruns=20)]
 
+
+def test_a_verdict_names_the_cross_machine_checks_of_all_its_seeds(tmp_path):
     def checks(task="PlanarReach6-v1", seeds=(10, 10)):
         return cross_machine_checks("final/paper", task, "ddpp > dqn", seeds, tmp_path)
 
     assert checks() == {} and checked_elsewhere(checks()) is None and not_repeated(checks()) == frozenset()  # no file
-    atomic_write_csv(tmp_path / "verdict_check.csv", rows, list(rows[0]))
+    record_check(tmp_path, [dict(CHECK, score="last3_greedy_return"),
+                            dict(CHECK, score="final_greedy_return", rerun_verdict="holds", match=True)], EPYC)
+    # a subset's check speaks of its 3 + 3 seeds; another folder's of its own runs
+    record_check(tmp_path, [dict(CHECK, seeds="2-4", score="final_greedy_return")], EPYC)
+    record_check(tmp_path, [dict(CHECK, runs="final/cloth_transfer", score="final_greedy_return")], EPYC)
     assert checked_elsewhere(checks()) == "rerun on AMD EPYC (2 cores) at abc1234: last-3 mean holds → undecided"
     assert not_repeated(checks()) == {"last3_greedy_return"}
     assert checked_elsewhere(checks(seeds=(3, 3))) == "rerun on AMD EPYC (2 cores) at abc1234: final holds → undecided"
     assert checks(task="PlanarReach15-v1") == {}
-    atomic_write_csv(tmp_path / "verdict_check.csv", rows[1:2], list(rows[0]))
+    # the same claim checked again by the same machines and code replaces its own check
+    record_check(tmp_path, [dict(CHECK, score="final_greedy_return", rerun_verdict="holds", match=True)], EPYC)
     assert checked_elsewhere(checks()) == "rerun on AMD EPYC (2 cores) at abc1234: same verdicts"
     assert not_repeated(checks()) == frozenset()
+    # reruns trained on two machines, at two commits, are one check named by both
+    two = [dict(device="Intel Xeon (2 cores)", isa="AVX512", commit="abc1234", reruns=12),
+           dict(device="AMD EPYC (2 cores)", isa="AVX2", commit="def5678", reruns=8)]
+    record_check(tmp_path, [dict(CHECK, score="final_greedy_return")], two)
+    assert checked_elsewhere(checks()) == ("rerun on AMD EPYC (2 cores) at abc1234: same verdicts; rerun on Intel Xeon "
+                                           "(2 cores), AVX512; AMD EPYC (2 cores), AVX2 at abc1234 and def5678: "
+                                           "final holds → undecided")
+    assert not_repeated(checks()) == {"final_greedy_return"}
 
 
 MADE_ON = [dict(task="PlanarReach6-v1", algo="ddpp", device="AMD EPYC (2 cores)", isa="AVX2", commit="cca8636", runs=1),
@@ -101,12 +114,9 @@ def test_a_decided_verdict_stands_only_where_every_machine_gives_it(tmp_path):
     assert "| **holds** | **holds** | tuned on this instance; not yet rerun on another machine |" in row
     assert row.endswith("| DDPP: 1 EPYC AVX2 cca8636, 1 Xeon ba0c956; DQN: 2 Xeon 2a3fc32 |")
     assert verdicts_markdown(tmp_path).startswith("P(A > B) over seeds with its 95% interval from 50,000 bootstrap draws")
-    check = dict(task="PlanarReach6-v1", runs="final/paper", claim="ddpp > dqn", seeds="0-1", committed="1.00 [1.00, 1.00]",
-                 committed_verdict="holds", rerun="0.50 [0.00, 1.00]", rerun_verdict="undecided",
-                 match="False", cpu="AMD EPYC (2 cores)", commit="abc1234")
-    atomic_write_csv(tmp_path / "verdict_check.csv", [dict(check, score="final_greedy_return"),
-                                                      dict(check, score="last3_greedy_return", match="True",
-                                                           rerun_verdict="holds")], list(check) + ["score"])
+    check = dict(CHECK, seeds="0-1", committed_probability_of_improvement=1.0, committed_ci_low=1.0)
+    record_check(tmp_path, [dict(check, score="final_greedy_return"),
+                            dict(check, score="last3_greedy_return", match=True, rerun_verdict="holds")], EPYC)
     [row] = [line for line in verdicts_markdown(tmp_path).splitlines() if line.startswith("| DDPP > DQN")]
     moved = f"final: {NOT_REPEATED}; last-3 mean: holds; greedy AUC: holds; training AUC: holds"
     assert f"| {moved} | {moved} | tuned on this instance; rerun on AMD EPYC (2 cores) at abc1234: final holds → undecided |" in row
@@ -187,10 +197,8 @@ def test_rewording_the_verdict_table_changes_no_fact_it_reads(tmp_path, monkeypa
                       probability_of_improvement=1.0, ci_low=1.0, ci_high=1.0, p_value=0.0, verdict="holds",
                       verdict_holm="holds", source="Figs. 5-6", bootstrap_draws=50000)
     _claims(tmp_path, claims_row)
-    check = dict(task="PlanarReach6-v1", runs="final/paper", claim="ddpp > dqn", seeds="0-1", score="final_greedy_return",
-                 committed="1.00 [1.00, 1.00]", committed_verdict="holds", rerun="0.50 [0.00, 1.00]",
-                 rerun_verdict="undecided", match="False", cpu="AMD EPYC (2 cores), AVX512", commit="abc1234")
-    atomic_write_csv(tmp_path / "verdict_check.csv", [check], list(check))
+    record_check(tmp_path, [dict(CHECK, seeds="0-1", score="final_greedy_return")],
+                 [dict(EPYC[0], isa="AVX512")])
 
     def facts():
         checks = cross_machine_checks("final/paper", "PlanarReach6-v1", "ddpp > dqn", (2, 2), tmp_path)

@@ -16,6 +16,17 @@ STABILITY = "greedy_stability"
 # A claim's verdict as claims.csv and verdict_check.csv store it (leaderboard.verdict): words
 # for people ("undecided at 10+10 seeds") are rendered from it and the seed counts, never stored.
 Verdict = Literal["holds", "refuted", "undecided"]
+# The cross-machine checks (verdict_check): a check retrains a claim's seeds (CHECK_CLAIM) on some
+# machine; the same claim may be checked on several. verdict_check.csv holds a row per check and
+# score: P(better > worse) with its interval and verdict from the committed runs and from the
+# reruns (CHECK_FIELDS); verdict_check_made_on.csv a row per check and (device, instruction set,
+# commit) that trained its reruns, with how many of them had a start there (CHECK_MADE_ON_FIELDS).
+# ``check`` numbers the checks; a check of one claim by the same machines and code replaces its own.
+CHECK_CLAIM = ["task", "runs", "claim", "seeds"]
+CHECK_FIELDS = ["check"] + CHECK_CLAIM + ["score"] + [f"{side}_{field}" for side in ("committed", "rerun")
+                                                      for field in ("probability_of_improvement", "ci_low", "ci_high",
+                                                                    "verdict")] + ["match"]
+CHECK_MADE_ON_FIELDS = ["check", "device", "isa", "commit", "reruns"]
 
 
 @dataclass(frozen=True)

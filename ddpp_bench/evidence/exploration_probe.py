@@ -142,7 +142,7 @@ def probe(cfg: ProbeConfig) -> list[dict]:
                   f"{row['closest_min']:.3f}); within 0.2 m {row['share_within_0.2']:.0%}, "
                   f"0.1 m {row['share_within_0.1']:.0%}", flush=True)
     computed = {row_key(r) for r in rows}
-    kept = [r for r in (read_csv(cfg.out) if cfg.out.exists() else []) if row_key(r) not in computed]
+    kept = [r for r in read_csv(cfg.out, missing_ok=True) if row_key(r) not in computed]
     # per task: the baselines, then the agents (their defaults first); a policy of another version last
     order = [*BASELINES, *get_args(AlgoName)]
     rank = {policy: i for i, policy in enumerate(order)}

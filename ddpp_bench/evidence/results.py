@@ -36,7 +36,7 @@ from ddpp_bench.evidence.claims import CLAIMS, PAPER_CLAIMS, STABILITY
 from ddpp_bench.config import PROTOCOLS, Schedule
 from ddpp_bench.evidence.stages import READING_STAGES, STAGES, TUNED_ON
 from ddpp_bench.io import atomic_write_text, read_csv
-from ddpp_bench.run_record import read_run_record, short_machine
+from ddpp_bench.run_record import machine_label, read_run_record, short_machine
 from ddpp_bench.config import parse_seeds
 from ddpp_bench.cli import command
 
@@ -163,32 +163,38 @@ def _seeds(claim_row: dict) -> tuple[int, int]:
 
 
 def cross_machine_checks(folder: str, task: str, claim: str, seeds: tuple[int, int], root: Path
-                         ) -> dict[tuple[str, str], list[dict]]:
-    """The rows of the cross-machine checks (``root``/verdict_check.csv, ``python -m
-    ddpp_bench.evidence.verdict_check``) that retrained all of a verdict's seeds, by (CPU, commit) of the
-    check: a check of a subset speaks of fewer seeds than the verdict's."""
-    by_rerun: dict[tuple[str, str], list[dict]] = defaultdict(list)
-    for row in read_checks(root / "verdict_check.csv"):
-        if (row["runs"], row["task"], row["claim"], (row["seeds"], row["seeds"])) == (folder, task, claim, seeds):
-            by_rerun[(row["cpu"], row["commit"])].append(row)
+                         ) -> dict[tuple[tuple[str, str, str], ...], list[dict]]:
+    """The rows of the cross-machine checks (``root``/verdict_check.csv, ``ddpp-bench
+    verdict-check``) that retrained all of a verdict's seeds, by the (device, isa, commit) that
+    trained each check's reruns (``root``/verdict_check_made_on.csv): a check of a subset speaks
+    of fewer seeds than the verdict's."""
+    trained: dict[str, list[tuple[str, str, str]]] = defaultdict(list)
+    for row in read_csv(root / "verdict_check_made_on.csv", missing_ok=True):
+        trained[row["check"]].append((row["device"], row["isa"], row["commit"]))
+    by_rerun: dict[tuple[tuple[str, str, str], ...], list[dict]] = defaultdict(list)
+    for row in read_csv(root / "verdict_check.csv", missing_ok=True):
+        if (row["runs"], row["task"], row["claim"]) == (folder, task, claim) \
+                and (len(parse_seeds(row["seeds"])),) * 2 == seeds:
+            by_rerun[tuple(trained[row["check"]])].append(row | dict(match=_bool(row["match"])))
     return by_rerun
 
 
-def read_checks(path: Path) -> list[dict]:
-    """verdict_check.csv's rows typed: ``seeds`` as the count of seeds each side retrained,
-    ``match`` as a bool (none if the file does not exist)."""
-    return [row | dict(seeds=len(parse_seeds(row["seeds"])), match={"True": True, "False": False}[row["match"]])
-            for row in (read_csv(path) if path.exists() else [])]
+def _bool(cell: str) -> bool:
+    """A bool column as csv writes it."""
+    return {"True": True, "False": False}[cell]
 
 
-def checked_elsewhere(checks: dict[tuple[str, str], list[dict]]) -> str | None:
-    """What the checks of a verdict (cross_machine_checks) say of it: on which machine and code,
-    and which scores' verdicts moved."""
+def checked_elsewhere(checks: dict[tuple[tuple[str, str, str], ...], list[dict]]) -> str | None:
+    """What the checks of a verdict (cross_machine_checks) say of it: on which machines and code
+    its reruns were trained, and which scores' verdicts moved."""
     notes = []
-    for (cpu, commit), rows in checks.items():
+    for trained, rows in checks.items():
+        machines = dict.fromkeys(machine_label(device, isa) for device, isa, _ in trained)
+        commits = dict.fromkeys(commit for *_, commit in trained)
         moved = [f"{SCORE_LABELS[r['score']]} {r['committed_verdict']} → {r['rerun_verdict']}"
                  for r in rows if not r["match"]]
-        notes.append(f"rerun on {cpu} at {commit}: {', '.join(moved) or 'same verdicts'}")
+        notes.append(f"rerun on {'; '.join(machines) or '?'} at {' and '.join(commits) or '?'}: "
+                     f"{', '.join(moved) or 'same verdicts'}")
     return "; ".join(notes) or None
 
 
@@ -262,7 +268,7 @@ def _published_cell(root: Path, folder: str, task: str, claim) -> tuple[str, str
     claims.csv, NOT_REPEATED where a cross-machine check moved a decided one; None if untested."""
     path, score = root / folder / "claims.csv", _headline_score(claim)
     name = f"{claim.better} > {claim.worse}"
-    rows = [r for r in (read_csv(path) if path.exists() else [])
+    rows = [r for r in read_csv(path, missing_ok=True)
             if (r["claim"], r["task"], r["score"]) == (name, task, score)]
     if not rows:
         return None

@@ -8,8 +8,11 @@ Each seed of both algorithms is trained again from its config.json (``ddpp_bench
 resumable, so a killed check continues), then, for every score of the leaderboard, the
 probability of improvement P(better > worse) over those seeds and its interval are computed
 from the committed runs and from the reruns, with the same bootstrap. A row per score says
-whether the two verdicts (holds, refuted, undecided) match, and which machines and commits
-trained the reruns (their records' starts); the rows go to ``<out-root>/verdict_check.csv``.
+whether the two verdicts (holds, refuted, undecided) match; the rows go to
+``<out-root>/verdict_check.csv`` (claims.CHECK_FIELDS). Which machines and commits trained the
+reruns (their records' starts) go to ``<out-root>/verdict_check_made_on.csv``
+(claims.CHECK_MADE_ON_FIELDS): a row per check and (device, instruction set, commit), with how
+many of its reruns had a start there.
 Bit-identical reruns need the same commit, CPU instruction set and torch build
 (docs/reproducing.md); what this check asks is whether the conclusion survives when they differ.
 """
@@ -25,15 +28,14 @@ from ddpp_bench.agents import AlgoName
 from ddpp_bench.io import atomic_write_csv, commit_label, read_csv
 from ddpp_bench.evidence.leaderboard import SCORES, seed_scores, verdict
 from ddpp_bench.evidence.rerun import RerunConfig, rerun
-from ddpp_bench.run_record import InvalidRun, checked_run, machine_label, read_run_record
+from ddpp_bench.run_record import InvalidRun, checked_run, read_run_record, recorded_device_isa
 from ddpp_bench.evidence.stats import check_bootstrap_seed, check_draws, improvement_interval
 from ddpp_bench.config import parse_seeds
 from ddpp_bench.choices import TaskId
 from ddpp_bench.evidence.stages import STAGES
+from ddpp_bench.evidence.claims import CHECK_CLAIM, CHECK_FIELDS, CHECK_MADE_ON_FIELDS
 from ddpp_bench.cli import command
 
-FIELDS = ["task", "runs", "claim", "seeds", "score", "committed", "committed_verdict", "rerun", "rerun_verdict", "match",
-          "cpu", "commit"]
 
 
 @dataclass(frozen=True)
@@ -114,53 +116,86 @@ def _require_finished(dirs: list[Path]) -> None:
         raise SystemExit(f"no finished run in: {'; '.join(problems)}")
 
 
-def trained_by(dirs: list[Path]) -> tuple[str, str]:
-    """The machines and the code that trained runs, from every start their config.json records,
-    in the order they started: a rerun finished by an earlier check, or resumed at another
-    commit, is named by what trained it, not by the checkout that compares it."""
-    starts = sorted((start for d in dirs for start in read_run_record(d)["starts"]),
-                    key=lambda start: start["time"])
-    machines = dict.fromkeys(machine_label(s["machine"]) for s in starts)
-    commits = dict.fromkeys(commit_label(s) for s in starts)
-    return "; ".join(machines), " and ".join(commits)
+def trained_by(dirs: list[Path]) -> list[dict]:
+    """The machines and the code that trained runs, from every start their config.json records:
+    a row per (device, isa, commit) in the order they first started, with how many of the runs
+    had a start there. A rerun finished by an earlier check, or resumed at another commit, is
+    named by what trained it, not by the checkout that compares it."""
+    starts = sorted(((start, d) for d in dirs for start in read_run_record(d)["starts"]),
+                    key=lambda item: item[0]["time"])
+    runs: dict[tuple[str, str, str], set[Path]] = {}
+    for start, d in starts:
+        runs.setdefault((*recorded_device_isa(start), commit_label(start)), set()).add(d)
+    return [dict(device=device, isa=isa, commit=commit, reruns=len(where))
+            for (device, isa, commit), where in runs.items()]
 
 
 def _scores(dirs: list[Path]) -> dict:
     return seed_scores([{"rows": checked_run(d).rows} for d in dirs])
 
 
-def _estimate(better: dict, worse: dict, score: str, cfg: VerdictCheckConfig) -> tuple[str, str]:
+def _estimate(better: dict, worse: dict, score: str, cfg: VerdictCheckConfig, side: str) -> dict:
     p, low, high, _ = improvement_interval(better[score], worse[score], cfg.bootstrap_reps, cfg.bootstrap_seed)
-    return f"{p:.2f} [{low:.2f}, {high:.2f}]", verdict(low, high)
+    return {f"{side}_probability_of_improvement": round(p, 4), f"{side}_ci_low": round(low, 4),
+            f"{side}_ci_high": round(high, 4), f"{side}_verdict": verdict(low, high)}
+
+
+def _interval(row: dict, side: str) -> str:
+    return (f"{row[f'{side}_probability_of_improvement']:.2f} [{row[f'{side}_ci_low']:.2f}, {row[f'{side}_ci_high']:.2f}] "
+            f"{row[f'{side}_verdict']}")
+
+
+def compare(cfg: VerdictCheckConfig, claim: CheckedClaim, committed: dict[str, list[Path]],
+            again: dict[str, list[Path]]) -> tuple[list[dict], list[dict]]:
+    """A claim's check from its committed runs and their reruns (each a list per algorithm): a
+    verdict_check.csv row per score and the reruns' verdict_check_made_on.csv rows, unnumbered."""
+    key = dict(task=claim.task, runs=published_folder(cfg.runs), claim=f"{claim.better} > {claim.worse}",
+               seeds=claim.seeds)
+    before = {algo: _scores(dirs) for algo, dirs in committed.items()}
+    after = {algo: _scores(dirs) for algo, dirs in again.items()}
+    rows = []
+    for score in SCORES:
+        row = (key | dict(score=score) | _estimate(before[claim.better], before[claim.worse], score, cfg, "committed")
+               | _estimate(after[claim.better], after[claim.worse], score, cfg, "rerun"))
+        rows.append(row | dict(match=row["committed_verdict"] == row["rerun_verdict"]))
+    return rows, trained_by([d for dirs in again.values() for d in dirs])
+
+
+def _machines(made_on: list[dict]) -> list[tuple[str, str, str]]:
+    return [(row["device"], row["isa"], row["commit"]) for row in made_on]
+
+
+def record_check(out_root: Path, rows: list[dict], made_on: list[dict]) -> int:
+    """Write a check into <out-root>/verdict_check.csv and verdict_check_made_on.csv beside the
+    other checks' rows, replacing an earlier check of the same claim by the same machines and
+    code; returns its number."""
+    checks_path, made_on_path = out_root / "verdict_check.csv", out_root / "verdict_check_made_on.csv"
+    checks, machines = read_csv(checks_path, missing_ok=True), read_csv(made_on_path, missing_ok=True)
+    claim = [rows[0][k] for k in CHECK_CLAIM]
+    same = {row["check"] for row in checks if [row[k] for k in CHECK_CLAIM] == claim
+            and _machines([m for m in machines if m["check"] == row["check"]]) == _machines(made_on)}
+    number = int(min(same)) if same else 1 + max((int(row["check"]) for row in checks), default=0)
+    keep = same | {str(number)}
+    atomic_write_csv(made_on_path, [m for m in machines if m["check"] not in keep]
+                     + [dict(check=number) | m for m in made_on], CHECK_MADE_ON_FIELDS)
+    atomic_write_csv(checks_path, [r for r in checks if r["check"] not in keep]
+                     + [dict(check=number) | r for r in rows], CHECK_FIELDS)
+    return number
 
 
 def check_claim(cfg: VerdictCheckConfig, claim: CheckedClaim) -> list[dict]:
     """Retrain one claim's seeds here (their committed runs finished: check() makes sure of it
-    first); a row per score, also written to <out-root>/verdict_check.csv."""
-    out = cfg.out_root / "verdict_check.csv"
-    name = f"{claim.better} > {claim.worse}"
-    keys = [dict(task=claim.task, runs=published_folder(cfg.runs), claim=name, seeds=claim.seeds, score=score)
-            for score in SCORES]
+    first); a row per score, also written to <out-root>/verdict_check.csv, and the reruns'
+    machines to <out-root>/verdict_check_made_on.csv."""
     committed = _committed_runs(cfg.runs, claim)
     again = {algo: [d for d, _ in rerun(RerunConfig(runs=tuple(dirs), out_root=cfg.out_root))]
              for algo, dirs in committed.items()}
-    before = {algo: _scores(dirs) for algo, dirs in committed.items()}
-    after = {algo: _scores(dirs) for algo, dirs in again.items()}
-    cpu, commit = trained_by([d for dirs in again.values() for d in dirs])
-    rows = []
-    for key in keys:
-        score = key["score"]
-        old, old_verdict = _estimate(before[claim.better], before[claim.worse], score, cfg)
-        new, new_verdict = _estimate(after[claim.better], after[claim.worse], score, cfg)
-        rows.append(key | dict(committed=old, committed_verdict=old_verdict, rerun=new, rerun_verdict=new_verdict,
-                               match=old_verdict == new_verdict, cpu=cpu, commit=commit))
-        print(f"{claim.task} {name} on seeds {claim.seeds}, {score}: committed {old} {old_verdict}; "
-              f"rerun here {new} {new_verdict}: {'same verdict' if rows[-1]['match'] else 'VERDICT CHANGES'}")
-    # the file keeps the other checks' rows: a check replaces its own only
-    kept = [r for r in (read_csv(out) if out.exists() else [])
-            if tuple(r.get(k) for k in keys[0]) not in {tuple(k.values()) for k in keys}]
-    atomic_write_csv(out, kept + rows, FIELDS)
-    print(f"wrote {out}")
+    rows, made_on = compare(cfg, claim, committed, again)
+    for row in rows:
+        print(f"{claim.task} {row['claim']} on seeds {claim.seeds}, {row['score']}: committed {_interval(row, 'committed')}; "
+              f"rerun here {_interval(row, 'rerun')}: {'same verdict' if row['match'] else 'VERDICT CHANGES'}")
+    number = record_check(cfg.out_root, rows, made_on)
+    print(f"wrote check {number} to {cfg.out_root / 'verdict_check.csv'} and {cfg.out_root / 'verdict_check_made_on.csv'}")
     return rows
 
 
