@@ -92,6 +92,7 @@ def test_the_published_checks_are_what_their_kept_reruns_give():
     is, score by score, what compare() gives from the committed runs and those reruns."""
     from pathlib import Path
 
+    from ddpp_bench.evidence.claims import CLAIMS
     from ddpp_bench.evidence.verdict_check import _committed_runs, compare
 
     results = Path(__file__).resolve().parents[1] / "results"
@@ -100,8 +101,8 @@ def test_the_published_checks_are_what_their_kept_reruns_give():
     for number in dict.fromkeys(row["check"] for row in rows):
         published = [row for row in rows if row["check"] == number]
         first = published[0]
-        better, worse = first["claim"].split(" > ")
-        claim = CheckedClaim(first["task"], better, worse, first["seeds"])
+        pair = next(c for c in CLAIMS if c.name == first["claim"])
+        claim = CheckedClaim(first["task"], pair.better, pair.worse, first["seeds"])
         cfg = VerdictCheckConfig(runs=results / first["runs"])
         committed = _committed_runs(cfg.runs, claim)
         again = _committed_runs(results / "verdict_check" / first["runs"], claim)

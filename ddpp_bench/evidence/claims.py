@@ -42,6 +42,16 @@ class Claim:
     """The per-seed scores (collect.seed_scores) it is tested on, higher better on each; None:
     the leaderboard's (collect.SCORES)."""
 
+    @property
+    def name(self) -> str:
+        """The claim as claims.csv and verdict_check.csv key it: ``claim_name(better, worse)``."""
+        return claim_name(self.better, self.worse)
+
+
+def claim_name(better: str, worse: str) -> str:
+    """A claim's key in the tables, "ddpp > dqn": an identifier, never read back for its parts."""
+    return f"{better} > {worse}"
+
 
 # The paper makes its reaching claims for both arm lengths, under its reward as the distance
 # (v1) and as printed (Printed-v1); v0 (the camera view) is history.

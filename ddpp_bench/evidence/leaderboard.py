@@ -193,7 +193,7 @@ def claim_rows(scores: dict[tuple[str, str], dict[str, np.ndarray]], protocols: 
                 if not len(better) or not len(worse):
                     continue
                 p, low, high, p_value = stats.improvement_interval(better, worse, cfg.bootstrap_reps, cfg.bootstrap_seed)
-                rows.append(dict(claim=f"{claim.better} > {claim.worse}", task=task, protocol=protocols[task], score=name,
+                rows.append(dict(claim=claim.name, task=task, protocol=protocols[task], score=name,
                                  seeds_better=len(better), seeds_worse=len(worse),
                                  probability_of_improvement=round(p, 4), ci_low=round(low, 4), ci_high=round(high, 4),
                                  p_value=round(p_value, 5), verdict=verdict(low, high),

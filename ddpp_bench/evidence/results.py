@@ -78,9 +78,9 @@ class ResultsConfig:
         stats.check_draws("bootstrap_reps", self.bootstrap_reps)
 
 
-def _label(claim: str) -> str:
-    better, worse = claim.split(" > ")
-    return f"{ALGO_LABELS.get(better, better)} > {ALGO_LABELS.get(worse, worse)}"
+def _label(claim) -> str:
+    """A claim (claims.Claim) in the algorithms' names for people."""
+    return f"{ALGO_LABELS.get(claim.better, claim.better)} > {ALGO_LABELS.get(claim.worse, claim.worse)}"
 
 
 def _interval(row: dict) -> str:
@@ -231,7 +231,7 @@ def verdicts_markdown(root: Path) -> str:
     for claim in CLAIMS:  # one row per pair and task, with every score any of its claims is tested on
         first_of_pair.setdefault((claim.better, claim.worse), claim)
     for claim in first_of_pair.values():
-        name = f"{claim.better} > {claim.worse}"
+        name = claim.name
         keys = sorted((k for k in grouped if k[0] == name and k[1] in claim.tasks),
                       key=lambda k: (claim.tasks.index(k[1]), k[2]))
         for i, (_, task, folder_index, where, seeds) in enumerate(keys):
@@ -244,7 +244,7 @@ def verdicts_markdown(root: Path) -> str:
                      if note not in (None, "–")]
             runs = "; ".join(_made_on(algo, machines[(folder_index, task, algo)]) for algo in (claim.better, claim.worse))
             cells = [_interval(by_score[score]) if score in by_score else "" for score in SCORE_LABELS]
-            lines.append(f"| {f'{_label(name)} ({claim.source})' if i == 0 else ''} | {task}, {where} | {'+'.join(map(str, seeds))} | "
+            lines.append(f"| {f'{_label(claim)} ({claim.source})' if i == 0 else ''} | {task}, {where} | {'+'.join(map(str, seeds))} | "
                          + " | ".join(cells) + f" | {_verdict(by_score, 'verdict', moved)} "
                          f"| {_verdict(by_score, 'verdict_holm', moved)} | {'; '.join(notes) or '–'} | {runs} |")
     return "\n".join(lines) + "\n"
@@ -267,7 +267,7 @@ def _published_cell(root: Path, folder: str, task: str, claim) -> tuple[str, str
     """(published verdict, "P [CI]", "n + m" seeds) of ``claim`` by its headline score in ``folder``'s
     claims.csv, NOT_REPEATED where a cross-machine check moved a decided one; None if untested."""
     path, score = root / folder / "claims.csv", _headline_score(claim)
-    name = f"{claim.better} > {claim.worse}"
+    name = claim.name
     rows = [r for r in read_csv(path, missing_ok=True)
             if (r["claim"], r["task"], r["score"]) == (name, task, score)]
     if not rows:
@@ -292,7 +292,7 @@ def paper_claims_markdown(root: Path) -> str:
     held = defaultdict(list)  # reading -> one bool per tested cell
     seeds = set()
     for claim in reaching:
-        label = _label(f"{claim.better} > {claim.worse}")
+        label = _label(claim)
         if claim.scores == (STABILITY,):
             label += ", more stable (largest greedy drop)"
         cells = []
@@ -307,7 +307,7 @@ def paper_claims_markdown(root: Path) -> str:
     cloth = _published_cell(root, *PAPER_CLAIM_CLOTH, cloth_claim)
     lines += ["", f"P(A > B) of the final greedy return (stability: minus its largest drop between iterations) over "
                   f"{' or '.join(sorted(seeds)) or 'no'} seeds [95% CI]; holds / refuted: the interval lies above / "
-                  f"below 0.5. The cloth (Fig. 9): {_label(f'{cloth_claim.better} > {cloth_claim.worse}')} on "
+                  f"below 0.5. The cloth (Fig. 9): {_label(cloth_claim)} on "
                   f"{PAPER_CLAIM_CLOTH[1]}: " + ("not yet run" if cloth is None else f"{cloth[0]} {cloth[1]} over {cloth[2]} seeds")
               + ".", ""]
     total = len(reaching) * 2

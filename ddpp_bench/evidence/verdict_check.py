@@ -33,7 +33,7 @@ from ddpp_bench.evidence.stats import check_bootstrap_seed, check_draws, improve
 from ddpp_bench.config import parse_seeds
 from ddpp_bench.choices import TaskId
 from ddpp_bench.evidence.stages import STAGES
-from ddpp_bench.evidence.claims import CHECK_CLAIM, CHECK_FIELDS, CHECK_MADE_ON_FIELDS
+from ddpp_bench.evidence.claims import CHECK_CLAIM, CHECK_FIELDS, CHECK_MADE_ON_FIELDS, claim_name
 from ddpp_bench.cli import command
 
 
@@ -149,7 +149,7 @@ def compare(cfg: VerdictCheckConfig, claim: CheckedClaim, committed: dict[str, l
             again: dict[str, list[Path]]) -> tuple[list[dict], list[dict]]:
     """A claim's check from its committed runs and their reruns (each a list per algorithm): a
     verdict_check.csv row per score and the reruns' verdict_check_made_on.csv rows, unnumbered."""
-    key = dict(task=claim.task, runs=published_folder(cfg.runs), claim=f"{claim.better} > {claim.worse}",
+    key = dict(task=claim.task, runs=published_folder(cfg.runs), claim=claim_name(claim.better, claim.worse),
                seeds=claim.seeds)
     before = {algo: _scores(dirs) for algo, dirs in committed.items()}
     after = {algo: _scores(dirs) for algo, dirs in again.items()}
