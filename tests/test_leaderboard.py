@@ -180,17 +180,22 @@ def test_rows_and_claims_carry_the_protocol_and_one_task_never_mixes_two(board, 
         build(LeaderboardConfig(runs=tmp_path, reference=board[0].reference, plots=False))
 
 
-def test_runs_are_read_from_their_own_records_and_unfinished_ones_left_out(board, tmp_path, capsys):
+def test_a_run_counts_only_where_its_record_says_it_lies_and_unfinished_ones_are_left_out(board, tmp_path, capsys):
+    import shutil
+
     reference = board[0].reference
-    moved = write_run(tmp_path, REACH, "dqn", 0, [-10.0, -9.0])
-    moved.rename(tmp_path / REACH / "dqn" / "seed_7")
+    kept = write_run(tmp_path, REACH, "dqn", 0, [-10.0, -9.0])
     (tmp_path / CLOTH / "dqn").mkdir(parents=True)
-    (tmp_path / REACH / "dqn" / "seed_7").rename(tmp_path / CLOTH / "dqn" / "seed_7")  # a reaching run under the cloth
+    shutil.copytree(kept, tmp_path / CLOTH / "dqn" / "seed_7")  # a reaching run under the cloth, under another seed
     write_run(tmp_path, REACH, "dqn", 1, [-10.0, -9.5, -9.0], iterations=14)  # 3 of 14 iterations
     build(LeaderboardConfig(runs=tmp_path, reference=reference, plots=False))
     table = {(r["task"], r["algo"]): r for r in read_csv(tmp_path / "leaderboard.csv")}
     assert set(table) == {(REACH, "dqn")} and table[(REACH, "dqn")]["seeds"] == "1"
-    assert "1 unfinished run(s) left out" in capsys.readouterr().err
+    err = capsys.readouterr().err
+    assert "1 unfinished run(s) left out" in err
+    assert (f"skipped: {tmp_path / CLOTH / 'dqn' / 'seed_7'}: config.json: records seed 0 of {REACH} dqn, but the folder "
+            f"lies at {CLOTH}/dqn/seed_7") in err
+    shutil.rmtree(tmp_path / CLOTH)
     metrics = tmp_path / REACH / "dqn" / "seed_1" / "metrics.csv"
     good = metrics.read_text()
     metrics.write_text(good + "4,garbage\n")  # corrupted: skipped, saying why, and the rest still read

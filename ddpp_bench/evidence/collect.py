@@ -65,27 +65,30 @@ def write_skipped(path: Path, skipped: list[Skipped]) -> None:
 
 
 def checked_runs(seed_dirs: list[Path]) -> tuple[list[CheckedRun], list[Skipped]]:
-    """The run folders that pass checked_run, and those skipped: failing it (judged by where
-    they lie, since their own records cannot be trusted) or repeating the seed of another run of
-    the same task and algorithm (the folder named for the seed is kept, else the first)."""
-    checked, skipped, by_seed, by_file = [], [], defaultdict(list), {}
+    """The run folders (<runs>/<task>/<algo>/seed_<k>) that pass checked_run, and those skipped:
+    failing it, recording another task, algorithm or seed than the folder's path names (a copy or
+    a move, whose record cannot say which of the two is right), or holding a link to another
+    run's metrics.csv. A skipped run is judged by where it lies, since its record cannot be trusted."""
+    checked, skipped, by_file = [], [], {}
     for seed_dir in seed_dirs:
         try:
             run = checked_run(seed_dir)
         except InvalidRun as err:
             skipped.append(Skipped.of(seed_dir, err))
             continue
+        task, algo, seed = run.record["task"], run.record["algo"], run.record.get("seed")
+        if (task, algo) != (seed_dir.parent.parent.name, seed_dir.parent.name) \
+                or (seed is not None and seed_dir.name != f"seed_{seed}"):
+            skipped.append(Skipped(seed_dir, "config.json", f"records seed {seed} of {task} {algo}, but the folder "
+                                   f"lies at {seed_dir.parent.parent.name}/{seed_dir.parent.name}/{seed_dir.name}: "
+                                   "a copied or moved run is not this one"))
+            continue
         file = (seed_dir / "metrics.csv").resolve()  # a link to another run's file
         if file in by_file:
             skipped.append(Skipped(seed_dir, "metrics.csv", f"is {by_file[file]}'s (a link), not another run"))
             continue
         by_file[file] = seed_dir
-        by_seed[(run.record["task"], run.record["algo"], run.record.get("seed", seed_dir))].append(run)
-    for (task, algo, seed), runs in by_seed.items():
-        kept = next((r for r in runs if r.dir.name == f"seed_{seed}"), runs[0])
-        checked.append(kept)
-        skipped += [Skipped(r.dir, "config.json", f"records seed {seed} of {task} {algo}, as {kept.dir} does: "
-                                                  "a copy is not another seed") for r in runs if r is not kept]
+        checked.append(run)
     checked.sort(key=lambda r: r.dir)
     return checked, skipped
 
@@ -111,9 +114,7 @@ def collect(runs: Path, tasks: list[str] | None = None, algos: list[str] | None 
                  and not ((tasks and d.parent.parent.name not in tasks) or (algos and d.parent.name not in algos))]
     checked, skipped = checked_runs(seed_dirs)
     for run in checked:
-        task, algo = run.record["task"], run.record["algo"]  # the run's own record, not where the folder lies
-        if (tasks and task not in tasks) or (algos and algo not in algos):
-            continue
+        task, algo = run.record["task"], run.record["algo"]  # where the folder lies (checked_runs)
         if not run.finished:
             unfinished.append(f"{run.dir} ({len(run.rows)} of {run.record['iterations']} iterations)")
             continue
