@@ -5,14 +5,17 @@
 Loads the run's config.json and checkpoint, plays ``episodes`` greedy episodes (env seeds
 disjoint from training's, or with ``--seeds-of`` those of an in-training evaluation), prints the
 returns and writes ``eval.csv`` in the run folder; ``--video`` records the episodes with
-ManiSkill's RecordEpisode (the task's 512x512 human-view camera) under ``<run>/videos/`` and
-logs them to the run's TensorBoard events (greedy_video/<name>, at the checkpoint's sample
-count).
+ManiSkill's RecordEpisode (the task's 512x512 human-view camera) under ``<run>/videos/`` (moved
+in once the evaluation ends: an interrupted one leaves no partial video) and logs them to the
+run's TensorBoard events (greedy_video/<name>, at the checkpoint's sample count).
 """
 
 from __future__ import annotations
 
+import os
+import shutil
 import statistics
+import tempfile
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -73,21 +76,23 @@ def evaluate(cfg: EvalConfig) -> list[float]:
     torch.set_num_threads(run_cfg.torch_threads)
     device = resolve_device(run_cfg.device)
     video_dir = Path(cfg.run) / "videos" if cfg.video else None
-    earlier_videos = set(video_dir.glob("*.mp4")) if video_dir is not None else set()
-    env = make_env(run_cfg.task, num_envs=1, seed=run_cfg.seed, sim_backend=cfg.sim_backend, video_dir=video_dir,
-                   agent_obs=run_cfg.agent_obs)
     metrics = task_class(run_cfg.task).episode_metrics
-    try:
-        agent = make_agent(run_cfg.algo, env.obs_shape, env.num_actions, run_cfg.agent_config(), device, run_cfg.seed)
-        load_agent(agent, state, folder.checkpoint)
-        iteration = state["iteration"]
-        [(returns, finals)] = evaluate_greedy(env, [agent], [first_seed], cfg.episodes, run_cfg.steps_per_episode,
-                                              metrics)
-    finally:
-        env.close()  # writes the last video
+    staged = StagedVideos(video_dir)
+    with staged as recording:
+        env = make_env(run_cfg.task, num_envs=1, seed=run_cfg.seed, sim_backend=cfg.sim_backend, video_dir=recording,
+                       agent_obs=run_cfg.agent_obs)
+        try:
+            agent = make_agent(run_cfg.algo, env.obs_shape, env.num_actions, run_cfg.agent_config(), device,
+                               run_cfg.seed)
+            load_agent(agent, state, folder.checkpoint)
+            iteration = state["iteration"]
+            [(returns, finals)] = evaluate_greedy(env, [agent], [first_seed], cfg.episodes, run_cfg.steps_per_episode,
+                                                  metrics)
+        finally:
+            env.close()  # writes the last video
     if video_dir is not None:
         samples = iteration * run_cfg.episodes_per_iteration * run_cfg.steps_per_episode
-        for video in sorted(set(video_dir.glob("*.mp4")) - earlier_videos, key=lambda p: p.stat().st_mtime):
+        for video in staged.published:
             folder.log_video(video, samples)
         folder.close()
     std = statistics.pstdev(returns)
@@ -102,6 +107,42 @@ def evaluate(cfg: EvalConfig) -> list[float]:
     rows = [dict(episode=i, greedy_return=round(r, 6)) for i, r in enumerate(returns)]
     atomic_write_csv(Path(cfg.run) / "eval.csv", rows, EVAL_FIELDS)
     return returns
+
+
+class StagedVideos:
+    """Where RecordEpisode records (``with StagedVideos(video_dir) as recording``): a hidden
+    folder in ``video_dir``, whose mp4s move into ``video_dir`` only once the block ends without
+    an error, each under the next number free there (RecordEpisode's names), never over another
+    video; ``published`` lists them. Interrupted, the folder goes and no partial video stays. With
+    no ``video_dir``, nothing is recorded (None)."""
+
+    def __init__(self, video_dir: Path | None):
+        self.video_dir, self.staging, self.published = video_dir, None, []
+
+    def __enter__(self) -> Path | None:
+        if self.video_dir is not None:
+            self.video_dir.mkdir(parents=True, exist_ok=True)
+            self.staging = Path(tempfile.mkdtemp(prefix=".recording-", dir=self.video_dir))
+        return self.staging
+
+    def __exit__(self, kind, error, trace) -> None:
+        try:
+            if self.staging is not None and kind is None:
+                taken = {int(p.stem) for p in self.video_dir.glob("*.mp4") if p.stem.isdigit()}
+                number = max(taken, default=-1) + 1
+                for video in sorted(self.staging.glob("*.mp4"), key=lambda p: (len(p.stem), p.stem)):  # 0, 1, .., 10
+                    while True:
+                        target = self.video_dir / f"{number}.mp4"
+                        number += 1
+                        try:
+                            os.link(video, target)  # fails on an existing name: a video is never replaced
+                            break
+                        except FileExistsError:
+                            continue
+                    self.published.append(target)
+        finally:
+            if self.staging is not None:
+                shutil.rmtree(self.staging, ignore_errors=True)
 
 
 @command

@@ -21,8 +21,9 @@ def main() -> None:
     try:
         train(cfg)
     except RunInterrupted as stop:
-        again = sys.argv[1:] + ([] if cfg.resume else ["--resume"])
-        raise KeyboardInterrupt(f"{stop}; resume with: ddpp-bench run {shlex.join(again)}") from None
+        again = sys.argv[1:] + ([] if cfg.resume or not stop.done else ["--resume"])
+        raise KeyboardInterrupt(f"{stop}; {'resume' if stop.done else 'start again'} with: "
+                                f"ddpp-bench run {shlex.join(again)}") from None
     print(f"run folder: {cfg.run_dir}\nevaluate it: ddpp-bench evaluate --run {cfg.run_dir} --episodes 5 --video")
 
 

@@ -186,11 +186,14 @@ class RunFolder:
         return identity
 
     def remove_if_unused(self, root: Path) -> None:
-        """Remove the folder (its lock, and the parents this run created below ``root``) if
-        the run never got as far as writing its config: a run that never started leaves nothing."""
-        if (self.dir / "config.json").exists():
+        """Remove what the run wrote (its record, lock and event files, and the parents it
+        created below ``root``) if it never finished an iteration: a run that fails or is
+        interrupted before its first checkpoint leaves nothing, and loses nothing (the next start
+        begins at iteration 0 all the same). Any other file keeps the folder."""
+        if self.checkpoint.exists() or (self.dir / "metrics.csv").exists():
             return
-        (self.dir / "run.lock").unlink(missing_ok=True)
+        for path in [self.dir / "config.json", self.dir / "run.lock", *self.dir.glob("events.out.tfevents.*")]:
+            path.unlink(missing_ok=True)
         folder = self.dir
         while folder != Path(root) and folder.is_dir() and not any(folder.iterdir()):
             folder.rmdir()

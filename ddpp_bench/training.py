@@ -47,7 +47,7 @@ class RunInterrupted(KeyboardInterrupt):
         self.done, self.run_dirs = done, run_dirs
         super().__init__(f"interrupted at iteration {done + 1}: {', '.join(map(str, run_dirs))} "
                          + (f"keep{'s' if len(run_dirs) == 1 else ''} {done} finished iteration(s) in the checkpoint"
-                            if done else "had no finished iteration to keep; the same command starts again"))
+                            if done else "had no finished iteration to keep, and nothing of it was left"))
 
 
 class RunDiverged(SystemExit):

@@ -361,6 +361,46 @@ def test_evaluate_cli_with_video(tmp_path):
     [video] = events(cfg.run_dir, size_guidance={"images": 0}).Images("greedy_video/0")
     assert video.step == 20 and video.encoded_image_string.startswith(b"GIF") and video.width <= 256
     assert len(read_rows(cfg.run_dir / "eval.csv")) == 1
+    # an evaluation interrupted mid-episode leaves no partial video, and the next never replaces one
+    from ddpp_bench import evaluate as evaluate_module
+
+    def interrupted(env, agents, seeds, episodes, steps, metrics):
+        env.reset(seed=seeds[0])
+        env.step(torch.zeros(1, dtype=torch.long))
+        raise KeyboardInterrupt
+
+    kept = (cfg.run_dir / "videos" / "0.mp4").read_bytes()
+    with pytest.MonkeyPatch.context() as patch:
+        patch.setattr(evaluate_module, "evaluate_greedy", interrupted)
+        with pytest.raises(KeyboardInterrupt):
+            evaluate_module.evaluate(evaluate_module.EvalConfig(run=cfg.run_dir, episodes=1, video=True))
+    assert sorted(p.name for p in (cfg.run_dir / "videos").iterdir()) == ["0.mp4"]
+    evaluate_module.evaluate(evaluate_module.EvalConfig(run=cfg.run_dir, episodes=1, video=True))
+    assert sorted(p.name for p in (cfg.run_dir / "videos").iterdir()) == ["0.mp4", "1.mp4"]
+    assert (cfg.run_dir / "videos" / "0.mp4").read_bytes() == kept
+
+
+def test_staged_videos_move_in_only_when_the_block_ends_and_never_over_another(tmp_path):
+    from ddpp_bench.evaluate import StagedVideos
+
+    videos = tmp_path / "videos"
+    with StagedVideos(None) as recording:
+        assert recording is None
+    with StagedVideos(videos) as recording:
+        (recording / "1.mp4").write_bytes(b"first")
+    assert sorted(p.name for p in videos.iterdir()) == ["0.mp4"]
+    (videos / "2.mp4").write_bytes(b"a user's")
+    with pytest.raises(RuntimeError), StagedVideos(videos) as recording:
+        (recording / "1.mp4").write_bytes(b"partial")
+        raise RuntimeError
+    assert sorted(p.name for p in videos.iterdir()) == ["0.mp4", "2.mp4"]
+    staged = StagedVideos(videos)
+    with staged as recording:
+        for name in ("1", "2"):
+            (recording / f"{name}.mp4").write_bytes(name.encode())
+    assert staged.published == [videos / "3.mp4", videos / "4.mp4"]
+    assert {p.name: p.read_bytes() for p in videos.iterdir()} == {"0.mp4": b"first", "2.mp4": b"a user's",
+                                                                   "3.mp4": b"1", "4.mp4": b"2"}
 
 
 @pytest.mark.slow
@@ -598,6 +638,33 @@ def test_ctrl_c_stops_a_sweep_and_its_workers_in_one_line(tmp_path):
     assert done.returncode == 130 and "Traceback" not in done.stderr, done.stderr
     assert done.stderr.strip().splitlines()[-1].startswith("sweep interrupted")
     assert workers and not psutil.wait_procs(workers, timeout=10)[1], "a worker outlived the interrupted sweep"
+
+
+@pytest.mark.parametrize("fault", [KeyboardInterrupt, RuntimeError])
+def test_a_run_stopped_before_its_first_iteration_ends_leaves_nothing(tmp_path, monkeypatch, fault):
+    from ddpp_bench import training
+
+    def stopped(*args):
+        raise fault("stopped")
+
+    cfg = tiny(tmp_path / "runs", algo="dqn", iterations=2)
+    (tmp_path / "runs").mkdir()
+    monkeypatch.setattr(training, "_train_iteration", stopped)
+    with pytest.raises(fault) as stop:
+        train(cfg, progress=False)
+    if fault is KeyboardInterrupt:
+        assert isinstance(stop.value, training.RunInterrupted) and stop.value.done == 0
+        assert "had no finished iteration to keep, and nothing of it was left" in str(stop.value)
+    assert list((tmp_path / "runs").iterdir()) == []  # no config.json, lock or folder to trip over
+    # a file of the user's keeps the folder, and the run's own files still go
+    (cfg.run_dir).mkdir(parents=True)
+    (cfg.run_dir / "notes.txt").write_text("mine")
+    with pytest.raises(fault):
+        train(cfg, progress=False)
+    assert [p.name for p in cfg.run_dir.iterdir()] == ["notes.txt"]
+    monkeypatch.undo()
+    train(cfg, progress=False)  # and the same command starts it again
+    assert len(read_rows(cfg.run_dir / "metrics.csv")) == 2
 
 
 def test_a_lost_config_json_is_restored_from_the_checkpoint_with_every_start(tmp_path):
