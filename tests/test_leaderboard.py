@@ -221,6 +221,26 @@ def test_a_narrower_rerun_refuses_to_replace_rows_it_did_not_compute(board, tmp_
     assert {name: (cfg.runs / name).read_bytes() for name in before} == before
 
 
+@pytest.mark.parametrize("failing", ["profile_figure", "markdown_tables"])
+def test_a_build_that_fails_half_way_writes_nothing(board, tmp_path, monkeypatch, failing):
+    """Every table, the Markdown and the figures are made before any is written: a failure in
+    the last of them leaves the earlier build's files as they were."""
+    from ddpp_bench.evidence import leaderboard
+
+    cfg = board[0]
+    out = tmp_path / "board"
+    build(LeaderboardConfig(runs=cfg.runs, reference=cfg.reference, bootstrap_reps=500, out=out))
+    before = {p: p.read_bytes() for p in sorted(out.rglob("*")) if p.is_file()}
+
+    def fails(*args, **kwargs):
+        raise RuntimeError("drawing failed")
+
+    monkeypatch.setattr(leaderboard, failing, fails)
+    with pytest.raises(RuntimeError, match="drawing failed"):
+        build(LeaderboardConfig(runs=cfg.runs, reference=cfg.reference, bootstrap_reps=600, out=out))
+    assert {p: p.read_bytes() for p in sorted(out.rglob("*")) if p.is_file()} == before
+
+
 def test_runs_of_a_smaller_budget_are_left_out_saying_so(board, tmp_path, capsys):
     for seed in range(2):
         write_run(tmp_path, REACH, "dqn", seed, [-10.0, -9.0])

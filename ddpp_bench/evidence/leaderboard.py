@@ -72,7 +72,8 @@ from ddpp_bench.evidence.collect import SCORES, SKIPPED_FIELDS, collect, seed_sc
 from ddpp_bench.io import atomic_write_csv, atomic_write_text, check_own_table, check_replaceable
 from ddpp_bench.reference_table import REFERENCE_POLICIES, load_reference
 from ddpp_bench.run_record import recorded_device_isa
-from ddpp_bench.evidence.report import check_own_figure, check_own_markdown, markdown_tables, plot_profile, plot_task
+from ddpp_bench.evidence.report import (check_own_figure, check_own_markdown, curves_figure, markdown_tables,
+                                       profile_figure, save_figure)
 from ddpp_bench.choices import TaskId
 from ddpp_bench.cli import command
 
@@ -225,9 +226,16 @@ def build(cfg: LeaderboardConfig) -> list[dict]:
     check_replaceable(made_on_path, machines, ("task", "algo", "device", "isa", "commit"))
     check_own_table(skipped_path(out), SKIPPED_FIELDS)
     check_own_markdown(out_dir / "leaderboard.md")
-    for task in sorted({t for t, _ in found}) if cfg.plots else ():
-        for path in plot_paths(out_dir, task):
-            check_own_figure(path)
+    figures = {}  # path -> figure: every output is made (and checked) before any is written
+    if cfg.plots:
+        matplotlib.use("Agg")  # files only, no display
+        for task in sorted({t for t, _ in found}):
+            curves, profile = plot_paths(out_dir, task)
+            for path in (curves, profile):
+                check_own_figure(path)
+            figures[curves] = curves_figure(task, found, reference)
+            figures[profile] = profile_figure(task, scores, reference, cfg.profile_reps, cfg.bootstrap_seed)
+    markdown = markdown_tables(table, claims, machines)
     atomic_write_csv(out, table, FIELDS)
     print(f"wrote {out} ({len(table)} rows)")
     for row in table:
@@ -240,20 +248,15 @@ def build(cfg: LeaderboardConfig) -> list[dict]:
     print(f"wrote {claims_path} ({len(claims)} rows)")
     atomic_write_csv(made_on_path, machines, MADE_ON_FIELDS)
     print(f"wrote {made_on_path} ({len(machines)} rows)")
-    atomic_write_text(out_dir / "leaderboard.md", markdown_tables(table, claims, machines))
+    atomic_write_text(out_dir / "leaderboard.md", markdown)
     print(f"wrote {out_dir / 'leaderboard.md'}")
     write_skipped(skipped_path(out), skipped)
     for row in claims:
         print(f"  {row['task']:<18} {row['claim']:<22} {row['score']:<20} P = {row['probability_of_improvement']:.2f} "
               f"[{row['ci_low']:.2f}, {row['ci_high']:.2f}]: {row['verdict']}")
-    if cfg.plots:
-        matplotlib.use("Agg")  # files only, no display
-        for task in sorted({t for t, _ in found}):
-            curves, profile = plot_paths(out_dir, task)
-            written = (plot_task(task, found, reference, curves),
-                       plot_profile(task, scores, reference, cfg.profile_reps, cfg.bootstrap_seed, profile))
-            for path in filter(None, written):
-                print(f"wrote {path}")
+    for path, fig in figures.items():
+        if fig is not None:  # no profile without greedy scores
+            print(f"wrote {save_figure(fig, path)}")
     return table
 
 

@@ -105,7 +105,8 @@ def save_figure(fig, path: Path) -> Path:
     return path
 
 
-def plot_task(task: str, found, reference: dict, path: Path) -> Path:
+def curves_figure(task: str, found, reference: dict):
+    """The task's learning curves, training and greedy, mean ± std over each algorithm's seeds."""
     fig, axes = plt.subplots(1, 2, figsize=(11, 4.2), sharey=True)
     for ax, column, title in ((axes[0], "train_return_mean", "training episodes (exploring)"),
                               (axes[1], "greedy_return", "greedy evaluation")):
@@ -128,11 +129,11 @@ def plot_task(task: str, found, reference: dict, path: Path) -> Path:
     axes[1].legend(fontsize=8, loc="lower right")
     fig.suptitle(f"{task}: mean ± std over seeds")
     fig.tight_layout()
-    return save_figure(fig, path)
+    return fig
 
 
-def plot_profile(task: str, scores: dict[tuple[str, str], dict[str, np.ndarray]], reference: dict,
-                 reps: int, seed: int, path: Path) -> Path | None:
+def profile_figure(task: str, scores: dict[tuple[str, str], dict[str, np.ndarray]], reference: dict,
+                   reps: int, seed: int):
     """rliable's performance profile of the final greedy return over every algorithm's seeds:
     the fraction of runs scoring above τ, with 95% bootstrap bands (None: no greedy scores)."""
     normalize = stats.normalizer(task, reference) or (lambda r: r)
@@ -159,4 +160,4 @@ def plot_profile(task: str, scores: dict[tuple[str, str], dict[str, np.ndarray]]
     ax.set_title(f"{task}: performance profile ({', '.join(f'{a} {len(f)}' for a, f in finals.items())} seeds)",
                  fontsize=9)
     fig.tight_layout()
-    return save_figure(fig, path)
+    return fig
