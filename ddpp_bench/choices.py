@@ -27,6 +27,15 @@ TASK_SCHEDULE_DEFAULTS = {
     "FlipCloth-v0": dict(iterations=16, eval_episodes=10),
 }
 
+# Each task's one-step reward range (its class's step_reward_range), rounded outward: a run's
+# returns over T steps lie within T times it, and run_record refuses a metrics.csv beyond that.
+_PARENTHESISED, _PRINTED = (-2.1, 0.0), (-1.7, 0.74)
+STEP_REWARD_BOUNDS = {
+    **{task: _PRINTED if task in PRINTED_REWARD_TASKS else _PARENTHESISED
+       for task in get_args(TaskId) if task.startswith("PlanarReach")},
+    "FlipCloth-v0": (0.0, 5.0),
+}
+
 
 def check_choice(value, choices, what: str):
     """``value`` if it is one of the ``Literal`` type ``choices``, else a ValueError naming them."""

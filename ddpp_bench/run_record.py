@@ -15,7 +15,7 @@ from pathlib import Path
 from typing import get_args
 
 from ddpp_bench.agents import REGISTRY
-from ddpp_bench.choices import TaskId
+from ddpp_bench.choices import STEP_REWARD_BOUNDS, TaskId
 from ddpp_bench.config import CONFIG_FIELDS, PROTOCOLS, DemoConfig, ProtocolName, RunConfig
 from ddpp_bench.io import code_state, publishes
 
@@ -69,6 +69,7 @@ REQUIRED_METRICS = ("iteration", "samples", "train_return_mean", "train_return_s
 # a number, the optional ones may be blank where they do not apply.
 GREEDY_PREFIX = "greedy_"
 COUNTS = ("samples", "gradient_steps", "subproblem_cap_hits", "subproblems_converged")  # whole numbers >= 0
+RETURNS = ("train_return_mean", "greedy_return")  # means of episode returns
 # No metric of a run comes near this (returns of 30 rewards of order 1, values of order 1/(1-γ),
 # losses, seconds): a cell beyond it is damage, and would overflow the leaderboard's sums.
 LARGEST_METRIC = 1e12
@@ -151,6 +152,13 @@ def checked_run(run_dir: Path) -> CheckedRun:
     if len(rows) > record["iterations"]:
         raise InvalidRun(path, f"{len(rows)} rows, but config.json asks for {record['iterations']} iterations; "
                                "one of them is not this run's")
+    if "steps_per_episode" in record:  # an episode's return is at most T steps of the task's reward
+        steps, (worst, best) = record["steps_per_episode"], STEP_REWARD_BOUNDS[record["task"]]
+        for line, row in enumerate(rows, start=2):
+            for key in RETURNS:
+                if row[key] != "" and not steps * worst <= float(row[key]) <= steps * best:
+                    raise InvalidRun(path, f"line {line}: {key} is {row[key]}, beyond what {steps} steps of "
+                                           f"{record['task']}'s reward can sum to ([{steps * worst:g}, {steps * best:g}])")
     if record.get("eval_episodes", 1) != 0:
         if blank := [line for line, row in enumerate(rows, start=2) if row["greedy_return"] == ""]:
             raise InvalidRun(path, f"line {blank[0]}: greedy_return blank, but config.json evaluates "

@@ -398,6 +398,11 @@ CORRUPTIONS = {  # name -> (what it does to a run folder, the file at fault, wha
     "look-alike task": (_record_field("task", "PlanarReach6-v1\u200b"), "config.json", "no task of this version"),
     "unknown algo": (_record_field("algo", "foo"), "config.json", "algo is 'foo', no algorithm"),
     "huge return": (_cell("greedy_return", "1e308"), "metrics.csv", "greedy_return is 1e308, beyond any run's"),
+    "a return no episode can reach": (_cell("greedy_return", "0.5"), "metrics.csv",
+                                      "greedy_return is 0.5, beyond what 30 steps of PlanarReach6-v1's reward can sum "
+                                      "to ([-63, 0])"),
+    "a training return below the worst": (_cell("train_return_mean", "-70", line=1), "metrics.csv",
+                                          "line 2: train_return_mean is -70, beyond what 30 steps"),
     "negative counter": (_cell("gradient_steps", "-3"), "metrics.csv", "gradient_steps is -3, not a whole number"),
     "fractional counter": (_cell("gradient_steps", "3.5"), "metrics.csv", "gradient_steps is 3.5, not a whole number"),
     "negative time": (_cell("wall_seconds", "-5"), "metrics.csv", "wall_seconds is -5, not a time >= 0"),

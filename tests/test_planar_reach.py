@@ -485,10 +485,13 @@ def test_the_beam_planner_finds_the_brute_force_optimum_of_a_short_horizon(readi
 def test_the_results_layer_knows_the_tasks_facts_it_reads_without_the_simulator():
     from typing import get_args
 
-    from ddpp_bench.choices import PRINTED_REWARD_TASKS, TASK_SCHEDULE_DEFAULTS, TaskId
+    from ddpp_bench.choices import PRINTED_REWARD_TASKS, STEP_REWARD_BOUNDS, TASK_SCHEDULE_DEFAULTS, TaskId
     from ddpp_bench.config import Schedule
     from ddpp_bench.tasks import task_class
 
     printed = [t for t in get_args(TaskId) if getattr(task_class(t), "default_reward_reading", None) == "printed"]
     assert printed == list(PRINTED_REWARD_TASKS)
     assert TASK_SCHEDULE_DEFAULTS == {task: Schedule.task_defaults(task) for task in get_args(TaskId)}
+    for task in get_args(TaskId):  # bounds just outside the task's own range
+        (worst, best), (low, high) = task_class(task).step_reward_range(), STEP_REWARD_BOUNDS[task]
+        assert worst - 0.02 < low <= worst and best <= high < best + 0.02, task

@@ -25,12 +25,12 @@ def test_rerun_reproduces_and_names_a_difference(tmp_path):
     path = original.run_dir / "metrics.csv"
     with open(path, newline="") as f:
         rows = list(csv.DictReader(f))
-    rows[1]["greedy_return"] = "123.0"
+    rows[1]["greedy_return"] = "-12.5"
     with open(path, "w", newline="") as f:
         w = csv.DictWriter(f, fieldnames=list(rows[0]))
         w.writeheader()
         w.writerows(rows)
-    assert first_difference(original.run_dir, again).startswith("iteration 2, greedy_return: 123.0 in the original")
+    assert first_difference(original.run_dir, again).startswith("iteration 2, greedy_return: -12.5 in the original")
     # rerunning resumes the finished rerun (nothing trained) and compares again
     [(_, diff)] = rerun(RerunConfig(runs=(original.run_dir,), out_root=tmp_path / "again"))
     assert diff.startswith("iteration 2, greedy_return")

@@ -151,6 +151,13 @@ class DiscreteTaskEnv(BaseEnv):
                                                                backend=self._batched_rng_backend).rngs
         self._episode_rng = self._batched_episode_rng[0]
 
+    @classmethod
+    def step_reward_range(cls) -> tuple[float, float]:
+        """(worst, best) of one step's reward (reward_mode="dense", the default): every
+        episode's return lies within steps x that. choices.STEP_REWARD_BOUNDS holds them for the
+        layers that read runs without the simulator."""
+        raise NotImplementedError(f"{cls.__name__} names no reward range")
+
     def show_solved_state(self) -> None:
         """Put every env in its best state, whose reward is the task's highest (tasks with a
         "ceiling" reference)."""

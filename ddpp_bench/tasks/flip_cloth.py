@@ -478,6 +478,10 @@ class FlipClothEnv(DiscreteTaskEnv):
     def compute_dense_reward(self, obs: Any, action: torch.Tensor, info: dict):
         return self.reward_scale * info["red_fraction"]
 
+    @classmethod
+    def step_reward_range(cls) -> tuple[float, float]:
+        return 0.0, cls.reward_scale  # the red fraction's [0, 1], scaled
+
     def compute_sparse_reward(self, obs: Any, action: torch.Tensor, info: dict):
         return info["success"].float()
 

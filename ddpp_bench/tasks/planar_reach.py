@@ -291,6 +291,10 @@ class PlanarReachEnv(DiscreteTaskEnv):
         super().__init__(*args, robot_uids=robot_uids, **kwargs)
 
     @classmethod
+    def step_reward_range(cls) -> tuple[float, float]:
+        return REWARD_RANGE[cls.default_reward_reading]
+
+    @classmethod
     def plan_start_value(cls, plan: list[int], gamma: float) -> float:
         """The discounted return-to-go of ``plan`` from the start state (:func:`plan_return_to_go`)
         on this task's arm under its reading of the reward."""
