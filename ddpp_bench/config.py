@@ -175,6 +175,11 @@ class RunConfig(Schedule, AgentConfigGroups):
     """Simulation backend: auto (GPU where CUDA is present), cpu or gpu."""
     device: TorchDevice = "auto"
     """Torch device of the agent: auto (CUDA where present), cpu or cuda."""
+    population: bool = False
+    """Seeds trained in lockstep (sweep --seeds-per-process > 1) take their gradient steps as one
+    batch, a population learner (ddpp_bench/agents/population.py), instead of one after another.
+    Its batched kernels sum in another order: a seed's numbers then differ from the per-seed
+    path's in their last bits from the first step on. Every start records which path it took."""
     torch_threads: int | None = None
     """torch CPU threads; default: the cores this process may use, shared out among the
     processes of its sweep or study (a lone run takes them all). A resumed run keeps the count

@@ -35,11 +35,13 @@ class EpisodeRound(NamedTuple):
 
 
 def run_episodes(env, agents: list, seeds: list[int], steps: int, explore: bool,
-                 track: tuple[tuple[str, str], ...] = ()) -> EpisodeRound:
+                 track: tuple[tuple[str, str], ...] = (), learners: list | None = None) -> EpisodeRound:
     """One round of ``env.num_envs`` simultaneous episodes, env i starting from episode seed
     ``seeds[i]``; ``agents[j]`` drives envs j·k .. j·k + k − 1 (k = num_envs / len(agents)) as if
-    they were its own env. With ``explore`` the transitions go to their agent and its per-step
-    hooks run. ``track`` names (info key, "min" or "max") to reduce over the steps."""
+    they were its own env. With ``explore`` the transitions go to their agent, then the per-step
+    hooks of ``learners`` run (default: the agents'; a population's takes its members' steps).
+    ``track`` names (info key, "min" or "max") to reduce over the steps."""
+    learners = agents if learners is None else learners
     k = env.num_envs // len(agents)
 
     def policy(obs: torch.Tensor, rows: range) -> torch.Tensor:  # obs holds envs rows.start..
@@ -66,7 +68,8 @@ def run_episodes(env, agents: list, seeds: list[int], steps: int, explore: bool,
             for j, agent in enumerate(agents):
                 mine = slice(j * k, (j + 1) * k)
                 agent.observe(obs[mine], actions[mine], reward[mine], next_obs[mine], terminated[mine], truncated[mine])
-                agent.on_step_end()
+            for learner in learners:
+                learner.on_step_end()
         obs = next_obs
     return EpisodeRound(returns, info, start_obs, best)
 

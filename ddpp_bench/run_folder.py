@@ -40,7 +40,7 @@ def metric_fields(task: str) -> list[str]:
     """The columns of a run's metrics.csv, one row per iteration."""
     return (["iteration", "samples", "train_return_mean", "train_return_std", "greedy_return"]
             + [f"greedy_final_{m}" for m in task_class(task).episode_metrics]
-            + ["gradient_steps", "subproblem_cap_hits", "subproblems_converged", "subproblem_end_loss",
+            + ["gradient_steps", "subproblem_cap_hits", "subproblems_converged", "subproblem_end_loss", "masked_steps",
                "start_value", "planner_start_value", "start_policy_entropy", exploration_field(task),
                "wall_seconds"])
 
@@ -199,17 +199,20 @@ class RunFolder:
             folder.rmdir()
             folder = folder.parent
 
-    def write_config(self, device: torch.device, start: int):
+    def write_config(self, device: torch.device, start: int, lockstep: dict | None = None):
         """config.json: the run's settings and what made it. ``starts`` lists every start of the
-        run (the iteration it began at, its code: commit, dirty flag and diff hash, and the
-        machine); ``commit`` names the first start's code, ``versions``, ``hardware`` and
-        ``machine`` the latest start's."""
+        run (the iteration it began at, its code: commit, dirty flag and diff hash, the machine,
+        and ``lockstep``: how many seeds trained together, this one's index among them, and
+        whether they learned as one population); ``commit`` names the first start's code,
+        ``versions``, ``hardware`` and ``machine`` the latest start's."""
         previous = self._previous_record() if start else {}
         starts = previous.get("starts")
         if starts is None:  # a record made before starts were kept names only its latest start's code
             starts = [{"iteration": None, "commit": previous["commit"]}] if "commit" in previous else []
         code, here = code_state(), machine(device)
+        lockstep = dict(seeds=1, index=0, population=self.cfg.population) if lockstep is None else lockstep
         starts = starts + [{"iteration": start, **code, "torch_threads": self.cfg.torch_threads, "machine": here,
+                            "lockstep": lockstep,
                             "time": datetime.now(timezone.utc).isoformat(timespec="seconds")}]
         record = dataclasses.asdict(self.cfg) | {
             "agent_config": dataclasses.asdict(self.cfg.agent_config()),

@@ -68,7 +68,7 @@ REQUIRED_METRICS = ("iteration", "samples", "train_return_mean", "train_return_s
 # Blank where no greedy episode ran (eval_episodes = 0); the other required columns always hold
 # a number, the optional ones may be blank where they do not apply.
 GREEDY_PREFIX = "greedy_"
-COUNTS = ("samples", "gradient_steps", "subproblem_cap_hits", "subproblems_converged")  # whole numbers >= 0
+COUNTS = ("samples", "gradient_steps", "subproblem_cap_hits", "subproblems_converged", "masked_steps")  # whole, >= 0
 RETURNS = ("train_return_mean", "greedy_return")  # means of episode returns
 # No metric of a run comes near this (returns of 30 rewards of order 1, values of order 1/(1-γ),
 # losses, seconds): a cell beyond it is damage, and would overflow the leaderboard's sums.

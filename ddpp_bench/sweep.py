@@ -53,6 +53,8 @@ class SweepConfig(Schedule, AgentConfigGroups):
     seeds_per_process: int = 1
     """Seeds of one (task, algo) trained in lockstep by one worker, in one env of
     seeds_per_process x num_envs envs (GPU: one ManiSkill batch). 1: one run per worker."""
+    population: bool = False
+    """The lockstep's seeds take their gradient steps as one batch (see ddpp_bench.run --population)."""
     protocol: ProtocolName = "paper"
     """The named condition of every run (ddpp_bench.config.PROTOCOLS); "custom": --agent-obs and --demos.*."""
     agent_obs: AgentObs = "pixels"
@@ -97,7 +99,7 @@ class SweepConfig(Schedule, AgentConfigGroups):
         return RunConfig(task=task, algo=algo, seed=seed, num_envs=self.num_envs, **self.schedule(),
                          sim_backend="cpu" if self.workers > 1 and self.backend == "local" else "auto",
                          out_root=self.out_root, resume=True, protocol=self.protocol, agent_obs=self.agent_obs,
-                         demos=self.demos, allow_dirty=self.allow_dirty,
+                         demos=self.demos, allow_dirty=self.allow_dirty, population=self.population,
                          **{group: getattr(self, group) for group in CONFIG_FIELDS.values()})
 
     def groups(self, runs: list[RunConfig]) -> list[list[RunConfig]]:

@@ -25,6 +25,7 @@ from tqdm import tqdm
 
 from ddpp_bench.agents import make_agent
 from ddpp_bench.agents.base import Agent, DivergenceError
+from ddpp_bench.agents.population import Population
 from ddpp_bench.config import SEED_STRIDE, RunConfig
 from ddpp_bench.envs import make_env
 from ddpp_bench.io import exclusive_lock
@@ -113,16 +114,17 @@ def train_seeds(cfgs: list[RunConfig], progress: bool = True, root: Path | None 
         if start >= cfg.iterations:
             print(f"{', '.join(str(r.folder.dir) for r in runs)}: already finished ({start} iterations)")
             return [r.rows for r in runs]
-        for run in runs:
-            run.folder.write_config(device, start)
+        for index, run in enumerate(runs):
+            run.folder.write_config(device, start, dict(seeds=len(runs), index=index, population=cfg.population))
             run.planner_value = planner_start_value(run.cfg)
+        learners = [Population([run.agent for run in runs])] if cfg.population else [run.agent for run in runs]
         demo = demonstration(env, cfg) if cfg.demos.episodes_per_iteration else None
         name = f"s{cfg.seed}" if len(cfgs) == 1 else f"seeds {','.join(str(c.seed) for c in cfgs)}"
         bar = tqdm(range(start, cfg.iterations), initial=start, total=cfg.iterations,
                    desc=f"{cfg.task} {cfg.algo} {name}", disable=not progress)
         try:
             for it in bar:
-                _train_iteration(env, runs, it, demo)
+                _train_iteration(env, runs, learners, it, demo)
                 if on_saved is not None:
                     on_saved()
                 last = runs[0].rows[-1]
@@ -179,10 +181,11 @@ def _open_seed_runs(cfgs: list[RunConfig], root: Path | None, device: torch.devi
     return env, runs, loaded[0][0]
 
 
-def _train_iteration(env, runs: list[SeedRun], it: int, demo: tuple[torch.Tensor, ...] | None) -> None:
+def _train_iteration(env, runs: list[SeedRun], learners: list, it: int, demo: tuple[torch.Tensor, ...] | None) -> None:
     """Iteration ``it`` of every seed: the planner's demonstrations, M training episodes (in
-    rounds of num_envs per seed), the update at the iteration's end, the greedy evaluation; then
-    each seed's metric row (iteration_row) appended and its folder saved."""
+    rounds of num_envs per seed; ``learners``, the seeds' agents or their Population, update),
+    the update at the iteration's end, the greedy evaluation; then each seed's metric row
+    (iteration_row) appended and its folder saved."""
     cfg = runs[0].cfg
     M, T, k = cfg.episodes_per_iteration, cfg.steps_per_episode, cfg.num_envs
     task = task_class(cfg.task)
@@ -196,13 +199,15 @@ def _train_iteration(env, runs: list[SeedRun], it: int, demo: tuple[torch.Tensor
     agents = [run.agent for run in runs]
     for rnd in range(M // k):
         seeds = [run.cfg.seed * SEED_STRIDE + it * M + rnd * k + i for run in runs for i in range(k)]
-        episodes = run_episodes(env, agents, seeds, T, explore=True, track=track)
+        episodes = run_episodes(env, agents, seeds, T, explore=True, track=track, learners=learners)
         for j, run in enumerate(runs):
             mine = slice(j * k, (j + 1) * k)
             train_returns[j] += episodes.returns[mine].tolist()
             start_obs[j].append(episodes.start_obs[mine])
             explored[j] += episodes.best[track[0][0]][mine].tolist()
-            run.agent.on_episode_end(k)
+        for learner in learners:
+            learner.on_episode_end(k)
+        for run in runs:
             _check(run.agent, run.folder, it)
     for agent in agents:
         agent.on_iteration_end()
@@ -262,6 +267,7 @@ def _metric_row(cfg: RunConfig, it: int, agent, train_returns: list[float], gree
                subproblem_cap_hits=int(stats.get("subproblem_cap_hits", 0)),
                subproblems_converged=int(stats["iteration_subproblems_converged"]) if subproblems else "",
                subproblem_end_loss=round(stats["iteration_subproblem_end_loss"], 6) if subproblems else "",
+               masked_steps=int(stats["masked_steps"]) if subproblems and cfg.population else "",
                wall_seconds=round(wall, 2))
     return row | {f"greedy_final_{m}": round(v, 6) for m, v in finals.items()}
 

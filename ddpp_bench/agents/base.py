@@ -70,16 +70,15 @@ def each_head(signal: Callable[..., torch.Tensor], out: torch.Tensor, next_out: 
     return signal(out.reshape(B * K, m), flat, repeated, *args).view(B, K)
 
 
-def fit_minibatch(net: nn.Module, optimizer: torch.optim.Optimizer, memory: ReplayMemory,
-                  targets: Callable[[Transitions], torch.Tensor], config: AgentConfig,
-                  generator: torch.Generator, cache_targets: bool = True) -> float:
-    """One gradient step on loss(y_j, f(s_j, a_j; θ)) over a minibatch drawn from ``memory``.
+def draw_minibatch(memory: ReplayMemory, targets: Callable[[Transitions], torch.Tensor], config: AgentConfig,
+                   generator: torch.Generator, cache_targets: bool = True) -> tuple[Transitions, torch.Tensor]:
+    """A minibatch from ``memory`` and its teaching signals y.
 
     ``targets`` computes y from a batch of transitions (with θ⁻); with ``cache_targets`` the
     memory reuses each sample's y until the next target sync (valid whenever y depends on θ⁻
     and the transition only). With augmentation (``config.augments``, DrQ) s_j and s'_j are
     replaced by independent random augmentations aug(s_j), aug(s'_j) for both y and the
-    prediction, so y changes with every draw and is never cached. Returns the loss before the step.
+    prediction, so y changes with every draw and is never cached.
     """
     slots = memory.sample(config.batch_size, generator)
     batch = memory.gather(slots)
@@ -88,6 +87,15 @@ def fit_minibatch(net: nn.Module, optimizer: torch.optim.Optimizer, memory: Repl
             obs=augment(batch.obs, config.augment_pad, config.augment_intensity, generator),
             next_obs=augment(batch.next_obs, config.augment_pad, config.augment_intensity, generator))
     y = memory.targets(slots, targets) if cache_targets and not config.augments else targets(batch)
+    return batch, y
+
+
+def fit_minibatch(net: nn.Module, optimizer: torch.optim.Optimizer, memory: ReplayMemory,
+                  targets: Callable[[Transitions], torch.Tensor], config: AgentConfig,
+                  generator: torch.Generator, cache_targets: bool = True) -> float:
+    """One gradient step on loss(y_j, f(s_j, a_j; θ)) over a minibatch (draw_minibatch). Returns
+    the loss before the step."""
+    batch, y = draw_minibatch(memory, targets, config, generator, cache_targets)
     pred = action_values(net(batch.obs), batch.actions)
     value = regression_loss(pred, y, config.loss, batch.mask)  # DDPP: Eq. 13, (y_j − P(s_j,a_j;θ))²; DQN: Huber TD error
     optimizer.zero_grad(set_to_none=True)
@@ -213,8 +221,27 @@ class Agent(abc.ABC):
     def on_step_end(self) -> None:
         """After each observed transition batch (DQN family: one gradient step per transition)."""
 
+    # What on_step_end and on_episode_end update, for a population that takes the steps itself
+    # (population.Population): none here.
+    cache_targets: ClassVar[bool] = True
+
+    def gradient_steps_due(self) -> int:
+        """Gradient steps due after the transitions observed so far (DQN family)."""
+        return 0
+
+    def after_gradient_step(self) -> None:
+        """What follows each of them (DQN family: the target sync when due)."""
+
+    def subproblems_due(self, num_episodes: int) -> int:
+        """Sub-problems due after ``num_episodes`` finished episodes (DDPP family)."""
+        return 0
+
     def on_episode_end(self, num_episodes: int = 1) -> None:
-        """After ``num_episodes`` episodes finished together (DDPP family: its updates)."""
+        """After ``num_episodes`` episodes finished together: end_episodes (DDPP family: then its updates)."""
+        self.end_episodes()
+
+    def end_episodes(self) -> None:
+        """What finished episodes end, apart from updates: the exploration holds."""
         if self.holds is not None:
             self.holds.reset()
 
@@ -232,9 +259,13 @@ class Agent(abc.ABC):
     def fit_minibatch(self, cache_targets: bool = True) -> float:
         loss = fit_minibatch(self.net, self.optimizer, self.memory, self.teaching_signal, self.config,
                              self.generator, cache_targets)
+        self.count_gradient_step(loss)
+        return loss
+
+    def count_gradient_step(self, loss: float) -> None:
+        """A gradient step taken (alone, or in a population's batched step)."""
         self.gradient_steps += 1
         self.last_loss = loss
-        return loss
 
     def sync_target(self) -> None:
         sync_target(self.net, self.target_net, self.memory)

@@ -56,8 +56,8 @@ class Bootstrapped:
         heads = torch.tensor([self.episode_heads[env] for env in env_ids], device=values.device)
         return values[torch.arange(values.shape[0], device=values.device), heads]
 
-    def on_episode_end(self, num_episodes: int = 1) -> None:
-        super().on_episode_end(num_episodes)
+    def end_episodes(self) -> None:
+        super().end_episodes()
         self.episode_heads.clear()
 
     def state_value(self, values: torch.Tensor) -> torch.Tensor:

@@ -52,22 +52,38 @@ class SubproblemResult(NamedTuple):
     last_loss: float
 
 
-def run_until_converged(step: Callable[[], float], threshold: float, ratio: float,
-                        min_steps: int, max_steps: int) -> SubproblemResult:
-    """Algorithm 1's inner ``repeat … until average < threshold`` loop, bounded by max_steps.
+class StoppingTest:
+    """Algorithm 1's inner ``repeat … until average < threshold`` test, bounded by max_steps.
 
     average_k = ratio·average_{k−1} + (1−ratio)·loss_k from average_0 = 0; the test uses the
     bias-corrected average_k/(1 − ratio^k) (as Adam does), a weighted mean of the losses so
     far whose weights sum to 1 from the first step on, and only after ``min_steps`` steps.
     """
-    average, corrected, loss = 0.0, float("inf"), float("nan")
-    for k in range(1, max_steps + 1):
-        loss = step()
-        average = ratio * average + (1.0 - ratio) * loss
-        corrected = average / (1.0 - ratio ** k)
-        if k >= min_steps and corrected < threshold:
-            return SubproblemResult(k, True, corrected, loss)
-    return SubproblemResult(max_steps, False, corrected, loss)
+
+    def __init__(self, threshold: float, ratio: float, min_steps: int, max_steps: int):
+        self.threshold, self.ratio, self.min_steps, self.max_steps = threshold, ratio, min_steps, max_steps
+        self.steps, self.average, self.corrected, self.loss, self.converged = 0, 0.0, float("inf"), float("nan"), False
+
+    def add(self, loss: float) -> bool:
+        """Count step k's loss; True once the sub-problem ends (converged, or at max_steps)."""
+        self.steps += 1
+        self.loss = loss
+        self.average = self.ratio * self.average + (1.0 - self.ratio) * loss
+        self.corrected = self.average / (1.0 - self.ratio ** self.steps)
+        self.converged = self.steps >= self.min_steps and self.corrected < self.threshold
+        return self.converged or self.steps >= self.max_steps
+
+    def result(self) -> SubproblemResult:
+        return SubproblemResult(self.steps, self.converged, self.corrected, self.loss)
+
+
+def run_until_converged(step: Callable[[], float], threshold: float, ratio: float,
+                        min_steps: int, max_steps: int) -> SubproblemResult:
+    """Take gradient steps (``step`` returns each one's loss) until the StoppingTest ends them."""
+    test = StoppingTest(threshold, ratio, min_steps, max_steps)
+    while not test.add(step()):
+        pass
+    return test.result()
 
 
 def dpp_step(net: nn.Module, target_net: nn.Module, optimizer: torch.optim.Optimizer, memory: ReplayMemory,
@@ -93,9 +109,10 @@ class DDPPAgent(Agent):
     config_cls = DDPPConfig
     config: DDPPConfig
     # iteration_results: this iteration's sub-problems so far; finished_iteration: the last
-    # finished iteration's (sub-problems, converged, mean end-of-sub-problem loss average).
+    # finished iteration's (sub-problems, converged, mean end-of-sub-problem loss average);
+    # masked_steps: a population's batched steps this member sat out, its sub-problem solved.
     counters = Agent.counters + ("subproblems", "subproblem_cap_hits", "subproblem_steps", "last_subproblem_steps",
-                                 "iteration_results", "finished_iteration")
+                                 "iteration_results", "finished_iteration", "masked_steps")
 
     def __init__(self, *args, **kwargs):
         super().__init__(*args, **kwargs)
@@ -124,17 +141,25 @@ class DDPPAgent(Agent):
         return softmax_log_policy(prefs, self.config.eta).exp()  # Eq. 9
 
     def on_episode_end(self, num_episodes: int = 1) -> None:
-        super().on_episode_end(num_episodes)
-        for _ in range(num_episodes * self.config.num_subproblems):
-            result = dpp_step(self.net, self.target_net, self.optimizer, self.memory, self.config, self.generator)
-            self.gradient_steps += result.steps
-            self.last_loss = result.last_loss
-            self.target_syncs += 1
-            self.subproblems += 1
-            self.subproblem_cap_hits += not result.converged
-            self.subproblem_steps += result.steps
-            self.last_subproblem_steps = result.steps
-            self.iteration_results.append((result.converged, result.average))
+        self.end_episodes()
+        for _ in range(self.subproblems_due(num_episodes)):
+            self.count_subproblem(dpp_step(self.net, self.target_net, self.optimizer, self.memory, self.config,
+                                           self.generator))
+
+    def subproblems_due(self, num_episodes: int) -> int:
+        """N DPP steps per finished episode (Algorithm 1)."""
+        return num_episodes * self.config.num_subproblems
+
+    def count_subproblem(self, result: SubproblemResult) -> None:
+        """A sub-problem solved and θ⁻ synced (alone, or in a population's batched steps)."""
+        self.gradient_steps += result.steps
+        self.last_loss = result.last_loss
+        self.target_syncs += 1
+        self.subproblems += 1
+        self.subproblem_cap_hits += not result.converged
+        self.subproblem_steps += result.steps
+        self.last_subproblem_steps = result.steps
+        self.iteration_results.append((result.converged, result.average))
 
     def on_iteration_end(self) -> None:
         self.memory.end_iteration()
@@ -148,6 +173,7 @@ class DDPPAgent(Agent):
                 "subproblem_cap_hits": float(self.subproblem_cap_hits),
                 "last_subproblem_steps": float(self.last_subproblem_steps),
                 "mean_subproblem_steps": self.subproblem_steps / max(1, self.subproblems),
+                "masked_steps": float(self.masked_steps),
                 "iteration_subproblems": float(self.finished_iteration[0]),
                 "iteration_subproblems_converged": float(self.finished_iteration[1]),
                 "iteration_subproblem_end_loss": float(self.finished_iteration[2]),

@@ -77,14 +77,21 @@ class DQNAgent(Agent):
     def state_value(self, q: torch.Tensor) -> torch.Tensor:
         return q.max(dim=1).values  # max_a Q(s, a)
 
-    def on_step_end(self) -> None:
-        # After t observed transitions, floor(replay_ratio·(t − learning_starts + 1)) steps are due
-        # (ratio 1: gradient step g once transition learning_starts + g − 1 is in).
+    def gradient_steps_due(self) -> int:
+        """After t observed transitions, floor(replay_ratio·(t − learning_starts + 1)) steps are
+        due in all (ratio 1: gradient step g once transition learning_starts + g − 1 is in)."""
         started = max(0, self.env_steps - self.config.learning_starts + 1)
-        for _ in range(math.floor(self.config.replay_ratio * started) - self.gradient_steps):
+        return math.floor(self.config.replay_ratio * started) - self.gradient_steps
+
+    def on_step_end(self) -> None:
+        for _ in range(self.gradient_steps_due()):
             self.fit_minibatch(self.cache_targets)
-            if self.gradient_steps % self.config.target_update_interval == 0:
-                self.sync_target()
+            self.after_gradient_step()
+
+    def after_gradient_step(self) -> None:
+        """θ⁻ = θ every C gradient steps."""
+        if self.gradient_steps % self.config.target_update_interval == 0:
+            self.sync_target()
 
     def stats(self) -> dict[str, float]:
         return {**super().stats(), "epsilon": self.epsilon}
