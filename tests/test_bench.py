@@ -66,7 +66,7 @@ def test_learner_bench_with_the_roof_variants(tmp_path):
 def test_bench_cli_lists_its_subcommands():
     out = subprocess.run([sys.executable, "-m", "ddpp_bench.bench", "--help"], capture_output=True, text=True,
                          cwd=REPO, check=True).stdout
-    for command in ("env", "learner", "collect"):
+    for command in ("env", "learner", "collect", "population"):
         assert command in out
 
 
@@ -88,3 +88,17 @@ def test_cloth_bench_times_a_baseline_commits_cloth_alternately(tmp_path):
     assert row["baseline"] == "HEAD" and row["baseline_median_ms"] > 0 and row["speedup"] > 0
     with pytest.raises(SystemExit, match="no-such-revision"):
         cloth_main(ClothBenchConfig(envs=[1], reps=1, baseline="no-such-revision"))
+
+
+@pytest.mark.slow
+def test_population_bench_times_both_learners_against_one_seed(tmp_path):
+    from ddpp_bench.bench.population import PopulationBenchConfig, run
+
+    rows = run(PopulationBenchConfig(algos=["dqn"], seeds=[1, 2], iterations=1, threads=1, out_dir=tmp_path))
+    assert [(r["seeds"], r["learner"]) for r in rows] == [(1, "per_seed"), (1, "population"), (2, "per_seed"),
+                                                          (2, "population")]
+    assert all(r["wall_s"] > 0 and r["peak_rss_mib"] > 0 and r["threads"] == 1 for r in rows)
+    assert [r["wall_over_one_seed"] for r in rows[:2]] == [1.0, 1.0] and rows[0]["rss_mib_per_extra_seed"] == ""
+    assert read_csv(tmp_path / "population_cpu.csv")[3]["learner"] == "population"
+    with pytest.raises(ValueError, match="a population size is given twice"):
+        PopulationBenchConfig(seeds=[2, 2])

@@ -1,4 +1,4 @@
-"""``python -m ddpp_bench.bench {env,learner,collect,visibility,cloth} [--help]``."""
+"""``python -m ddpp_bench.bench {env,learner,collect,visibility,cloth,population} [--help]``."""
 
 from __future__ import annotations
 
@@ -25,14 +25,19 @@ def cli() -> None:
     from ddpp_bench.bench.cloth import ClothBenchConfig
     from ddpp_bench.bench.cloth import main as cloth_main
 
+    from ddpp_bench.bench.population import PopulationBenchConfig
+    from ddpp_bench.bench.population import main as population_main
+
     commands = {EnvBenchConfig: env_main, LearnerBenchConfig: learner_main, CollectBenchConfig: collect_main,
-                VisibilityBenchConfig: visibility_main, ClothBenchConfig: cloth_main}
+                VisibilityBenchConfig: visibility_main, ClothBenchConfig: cloth_main,
+                PopulationBenchConfig: population_main}
     cfg = tyro.cli(Union[
         Annotated[EnvBenchConfig, tyro.conf.subcommand("env", description="env steps/s against a ManiSkill anchor")],
         Annotated[LearnerBenchConfig, tyro.conf.subcommand("learner", description="agent update steps/s against a raw forward+backward")],
         Annotated[CollectBenchConfig, tyro.conf.subcommand("collect", description="an iteration's data collection: sequential vs parallel envs")],
         Annotated[VisibilityBenchConfig, tyro.conf.subcommand("visibility", description="reaching moves that leave the image unchanged")],
         Annotated[ClothBenchConfig, tyro.conf.subcommand("cloth", description="one pick-and-place of the bare cloth (physics, optional render)")],
+        Annotated[PopulationBenchConfig, tyro.conf.subcommand("population", description="K seeds in lockstep: per-seed against population learners")],
     ])
     commands[type(cfg)](cfg)
 

@@ -1,0 +1,119 @@
+"""Seeds as a population: K seeds in one lockstep, their learners one after another or batched.
+
+``python -m ddpp_bench.bench population --algos dqn ddpp --seeds 1 2 5 10 --iterations 3``
+
+For each algorithm and K, trains seeds 0..K-1 of ``task`` under its paper schedule for
+``iterations`` iterations in one lockstep (``train_seeds``), with per-seed learners and with the
+population learner (``--population``), each in a fresh process and folder, the variants of one K
+one after the other. A row gives the total wall time, the last iteration's (the steady state:
+DQN's first iteration has few gradient steps), both over K = 1's of the same learner (the
+cost of K seeds against one), and the process's peak resident memory, with its growth per
+member over K = 1's (replay memories dominate it). Writes ``results/bench/population_<device>.csv``.
+"""
+
+from __future__ import annotations
+
+import multiprocessing
+import resource
+import tempfile
+from dataclasses import dataclass, field
+from pathlib import Path
+
+from ddpp_bench.agents import AlgoName
+from ddpp_bench.choices import TaskId, TorchDevice
+from ddpp_bench.cli import check_counts
+from ddpp_bench.io import atomic_write_csv, check_replaceable, git_commit
+
+FIELDS = ["task", "algo", "device", "hardware", "threads", "iterations", "seeds", "learner", "wall_s", "last_iteration_s",
+          "wall_over_one_seed", "last_iteration_over_one_seed", "peak_rss_mib", "rss_mib_per_extra_seed", "commit"]
+KEY = ("task", "algo", "device", "seeds", "learner")  # what a row measures: a rerun replaces only these
+LEARNERS = {"per_seed": False, "population": True}
+
+
+@dataclass
+class PopulationBenchConfig:
+    algos: list[AlgoName] = field(default_factory=lambda: ["dqn", "ddpp"])
+    seeds: list[int] = field(default_factory=lambda: [1, 2, 5, 10])
+    """Population sizes K to time (seeds 0..K-1); the first is the baseline of the ratios."""
+    task: TaskId = "PlanarReach6-v1"
+    iterations: int = 3
+    """Iterations of the paper schedule (M = 5 episodes of T = 30 steps each) per variant."""
+    device: TorchDevice = "auto"
+    threads: int = 2
+    """torch CPU threads of each variant's process."""
+    out_dir: Path = Path("runs/bench")
+    """The CSV goes to <out_dir>/population_<device>.csv."""
+
+    def __post_init__(self) -> None:
+        check_counts(self, "seeds", "iterations", "threads")
+        if len(set(self.seeds)) != len(self.seeds):
+            raise ValueError(f"PopulationBenchConfig.seeds={self.seeds}: a population size is given twice")
+
+
+def _train(cfg: PopulationBenchConfig, algo: str, seeds: int, population: bool, out: Path, answer) -> None:
+    """In a fresh process: one variant's lockstep, then its wall times and peak memory."""
+    import torch
+
+    from ddpp_bench.config import RunConfig
+    from ddpp_bench.machine import device_name
+    from ddpp_bench.rollout import resolve_device
+    from ddpp_bench.training import train_seeds
+
+    runs = [RunConfig(task=cfg.task, algo=algo, seed=seed, iterations=cfg.iterations, device=cfg.device,
+                      sim_backend="cpu", torch_threads=cfg.threads, out_root=out, population=population)
+            for seed in range(seeds)]
+    rows = train_seeds(runs, progress=False)[0]
+    walls = [float(row["wall_seconds"]) for row in rows]
+    answer.send(dict(wall_s=round(walls[-1], 2), last_iteration_s=round(walls[-1] - (walls[-2] if len(walls) > 1 else 0), 2),
+                     peak_rss_mib=round(resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024, 1),
+                     device=str(resolve_device(cfg.device)), hardware=device_name(resolve_device(cfg.device)),
+                     threads=torch.get_num_threads()))
+
+
+def measure(cfg: PopulationBenchConfig, algo: str, seeds: int, learner: str) -> dict:
+    context = multiprocessing.get_context("spawn")  # each variant's peak memory its own
+    receive, send = context.Pipe(duplex=False)
+    with tempfile.TemporaryDirectory() as out:
+        process = context.Process(target=_train, args=(cfg, algo, seeds, LEARNERS[learner], Path(out), send))
+        process.start()
+        send.close()
+        try:
+            result = receive.recv()
+        except EOFError:  # it ended without an answer: its traceback is on stderr above
+            process.join()
+            raise SystemExit(f"bench population: {algo} with {seeds} seed(s), {learner} learner: the training "
+                             f"process ended with exit status {process.exitcode}") from None
+        process.join()
+    return result
+
+
+def run(cfg: PopulationBenchConfig) -> list[dict]:
+    from ddpp_bench.rollout import resolve_device
+
+    path = cfg.out_dir / f"population_{resolve_device(cfg.device).type}.csv"
+    rows = []
+    for algo in cfg.algos:
+        baseline: dict[str, dict] = {}
+        for seeds in cfg.seeds:
+            for learner in LEARNERS:
+                result = measure(cfg, algo, seeds, learner)
+                one = baseline.setdefault(learner, dict(result, seeds=seeds))
+                rows.append(dict(task=cfg.task, algo=algo, device=result["device"], hardware=result["hardware"],
+                                 threads=result["threads"], iterations=cfg.iterations, seeds=seeds, learner=learner,
+                                 wall_s=result["wall_s"], last_iteration_s=result["last_iteration_s"],
+                                 wall_over_one_seed=round(result["wall_s"] / one["wall_s"], 3),
+                                 last_iteration_over_one_seed=round(result["last_iteration_s"] / one["last_iteration_s"], 3),
+                                 peak_rss_mib=result["peak_rss_mib"],
+                                 rss_mib_per_extra_seed=round((result["peak_rss_mib"] - one["peak_rss_mib"])
+                                                              / (seeds - one["seeds"]), 1) if seeds != one["seeds"] else "",
+                                 commit=git_commit()))
+                print(" ".join(f"{k}={rows[-1][k]}" for k in ("algo", "seeds", "learner", "wall_s", "last_iteration_s",
+                                                             "last_iteration_over_one_seed", "peak_rss_mib")), flush=True)
+    check_replaceable(path, rows, KEY)
+    atomic_write_csv(path, rows, FIELDS)
+    print(f"wrote {path}")
+    return rows
+
+
+def main(cfg: PopulationBenchConfig) -> None:
+    run(cfg)
