@@ -18,8 +18,8 @@ BUNDLE=${BUNDLE:-$ROOT/.whl}
 SITE=${SITE:-/tmp/ddpp_site}
 DEVICE=${DEVICE:-cuda}
 case $DEVICE in
-  cuda) REACH_ENVS="1 1024 16384 65536" CLOTH_ENVS="1 16 256 1024 4096" LEARNER="" ;;
-  cpu) REACH_ENVS="1 1024" CLOTH_ENVS="1 16" LEARNER="--steps 10 --repeats 2" ;;
+  cuda) REACH_ENVS="1 1024 16384 65536" CLOTH_ENVS="1 16 256 1024 4096" LEARNER="" POPULATION="1 16 64 256" ;;
+  cpu) REACH_ENVS="1 1024" CLOTH_ENVS="1 16" LEARNER="--steps 10 --repeats 2" POPULATION="1 2" ;;
   *) echo "DEVICE must be cuda or cpu, not '$DEVICE'" >&2; exit 2 ;;
 esac
 [[ $DEVICE == cuda ]] && RESULTS=${RESULTS:-results/bench/gpu} || RESULTS=${RESULTS:-results/bench/gpu_rehearsal}
@@ -101,7 +101,7 @@ stage run_and_evaluate_cuda 50 bash -c '
   set -e; out=$(mktemp -d)
   "$0" -m ddpp_bench.run --task PlanarReach6-v1 --algo duel_ddpp --iterations 1 --device "$1" --sim-backend cpu --out-root "$out"
   "$0" -m ddpp_bench.evaluate --run "$out"/PlanarReach6-v1/duel_ddpp/seed_0 --episodes 1' "$PY" "$DEVICE"
-stage cloth_cuda_agent_cpu_sim 60 bash -c "$PYTEST_STAGE" "$PY" tests/test_gpu.py -k cuda_agent
+stage cloth_cuda_agent_cpu_sim 45 bash -c "$PYTEST_STAGE" "$PY" tests/test_gpu.py -k cuda_agent
 # exits 0 where PhysX's GPU library is installed, 3 where not
 export PHYSX_GPU='from ddpp_bench.task_env import physx_gpu_library as p; import sys; sys.exit(0 if p().exists() else 3)'
 stage test_gpu 50 bash -c 'bash -c "$PYTEST_STAGE" "$0" tests/test_gpu.py -k "not kinematics and not cuda_agent" || exit $?
@@ -118,8 +118,11 @@ stage bench_cloth 40 "$PY" -m ddpp_bench.bench cloth --device "$DEVICE" --envs $
 stage bench_render 35 "$PY" -m ddpp_bench.bench env --task FlipCloth-v0 --sim-backend cpu --num-envs 1 --steps 5 --repeats 3 \
   --anchor none --out-dir "$RESULTS"
 # whether compiling the network or bf16 pays (one network: its compile is what takes the time)
-stage bench_learner_variants 40 "$PY" -m ddpp_bench.bench learner --device "$DEVICE" --algos dqn $LEARNER \
+stage bench_learner_variants 25 "$PY" -m ddpp_bench.bench learner --device "$DEVICE" --algos dqn $LEARNER \
   --roof-variants compiled bf16 --out-dir "$RESULTS"
+# K DDPP seeds as one population learner (the torch path of the reaching task): its cost over one seed's
+stage bench_population 30 "$PY" -m ddpp_bench.bench population --device "$DEVICE" --algos ddpp --learners population \
+  --seeds $POPULATION --iterations 1 --out-dir "$RESULTS"
 stage bench_gpu_sim 20 bash -c '"$0" -c "$PHYSX_GPU" || { echo "ManiSkill GPU simulation: no PhysX GPU library, nothing to time"; exit 3; }
   "$0" -m ddpp_bench.bench env --task PlanarReach6-v1 --sim-backend gpu --num-envs 64 1024 --steps 50 --repeats 3 \
     --out-dir "$1"' "$PY" "$RESULTS"

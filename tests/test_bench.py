@@ -100,5 +100,5 @@ def test_population_bench_times_both_learners_against_one_seed(tmp_path):
     assert all(r["wall_s"] > 0 and r["peak_rss_mib"] > 0 and r["threads"] == 1 for r in rows)
     assert [r["wall_over_one_seed"] for r in rows[:2]] == [1.0, 1.0] and rows[0]["rss_mib_per_extra_seed"] == ""
     assert read_csv(tmp_path / "population_cpu.csv")[3]["learner"] == "population"
-    with pytest.raises(ValueError, match="a population size is given twice"):
+    with pytest.raises(ValueError, match=r"seeds=\[2, 2\]: a value is given twice"):
         PopulationBenchConfig(seeds=[2, 2])

@@ -3,9 +3,10 @@
 ``python -m ddpp_bench.bench population --algos dqn ddpp --seeds 1 2 5 10 --iterations 3``
 
 For each algorithm and K, trains seeds 0..K-1 of ``task`` under its paper schedule for
-``iterations`` iterations in one lockstep (``train_seeds``), with per-seed learners and with the
-population learner (``--population``), each in a fresh process and folder, the variants of one K
-one after the other. A row gives the total wall time, the last iteration's (the steady state:
+``iterations`` iterations in one lockstep (``train_seeds``; the reaching task's torch path by
+default, so that the learner is what is timed), with per-seed learners and with the population
+learner (``--population``), each in a fresh process and folder, the variants of one K one
+after the other. A row gives the total wall time, the last iteration's (the steady state:
 DQN's first iteration has few gradient steps), both over K = 1's of the same learner (the
 cost of K seeds against one), and the process's peak resident memory, with its growth per
 member over K = 1's (replay memories dominate it). Writes ``results/bench/population_<device>.csv``.
@@ -20,14 +21,17 @@ from dataclasses import dataclass, field
 from pathlib import Path
 
 from ddpp_bench.agents import AlgoName
-from ddpp_bench.choices import TaskId, TorchDevice
+from typing import Literal
+
+from ddpp_bench.choices import SimBackend, TaskId, TorchDevice
 from ddpp_bench.cli import check_counts
 from ddpp_bench.io import atomic_write_csv, check_replaceable, git_commit
 
 FIELDS = ["task", "algo", "device", "hardware", "threads", "iterations", "seeds", "learner", "wall_s", "last_iteration_s",
           "wall_over_one_seed", "last_iteration_over_one_seed", "peak_rss_mib", "rss_mib_per_extra_seed", "commit"]
 KEY = ("task", "algo", "device", "seeds", "learner")  # what a row measures: a rerun replaces only these
-LEARNERS = {"per_seed": False, "population": True}
+Learner = Literal["per_seed", "population"]
+LEARNERS: dict[str, bool] = {"per_seed": False, "population": True}  # -> RunConfig.population
 
 
 @dataclass
@@ -35,7 +39,10 @@ class PopulationBenchConfig:
     algos: list[AlgoName] = field(default_factory=lambda: ["dqn", "ddpp"])
     seeds: list[int] = field(default_factory=lambda: [1, 2, 5, 10])
     """Population sizes K to time (seeds 0..K-1); the first is the baseline of the ratios."""
+    learners: list[Learner] = field(default_factory=lambda: ["per_seed", "population"])
     task: TaskId = "PlanarReach6-v1"
+    sim_backend: SimBackend = "torch"
+    """The envs' backend ("torch": PlanarReach's batched path, on the agents' device)."""
     iterations: int = 3
     """Iterations of the paper schedule (M = 5 episodes of T = 30 steps each) per variant."""
     device: TorchDevice = "auto"
@@ -46,8 +53,9 @@ class PopulationBenchConfig:
 
     def __post_init__(self) -> None:
         check_counts(self, "seeds", "iterations", "threads")
-        if len(set(self.seeds)) != len(self.seeds):
-            raise ValueError(f"PopulationBenchConfig.seeds={self.seeds}: a population size is given twice")
+        for name in ("seeds", "learners"):
+            if len(set(getattr(self, name))) != len(getattr(self, name)):
+                raise ValueError(f"PopulationBenchConfig.{name}={getattr(self, name)}: a value is given twice")
 
 
 def _train(cfg: PopulationBenchConfig, algo: str, seeds: int, population: bool, out: Path, answer) -> None:
@@ -60,7 +68,7 @@ def _train(cfg: PopulationBenchConfig, algo: str, seeds: int, population: bool, 
     from ddpp_bench.training import train_seeds
 
     runs = [RunConfig(task=cfg.task, algo=algo, seed=seed, iterations=cfg.iterations, device=cfg.device,
-                      sim_backend="cpu", torch_threads=cfg.threads, out_root=out, population=population)
+                      sim_backend=cfg.sim_backend, torch_threads=cfg.threads, out_root=out, population=population)
             for seed in range(seeds)]
     rows = train_seeds(runs, progress=False)[0]
     walls = [float(row["wall_seconds"]) for row in rows]
@@ -95,7 +103,7 @@ def run(cfg: PopulationBenchConfig) -> list[dict]:
     for algo in cfg.algos:
         baseline: dict[str, dict] = {}
         for seeds in cfg.seeds:
-            for learner in LEARNERS:
+            for learner in cfg.learners:
                 result = measure(cfg, algo, seeds, learner)
                 one = baseline.setdefault(learner, dict(result, seeds=seeds))
                 rows.append(dict(task=cfg.task, algo=algo, device=result["device"], hardware=result["hardware"],
