@@ -39,13 +39,18 @@ done
 import csv, sys
 from pathlib import Path
 base, head = map(Path, sys.argv[1:])
-differ = []
+differ, added = [], set()
 runs = sorted(p.relative_to(base) for p in base.rglob("metrics.csv"))
 for run in runs:
-    rows = [[{k: v for k, v in r.items() if k != "wall_seconds"} for r in csv.DictReader(open(root / run))]
-            for root in (base, head)]
+    tables = [list(csv.DictReader(open(root / run))) for root in (base, head)]
+    # a column only one commit writes is new (or gone), not a change of behaviour: named, not compared
+    shared = set(tables[0][0]) & set(tables[1][0]) - {"wall_seconds"}
+    added |= set(tables[0][0]) ^ set(tables[1][0])
+    rows = [[{k: r[k] for k in shared} for r in table] for table in tables]
     if rows[0] != rows[1]:
         differ.append(str(run.parent))
+if added:
+    print(f"columns only one commit writes (not compared): {', '.join(sorted(added))}")
 print(f"{len(runs)} runs compared, {len(differ)} differ" + (": " + ", ".join(differ) if differ else ""))
 sys.exit(1 if differ or len(runs) != 14 else 0)
 PYEOF
