@@ -26,6 +26,8 @@ EVAL_SEED_OFFSET = 1_000_000
 # ManiSkill seeds its episodes with numpy's RandomState, which takes seeds below 2**32: the largest
 # run seed whose env seeds all stay below it (the agent's torch generators take any of these).
 MAX_SEED = (2**32 - EVAL_SEED_OFFSET - SEED_STRIDE) // SEED_STRIDE
+# More torch threads than any machine's cores only contend; 10,000 never start (the process hangs).
+MAX_THREADS = 1024
 _SEED_PART = re.compile(r"(\d+)(?:(-)(\d*))?")
 
 
@@ -214,6 +216,12 @@ class RunConfig(Schedule, AgentConfigGroups):
         for name in ("num_envs", "torch_threads"):
             if getattr(self, name) is not None and getattr(self, name) < 1:
                 raise ValueError(f"{name} must be >= 1, got {getattr(self, name)}")
+        if self.torch_threads is not None and self.torch_threads > MAX_THREADS:
+            raise ValueError(f"torch_threads must be at most {MAX_THREADS}, got {self.torch_threads}")
+        for name in ("episodes_per_iteration", "eval_episodes"):  # a run's episode seeds stay its own
+            if self.iterations * getattr(self, name) > SEED_STRIDE:
+                raise ValueError(f"iterations x {name} = {self.iterations} x {getattr(self, name)} is above "
+                                 f"{SEED_STRIDE}, the episode seeds each run has to itself (SEED_STRIDE)")
         if not 0 <= self.seed <= MAX_SEED:
             raise ValueError(f"seed must be in [0, {MAX_SEED}] (the largest whose episode seeds numpy's RandomState, "
                              f"ManiSkill's, takes), got {self.seed}")
