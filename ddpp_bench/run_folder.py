@@ -133,6 +133,7 @@ class RunFolder:
         self._tensorboard: SummaryWriter | None = None
         self.record: dict | None = None  # config.json as written, kept in every checkpoint
         self._checkpointed_record: dict | None = None  # the resumed checkpoint's copy
+        self.kept = 0  # iterations the checkpoint on disk holds (resume() and save() set it)
 
     def resume(self, agent) -> tuple[int, list[dict], float]:
         """(iterations done, metric rows, wall seconds) from the checkpoint, loaded into
@@ -150,6 +151,7 @@ class RunFolder:
         load_agent(agent, state, self.checkpoint)
         self._checkpointed_record = state.get("record")
         self._repair_metrics(state)
+        self.kept = state["iteration"]
         return state["iteration"], state["metrics"], state["wall_seconds"]
 
     def _repair_metrics(self, state: dict) -> None:
@@ -242,6 +244,7 @@ class RunFolder:
         atomic_torch_save(self.checkpoint, dict(
             format=CHECKPOINT_FORMAT, identity=self.cfg.identity(), iteration=iteration,
             metrics=rows, wall_seconds=wall, agent=agent.state_dict(), record=self.record))
+        self.kept = iteration
         atomic_write_csv(self.metrics, rows, metric_fields(self.cfg.task))
 
     def tensorboard(self, purge_step: int | None = None) -> SummaryWriter:

@@ -132,7 +132,8 @@ def train_seeds(cfgs: list[RunConfig], progress: bool = True, root: Path | None 
                                 greedy=f"{last['greedy_return']:.2f}" if last["greedy_return"] != "" else "-",
                                 grad=last["gradient_steps"])
         except KeyboardInterrupt:  # RunFolder.save writes atomically: the last checkpoint is whole
-            raise RunInterrupted(len(runs[0].rows), [r.folder.dir for r in runs]) from None
+            # what the checkpoints keep, not the rows in memory: Ctrl-C may come while one is written
+            raise RunInterrupted(min(r.folder.kept for r in runs), [r.folder.dir for r in runs]) from None
         bar.close()
     if cfg.video:
         from ddpp_bench.evaluate import EvalConfig, evaluate

@@ -667,6 +667,23 @@ def test_a_run_stopped_before_its_first_iteration_ends_leaves_nothing(tmp_path, 
     assert len(read_rows(cfg.run_dir / "metrics.csv")) == 2
 
 
+def test_ctrl_c_while_the_first_checkpoint_is_written_says_nothing_was_kept(tmp_path, monkeypatch):
+    """The trial's race: Ctrl-C inside RunFolder.save, after the iteration's row was made but before
+    its checkpoint was on disk. The message counts what the checkpoint keeps (none), as the folder,
+    removed, says."""
+    from ddpp_bench import run_folder, training
+
+    def interrupted(*args, **kwargs):
+        raise KeyboardInterrupt
+
+    cfg = tiny(tmp_path / "runs", algo="dqn", iterations=2)
+    monkeypatch.setattr(run_folder, "atomic_torch_save", interrupted)
+    with pytest.raises(training.RunInterrupted) as stop:
+        train(cfg, progress=False)
+    assert stop.value.done == 0 and "had no finished iteration to keep" in str(stop.value)
+    assert not cfg.run_dir.exists()
+
+
 def test_a_lost_config_json_is_restored_from_the_checkpoint_with_every_start(tmp_path):
     cfg = tiny(tmp_path, algo="dqn", iterations=1)
     train(cfg, progress=False)
