@@ -22,6 +22,9 @@ TaskId = Literal["PlanarReach6-v1", "PlanarReach15-v1", "PlanarReach-v1", "Plana
 # default_reward_reading), and each task's schedule defaults (config.Schedule.task_defaults: the
 # paper's iterations, and 1 greedy episode per evaluation where the task is deterministic, else 10).
 PRINTED_REWARD_TASKS = ("PlanarReach6Printed-v1", "PlanarReach15Printed-v1")
+# Every task's episode, T = 30 actions (the paper's; the tasks truncate there): the reference
+# returns are sums over it, so only runs of this length are scored against them.
+EPISODE_STEPS = 30
 TASK_SCHEDULE_DEFAULTS = {
     **{task: dict(iterations=14, eval_episodes=1) for task in get_args(TaskId) if task.startswith("PlanarReach")},
     "FlipCloth-v0": dict(iterations=16, eval_episodes=10),

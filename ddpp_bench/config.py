@@ -14,7 +14,7 @@ from typing import Annotated, Literal
 import tyro
 
 from ddpp_bench.agents import REGISTRY, AlgoName, check_algo, config_type
-from ddpp_bench.choices import AgentObs, SimBackend, TaskId, TorchDevice, check_choice
+from ddpp_bench.choices import EPISODE_STEPS, AgentObs, SimBackend, TaskId, TorchDevice, check_choice
 
 # Which RunConfig field holds each algorithm's hyperparameters (the CLI groups --ddpp.*, ...).
 CONFIG_FIELDS = {entry.config: entry.group for entry in REGISTRY.values()}
@@ -122,7 +122,7 @@ class Schedule:
     """Iterations to run; default: the paper's (14 for reaching, 16 for the cloth task)."""
     episodes_per_iteration: int = 5
     """M, episodes per iteration (paper: 5)."""
-    steps_per_episode: int = 30
+    steps_per_episode: int = EPISODE_STEPS
     """T, steps per episode (paper: 30; the tasks truncate there)."""
     eval_episodes: int | None = None
     """Greedy evaluation episodes after each iteration; default 1 for deterministic tasks

@@ -137,11 +137,18 @@ class CheckedRun:
 
 def checked_run(run_dir: Path) -> CheckedRun:
     """A run folder's records, checked against each other before anything reads them: config.json
-    (read_run_record) and metrics.csv (read_metrics) with no more rows than the iterations the
+    (read_run_record) naming the task, algorithm and seed the folder's path does, and metrics.csv
+    (read_metrics) with no more rows than the iterations the
     record asks for, and a greedy return in every row where the run evaluates. InvalidRun, naming
     the file and the fault, otherwise."""
     run_dir = Path(run_dir)
     record = read_run_record(run_dir)
+    task, algo, seed = record["task"], record["algo"], record.get("seed")
+    if (task, algo) != (run_dir.parent.parent.name, run_dir.parent.name) \
+            or (seed is not None and run_dir.name != f"seed_{seed}"):  # <out-root>/<task>/<algo>/seed_<seed>
+        raise InvalidRun(run_dir / "config.json", f"records seed {seed} of {task} {algo}, but the folder lies at "
+                         f"{run_dir.parent.parent.name}/{run_dir.parent.name}/{run_dir.name}: a copied or moved run "
+                         "is not this one")
     path = run_dir / "metrics.csv"
     rows = read_metrics(path)
     per_iteration = record.get("episodes_per_iteration", 1_000_000) * record.get("steps_per_episode", 1_000_000)

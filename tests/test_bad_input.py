@@ -87,6 +87,7 @@ def workspace(tmp_path_factory) -> Path:
                     out_root=ws / "trained", sim_backend="cpu", device="cpu",
                     dqn=DQNConfig(learning_starts=8, batch_size=8)), progress=False)
     shutil.copytree(ws / "trained" / REACH / "dqn" / "seed_0", ws / "evaluated")
+    shutil.copytree(ws / "trained" / REACH / "dqn" / "seed_0", ws / "moved" / REACH / "dqn" / "seed_5")
     (ws / "evaluated" / "eval.csv").write_text("my,notes\nimportant,data\n")
     (ws / "notes.txt").write_text("my notes, not a table\n")
     (ws / "leaderboard.md").write_text("# my leaderboard notes\n")
@@ -231,6 +232,8 @@ FLAG_CASES = [
     (["rerun", "notes.txt", "--out-root", "out"], OURS, "notes.txt/config.json"),
     (["rerun", "runs/PlanarReach6-v1/dqn/seed_0", "--out-root", "out"], OURS,
      "config.json: does not hold a run's settings"),
+    (["rerun", "moved/PlanarReach6-v1/dqn/seed_5", "--out-root", "out"], OURS,
+     "records seed 0 of PlanarReach6-v1 dqn, but the folder lies at PlanarReach6-v1/dqn/seed_5"),
     # diagnosis and results
     (["diagnosis", "--runs", "missing"], OURS, "no diagnosis folder missing"),
     (["diagnosis", "--runs", "diag", "--reference", "missing.csv", "--out", "out/summary.csv"], OURS,
@@ -369,6 +372,8 @@ CORRUPTIONS = {  # name -> (what it does to a run folder, the file at fault, wha
     "binary metrics": (lambda run: (run / "metrics.csv").write_bytes(b"\xff\xfe\x00" * 50), "metrics.csv",
                        "unreadable"),
     "missing metrics": (lambda run: (run / "metrics.csv").unlink(), "metrics.csv", "no such file"),
+    "a file for a run folder": (lambda run: (shutil.rmtree(run), run.write_text("my notes")), "seed_1",
+                                "is a file, not a run folder"),
     "missing config.json": (lambda run: (run / "config.json").unlink(), "config.json", "no such file"),
     "invalid JSON": (_record(lambda text: text[:-5]), "config.json", "not a run's record (JSONDecodeError"),
     "JSON list": (_record(lambda text: "[1, 2]"), "config.json", "a JSON list, not an object"),

@@ -278,3 +278,26 @@ def test_rewording_what_people_read_changes_no_stored_fact(board, tmp_path, monk
         assert (out / name).read_text() == (cfg.runs / name).read_text(), name
     assert "REWORDED" in (out / "leaderboard.md").read_text()
     assert (out / "leaderboard.md").read_text() != (cfg.runs / "leaderboard.md").read_text()
+
+
+def test_runs_of_another_episode_length_are_not_normalized_against_the_references(board, tmp_path, capsys):
+    """The references are returns over EPISODE_STEPS actions: a 5-step run's would read far above the
+    planner. Such a task gets no normalized columns and no reference returns; its raw scores stay."""
+    reference = board[0].reference
+    for seed in range(2):
+        write_run(tmp_path, REACH, "dqn", seed, [-3.0, -2.0 - seed / 10], steps_per_episode=5, episodes_per_iteration=30)
+    [row] = build(LeaderboardConfig(runs=tmp_path, reference=reference, plots=False, bootstrap_reps=500))
+    assert "normalized_score_iqm" not in row and row["planner_return"] == "" and row["final_greedy_return_mean"] == -2.05
+    assert f"leaderboard: {REACH}: not normalized, no reference lines: its runs' episodes are 5 steps, the references' 30" \
+        in capsys.readouterr().err
+
+
+def test_a_claim_needs_two_seeds_a_side(board, tmp_path, capsys):
+    reference = board[0].reference
+    for seed in range(3):
+        write_run(tmp_path, REACH, "ddpp", seed, [-10.0, -8.0 + seed / 10])
+    write_run(tmp_path, REACH, "dqn", 0, [-10.0, -11.0])
+    build(LeaderboardConfig(runs=tmp_path, reference=reference, plots=False, bootstrap_reps=500))
+    assert read_csv(tmp_path / "claims.csv") == []  # 3 + 1 seeds: P would be 1.00 [1.00, 1.00] whatever the spread
+    assert f"{REACH}: ddpp > dqn not tested on final_greedy_return: 3 and 1 seeds; a claim needs 2 a side" \
+        in capsys.readouterr().err

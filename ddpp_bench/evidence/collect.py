@@ -66,22 +66,18 @@ def write_skipped(path: Path, skipped: list[Skipped]) -> None:
 
 def checked_runs(seed_dirs: list[Path]) -> tuple[list[CheckedRun], list[Skipped]]:
     """The run folders (<runs>/<task>/<algo>/seed_<k>) that pass checked_run, and those skipped:
-    failing it, recording another task, algorithm or seed than the folder's path names (a copy or
-    a move, whose record cannot say which of the two is right), or holding a link to another
-    run's metrics.csv. A skipped run is judged by where it lies, since its record cannot be trusted."""
+    failing it (a copy or a move among them: a record naming another task, algorithm or seed than
+    the path), not a folder, or holding a link to another run's metrics.csv. A skipped run is
+    judged by where it lies, since its record cannot be trusted."""
     checked, skipped, by_file = [], [], {}
     for seed_dir in seed_dirs:
+        if not seed_dir.is_dir():
+            skipped.append(Skipped(seed_dir, seed_dir.name, "is a file, not a run folder"))
+            continue
         try:
             run = checked_run(seed_dir)
         except InvalidRun as err:
             skipped.append(Skipped.of(seed_dir, err))
-            continue
-        task, algo, seed = run.record["task"], run.record["algo"], run.record.get("seed")
-        if (task, algo) != (seed_dir.parent.parent.name, seed_dir.parent.name) \
-                or (seed is not None and seed_dir.name != f"seed_{seed}"):
-            skipped.append(Skipped(seed_dir, "config.json", f"records seed {seed} of {task} {algo}, but the folder "
-                                   f"lies at {seed_dir.parent.parent.name}/{seed_dir.parent.name}/{seed_dir.name}: "
-                                   "a copied or moved run is not this one"))
             continue
         file = (seed_dir / "metrics.csv").resolve()  # a link to another run's file
         if file in by_file:
@@ -110,8 +106,8 @@ def collect(runs: Path, tasks: list[str] | None = None, algos: list[str] | None 
         raise SystemExit(f"no runs folder {runs}; train first (python -m ddpp_bench.run ...)")
     found: dict[tuple[str, str], list[dict]] = defaultdict(list)
     unfinished = []
-    seed_dirs = [d for d in sorted(runs.glob("*/*/seed_*")) if d.is_dir()
-                 and not ((tasks and d.parent.parent.name not in tasks) or (algos and d.parent.name not in algos))]
+    seed_dirs = [d for d in sorted(runs.glob("*/*/seed_*"))
+                 if not ((tasks and d.parent.parent.name not in tasks) or (algos and d.parent.name not in algos))]
     checked, skipped = checked_runs(seed_dirs)
     for run in checked:
         task, algo = run.record["task"], run.record["algo"]  # where the folder lies (checked_runs)

@@ -63,7 +63,7 @@ def summarize(cfg: DiagnosisConfig) -> list[dict]:
         raise SystemExit(f"no diagnosis folder {cfg.runs}; run scripts/diagnose_reach.sh or "
                          "scripts/diagnose_cloth.sh first")
     groups: dict[tuple[str, str, str], list[Path]] = {}
-    for seed_dir in sorted(d for d in cfg.runs.glob("*/*/*/seed_*") if d.is_dir()):
+    for seed_dir in sorted(cfg.runs.glob("*/*/*/seed_*")):  # a file among them is skipped, saying so
         key = (seed_dir.parents[2].name, seed_dir.parents[1].name, seed_dir.parent.name)
         groups.setdefault(key, []).append(seed_dir)
     if not groups:

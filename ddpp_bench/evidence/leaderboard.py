@@ -74,7 +74,7 @@ from ddpp_bench.reference_table import REFERENCE_POLICIES, load_reference
 from ddpp_bench.run_record import recorded_device_isa
 from ddpp_bench.evidence.report import (check_own_figure, check_own_markdown, curves_figure, markdown_tables,
                                        profile_figure, save_figure)
-from ddpp_bench.choices import TaskId
+from ddpp_bench.choices import EPISODE_STEPS, TaskId
 from ddpp_bench.cli import command
 
 FIELDS = (["task", "algo", "protocol", "seeds", "samples", "final_train_return_mean", "final_train_return_std",
@@ -174,6 +174,9 @@ def summarize(found, scores: dict[tuple[str, str], dict[str, np.ndarray]], refer
     return table
 
 
+MIN_CLAIM_SEEDS = 2
+
+
 def claim_rows(scores: dict[tuple[str, str], dict[str, np.ndarray]], protocols: dict[str, str],
                table: dict[tuple[str, str], dict], cfg: LeaderboardConfig) -> list[dict]:
     """Each of CLAIMS on each of its tasks where both algorithms have
@@ -193,6 +196,11 @@ def claim_rows(scores: dict[tuple[str, str], dict[str, np.ndarray]], protocols: 
                 better, worse = scores[(task, claim.better)][name], scores[(task, claim.worse)][name]
                 if not len(better) or not len(worse):
                     continue
+                if min(len(better), len(worse)) < MIN_CLAIM_SEEDS:
+                    print(f"leaderboard: {task}: {claim.name} not tested on {name}: {len(better)} and {len(worse)} "
+                          f"seeds; a claim needs {MIN_CLAIM_SEEDS} a side (one seed has no spread to resample: "
+                          "its interval would be a point)", file=sys.stderr)
+                    continue
                 p, low, high, p_value = stats.improvement_interval(better, worse, cfg.bootstrap_reps, cfg.bootstrap_seed)
                 rows.append(dict(claim=claim.name, task=task, protocol=protocols[task], score=name,
                                  seeds_better=len(better), seeds_worse=len(worse),
@@ -211,9 +219,24 @@ def plot_paths(out_dir: Path, task: str) -> tuple[Path, Path]:
     return out_dir / "plots" / f"{task}.png", out_dir / "plots" / f"{task}_profile.png"
 
 
+def comparable_reference(found: dict[tuple[str, str], list[dict]], reference: dict) -> dict:
+    """The reference returns of the tasks whose runs all play the references' episodes
+    (EPISODE_STEPS actions): another length's returns are on another scale, so such a task gets
+    none (its normalized columns blank, no reference lines), said on stderr."""
+    other = {}
+    for (task, _), seeds in found.items():
+        lengths = {s["config"].get("steps_per_episode", EPISODE_STEPS) for s in seeds} - {EPISODE_STEPS}
+        if lengths:
+            other[task] = sorted(lengths)
+    for task, lengths in other.items():
+        print(f"leaderboard: {task}: not normalized, no reference lines: its runs' episodes are "
+              f"{', '.join(map(str, lengths))} steps, the references' {EPISODE_STEPS}", file=sys.stderr)
+    return {key: value for key, value in reference.items() if key[0] not in other}
+
+
 def build(cfg: LeaderboardConfig) -> list[dict]:
     found, skipped = collect(cfg.runs, cfg.tasks, cfg.algos)
-    reference = load_reference(cfg.reference)
+    reference = comparable_reference(found, load_reference(cfg.reference))
     scores = {pair: seed_scores(seeds) for pair, seeds in found.items()}
     table = summarize(found, scores, reference, cfg)
     protocols = {task: seeds[0]["protocol"] for (task, _), seeds in found.items()}

@@ -21,9 +21,9 @@ from mani_skill.utils.structs.types import SimConfig
 from ddpp_bench.cloth import Cloth, ClothConfig, is_red
 from ddpp_bench.cloth.render import make_cloth_renderer
 from ddpp_bench.robots import Nextage, NextageKinematics
+from ddpp_bench.choices import EPISODE_STEPS
 from ddpp_bench.tasks.common import DiscreteTaskEnv, push_qpos_to_gpu, validate_discrete_actions
 
-EPISODE_STEPS = 30
 
 # ---- scene layout (world frame; the robot's WAIST is at (0, 0, 0.97), axis-aligned) -------- #
 ROOT_Z = Nextage.ROOT_HEIGHT  # 0.97 m

@@ -16,7 +16,7 @@ from mani_skill.utils.building import actors
 from mani_skill.utils.registration import register_env
 from mani_skill.utils.structs.types import SimConfig
 
-from ddpp_bench.choices import check_choice
+from ddpp_bench.choices import EPISODE_STEPS, check_choice
 from ddpp_bench.tasks.common import (DiscreteTaskEnv, push_qpos_to_gpu, validate_box_actions,
                                     validate_discrete_actions)
 
@@ -24,7 +24,6 @@ from ddpp_bench.tasks.common import (DiscreteTaskEnv, push_qpos_to_gpu, validate
 INCREMENTS = (-0.0875, -0.0175, 0.0, 0.0175, 0.0875)
 MAX_INCREMENT = max(abs(i) for i in INCREMENTS)  # the continuous mode's bound on a joint's step
 TARGET_XY = (0.6830, 0.0)
-EPISODE_STEPS = 30
 LINK_WIDTH = 0.05  # m; 2 px at 40 px/m, as thin as the paper's figures, visible even at n = 15
 SUCCESS_THRESHOLD = 0.05  # m of L1 distance
 FIELD_OF_VIEW = 2.1  # m, square, centred on the base: the reachable disc (radius 1 m) and a margin
