@@ -225,6 +225,18 @@ class RunFolder:
         atomic_write_json(self.dir / "config.json", record)
         self.record = json.loads(json.dumps(record, default=str))  # as config.json holds it
 
+    def keep_finished_record(self) -> None:
+        """A finished run, resumed: its config.json as it is, restored from the checkpoint's copy
+        if lost; refused (SystemExit) where it names another run than this folder's."""
+        record = self._previous_record()
+        if not (self.dir / "config.json").exists():
+            atomic_write_json(self.dir / "config.json", record)
+        differ = [f"{key} {record.get(key)!r}" for key in ("task", "algo", "seed") if record.get(key) != getattr(self.cfg, key)]
+        if differ:
+            raise SystemExit(f"{self.dir / 'config.json'} records {', '.join(differ)}, but the run in this folder "
+                             f"(its checkpoint) is {self.cfg.task} {self.cfg.algo} seed {self.cfg.seed}: the record "
+                             "is another run's; restore this run's, or move the folder away")
+
     def _previous_record(self) -> dict:
         """The resumed run's record: its config.json, else the copy in its checkpoint (a lost
         config.json is restored with every start it recorded); refused when neither is there."""

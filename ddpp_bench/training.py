@@ -112,6 +112,8 @@ def train_seeds(cfgs: list[RunConfig], progress: bool = True, root: Path | None 
     with ExitStack() as cleanup:
         env, runs, start = _open_seed_runs(cfgs, root, device, cleanup)
         if start >= cfg.iterations:
+            for run in runs:
+                run.folder.keep_finished_record()
             print(f"{', '.join(str(r.folder.dir) for r in runs)}: already finished ({start} iterations)")
             return [r.rows for r in runs]
         for index, run in enumerate(runs):

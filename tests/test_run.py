@@ -684,6 +684,20 @@ def test_ctrl_c_while_the_first_checkpoint_is_written_says_nothing_was_kept(tmp_
     assert not cfg.run_dir.exists()
 
 
+def test_a_finished_run_resumed_keeps_its_record_whole_or_refuses_another_runs(tmp_path, capsys):
+    cfg = dataclasses.replace(tiny(tmp_path, algo="dqn", iterations=1), resume=True)
+    train(cfg, progress=False)
+    config = cfg.run_dir / "config.json"
+    record = config.read_text()
+    config.unlink()
+    train(cfg, progress=False)  # already finished: its lost record comes back from the checkpoint
+    assert "already finished" in capsys.readouterr().out and json.loads(config.read_text()) == json.loads(record)
+    config.write_text(json.dumps(json.loads(record) | {"seed": 4}))
+    with pytest.raises(SystemExit, match=r"config.json records seed 4, but the run in this folder \(its checkpoint\) "
+                                         r"is PlanarReach6-v1 dqn seed 0"):
+        train(cfg, progress=False)
+
+
 def test_a_lost_config_json_is_restored_from_the_checkpoint_with_every_start(tmp_path):
     cfg = tiny(tmp_path, algo="dqn", iterations=1)
     train(cfg, progress=False)
