@@ -70,6 +70,10 @@ REQUIRED_METRICS = ("iteration", "samples", "train_return_mean", "train_return_s
 GREEDY_PREFIX = "greedy_"
 COUNTS = ("samples", "gradient_steps", "subproblem_cap_hits", "subproblems_converged", "masked_steps")  # whole, >= 0
 RETURNS = ("train_return_mean", "greedy_return")  # means of episode returns
+# Columns that cannot be negative (spreads, distances, losses, entropies) or lie in [0, 1]
+# (success rates, the cloth's red fraction), by how their names end.
+AT_LEAST_ZERO = ("_std", "l1_dist", "_loss", "_entropy")
+FRACTIONS = ("success", "red_fraction")
 # No metric of a run comes near this (returns of 30 rewards of order 1, values of order 1/(1-γ),
 # losses, seconds): a cell beyond it is damage, and would overflow the leaderboard's sums.
 LARGEST_METRIC = 1e12
@@ -113,6 +117,9 @@ def read_metrics(path: Path) -> list[dict[str, str]]:
                 bad(f"line {line}: {key} is {value}, beyond any run's ({LARGEST_METRIC:g})")
             if value == "" and key in REQUIRED_METRICS and not key.startswith(GREEDY_PREFIX):
                 bad(f"line {line}: {key} is blank")
+            if value != "" and ((key.endswith(AT_LEAST_ZERO) and number < 0)
+                                or (key.endswith(FRACTIONS) and not 0 <= number <= 1)):
+                bad(f"line {line}: {key} is {value}, outside " + ("[0, 1]" if key.endswith(FRACTIONS) else "[0, inf)"))
             if value != "" and ((key in COUNTS and (number < 0 or number != int(number)))
                                 or (key == "wall_seconds" and number < 0)):
                 bad(f"line {line}: {key} is {value}, not a " + ("whole number >= 0" if key in COUNTS else "time >= 0"))

@@ -415,6 +415,9 @@ CORRUPTIONS = {  # name -> (what it does to a run folder, the file at fault, wha
     "negative counter": (_cell("gradient_steps", "-3"), "metrics.csv", "gradient_steps is -3, not a whole number"),
     "fractional counter": (_cell("gradient_steps", "3.5"), "metrics.csv", "gradient_steps is 3.5, not a whole number"),
     "negative time": (_cell("wall_seconds", "-5"), "metrics.csv", "wall_seconds is -5, not a time >= 0"),
+    "a negative spread": (_cell("train_return_std", "-3"), "metrics.csv", "train_return_std is -3, outside [0, inf)"),
+    "a negative distance": (_cell("train_min_l1_dist", "-50"), "metrics.csv", "train_min_l1_dist is -50, outside [0, inf)"),
+    "a success rate of 7": (_cell("greedy_final_success", "7"), "metrics.csv", "greedy_final_success is 7, outside [0, 1]"),
     "samples beyond the schedule": (_cell("samples", "99999"), "metrics.csv",
                                     "samples 99999 are more than 2 iteration(s) of 150 steps"),
 }
