@@ -37,6 +37,7 @@ from pathlib import Path
 from typing import Literal
 
 import optuna
+import sqlalchemy
 import tyro
 from optuna.trial import FrozenTrial, TrialState
 
@@ -194,6 +195,8 @@ class TuneConfig(Schedule, AgentConfigGroups):
             raise ValueError(f"objective_iterations must be >= 1, got {self.objective_iterations}")
         if self.startup_trials < 0:
             raise ValueError(f"startup_trials must be >= 0, got {self.startup_trials}")
+        if not 0 <= self.sampler_seed < 2**32 - 10**6:  # numpy's range, less the trials it is offset by
+            raise ValueError(f"sampler_seed must be in [0, 2**32 - 1e6), got {self.sampler_seed}")
         low = [s for s in self.seed_list if s < FIRST_TUNING_SEED]
         if low:
             raise ValueError(f"tuning seeds must be >= {FIRST_TUNING_SEED} (lower ones are kept for "
@@ -226,7 +229,7 @@ class TuneConfig(Schedule, AgentConfigGroups):
 
     @property
     def study_name(self) -> str:
-        if self.study:
+        if self.study is not None:  # "" is refused as a name, not read as the default
             return self.study
         return f"{self.task}_{self.algo}" if self.protocol == "paper" else f"{self.task}_{self.protocol}_{self.algo}"
 
@@ -404,16 +407,22 @@ def finished_trials(study: optuna.Study) -> list[FrozenTrial]:
     return study.get_trials(deepcopy=False, states=(TrialState.COMPLETE, TrialState.PRUNED))
 
 
-def storage_url(cfg: TuneConfig) -> str:
-    return f"sqlite:///{cfg.db_path.resolve()}"
+def open_storage(cfg: TuneConfig) -> optuna.storages.RDBStorage:
+    """The study's database, or one line naming the file where it is not one."""
+    try:
+        return optuna.storages.RDBStorage(f"sqlite:///{cfg.db_path.resolve()}")
+    except sqlalchemy.exc.SQLAlchemyError as err:
+        raise SystemExit(f"{cfg.db_path} is not an Optuna study database ({type(err).__name__}: "
+                         f"{getattr(err, 'orig', None) or err}); move it away, or choose another --study/--out-root") from None
 
 
 def tune(cfg: TuneConfig) -> optuna.Study:
     """Run (or resume) the study until it holds ``cfg.trials`` finished trials."""
     cfg.resolve_schedule()  # every setting checked before anything runs
     check_reportable(cfg.out_root, cfg.allow_dirty)
+    cfg.out_root.mkdir(parents=True, exist_ok=True)
+    storage = open_storage(cfg)  # a file that is no study's refused before anything is written beside it
     with exclusive_lock(cfg.out_root / f"{cfg.study_name}.lock", "another process is tuning this study"):
-        storage = optuna.storages.RDBStorage(storage_url(cfg))
         study = open_study(cfg, storage)
         continued = recover_interrupted(study, storage, search_space(cfg.algo))
         if continued:
@@ -441,7 +450,7 @@ def best_trial(cfg: TuneConfig) -> tuple[TuneConfig, dict]:
     the study runs."""
     if not cfg.db_path.exists():
         raise SystemExit(f"no study {cfg.db_path}; run the tuner first")
-    study = optuna.load_study(study_name=cfg.study_name, storage=storage_url(cfg))
+    study = optuna.load_study(study_name=cfg.study_name, storage=open_storage(cfg))
     made = study.user_attrs["settings"]
     group = CONFIG_FIELDS[config_type(made["algo"])]
     fixed = type(getattr(cfg, group))(**made["fixed_agent_config"])

@@ -95,6 +95,8 @@ def workspace(tmp_path_factory) -> Path:
     (ws / "figures" / "plots" / "PlanarReach6-v1.png").write_bytes(b"\x89PNG my own picture")
     (ws / "table.csv").write_text("a,b\n1,2\n")
     (ws / "binary.bin").write_bytes(bytes(range(256)) * 4)
+    (ws / "notadb").mkdir()
+    (ws / "notadb" / "binary.bin.db").write_bytes(bytes(range(256)) * 4)  # a study file that is no database
     (ws / "reference_no_columns.csv").write_text("task,policy\nPlanarReach6-v1,random\n")
     (ws / "reference_bad_policy.csv").write_text("task,policy,episodes,return_mean,return_std,settings,plan\n"
                                                  "PlanarReach6-v1,lucky,1,0.0,0.0,,\n")
@@ -193,6 +195,12 @@ FLAG_CASES = [
         ("100-1000000", "is above 42937"), ("", "an empty part")]],
     (["tune", "--algo", "dqn", "--trials", "0", "--out-root", "out"], TYRO, "trials must be >= 1"),
     (["tune", "--algo", "dqn", "--workers", "0", "--out-root", "out"], TYRO, "workers must be >= 1"),
+    (["tune", "--algo", "dqn", "--study", "", "--out-root", "out"], TYRO, "study name '' must be a plain file name"),
+    (["tune", "--algo", "dqn", "--sampler-seed", "-1", "--out-root", "out"], TYRO, "sampler_seed must be in [0, 2**32 - 1e6)"),
+    (["tune", "--algo", "dqn", "--study", "binary.bin", "--out-root", "notadb", "--trials", "1", "--iterations", "1",
+      "--objective-iterations", "1"], OURS, "notadb/binary.bin.db is not an Optuna study database"),
+    (["tune", "--algo", "dqn", "--study", "binary.bin", "--out-root", "notadb", "--best"], OURS,
+     "notadb/binary.bin.db is not an Optuna study database"),
     (["tune", "--algo", "dqn", "--study", "../escape", "--out-root", "out"], TYRO, "must be a plain file name"),
     # experiments
     (["experiments", "--stages", "nope"], TYRO, "--stages"),
