@@ -28,7 +28,7 @@ EVAL_SEED_OFFSET = 1_000_000
 MAX_SEED = (2**32 - EVAL_SEED_OFFSET - SEED_STRIDE) // SEED_STRIDE
 # More torch threads than any machine's cores only contend; 10,000 never start (the process hangs).
 MAX_THREADS = 1024
-_SEED_PART = re.compile(r"(\d+)(?:(-)(\d*))?")
+_SEED_PART = re.compile(r"(\d+)(?:(-)(\d*))?", re.ASCII)  # 0-9 only, not other scripts' digits
 
 
 def parse_seeds(text: str, flag: str = "--seeds") -> list[int]:

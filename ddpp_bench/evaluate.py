@@ -77,6 +77,7 @@ def evaluate(cfg: EvalConfig) -> list[float]:
     device = resolve_device(run_cfg.device)
     video_dir = Path(cfg.run) / "videos" if cfg.video else None
     metrics = task_class(run_cfg.task).episode_metrics
+    print(f"{cfg.run}: playing {cfg.episodes} greedy episode(s) of {run_cfg.steps_per_episode} steps", flush=True)
     staged = StagedVideos(video_dir)
     with staged as recording:
         env = make_env(run_cfg.task, num_envs=1, seed=run_cfg.seed, sim_backend=cfg.sim_backend, video_dir=recording,
@@ -122,7 +123,11 @@ class StagedVideos:
     def __enter__(self) -> Path | None:
         if self.video_dir is not None:
             self.video_dir.mkdir(parents=True, exist_ok=True)
-            self.staging = Path(tempfile.mkdtemp(prefix=".recording-", dir=self.video_dir))
+            for stale in self.video_dir.glob(".recording-*"):  # left by a process killed outright
+                pid = stale.name.split("-")[1]
+                if pid.isdigit() and not _alive(int(pid)):
+                    shutil.rmtree(stale, ignore_errors=True)
+            self.staging = Path(tempfile.mkdtemp(prefix=f".recording-{os.getpid()}-", dir=self.video_dir))
         return self.staging
 
     def __exit__(self, kind, error, trace) -> None:
@@ -143,6 +148,16 @@ class StagedVideos:
         finally:
             if self.staging is not None:
                 shutil.rmtree(self.staging, ignore_errors=True)
+
+
+def _alive(pid: int) -> bool:
+    try:
+        os.kill(pid, 0)
+    except ProcessLookupError:
+        return False
+    except PermissionError:  # someone else's
+        return True
+    return True
 
 
 @command

@@ -235,6 +235,10 @@ FLAG_CASES = [
     (["leaderboard", "--runs", "runs", "--profile-reps", "-1"], TYRO, "profile_reps must be in [100, 1000000]"),
     (["leaderboard", "--runs", "runs", "--tasks", "Nope"], TYRO, "--tasks"),
     (["leaderboard", "--runs", "runs", "--algos", "ppo"], TYRO, "--algos"),
+    (["leaderboard", "--runs", "runs", "--tasks"], TYRO, "--tasks is given no values"),
+    (["leaderboard", "--runs", "runs", "--out", "notes.txt"], TYRO, "--out notes.txt is a file, not a folder"),
+    (["sweep", "--seeds", "\u0663", "--out-root", "out"], TYRO, "is not a seed"),
+    (["reference", "--stop-weights", "nan", "--out", "out/ref.csv"], OURS, "--stop-weights must be finite and >= 0"),
     # rerun: every original checked before anything trains
     (["rerun", "missing", "--out-root", "out"], OURS, "missing/config.json: no such file"),
     (["rerun", "notes.txt", "--out-root", "out"], OURS, "notes.txt/config.json"),

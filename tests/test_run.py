@@ -386,6 +386,11 @@ def test_staged_videos_move_in_only_when_the_block_ends_and_never_over_another(t
     videos = tmp_path / "videos"
     with StagedVideos(None) as recording:
         assert recording is None
+    (videos / ".recording-999999999-abc").mkdir(parents=True)  # a killed process's: no such pid
+    (videos / ".recording-999999999-abc" / "0.mp4").write_bytes(b"half a video")
+    with StagedVideos(videos) as recording:
+        assert recording.name.startswith(f".recording-{os.getpid()}-")
+    assert list(videos.iterdir()) == []
     with StagedVideos(videos) as recording:
         (recording / "1.mp4").write_bytes(b"first")
     assert sorted(p.name for p in videos.iterdir()) == ["0.mp4"]

@@ -116,6 +116,11 @@ class LeaderboardConfig:
         for name in ("bootstrap_reps", "profile_reps"):
             stats.check_draws(name, getattr(self, name))
         stats.check_bootstrap_seed(self.bootstrap_seed)
+        for name in ("tasks", "algos"):  # None is every one; an empty list is a slip, not that
+            if getattr(self, name) == []:
+                raise ValueError(f"--{name} is given no values; name at least one, or leave it out for all")
+        if self.out is not None and self.out.exists() and not self.out.is_dir():
+            raise ValueError(f"--out {self.out} is a file, not a folder (the tables go into it)")
 
 
 def _mean_std(values: list[float]) -> tuple[float, float]:

@@ -43,6 +43,7 @@ from __future__ import annotations
 import contextlib
 import hashlib
 import json
+import math
 import multiprocessing as mp
 import shutil
 import statistics
@@ -324,6 +325,9 @@ def check_config(cfg: ReferenceConfig) -> None:
             raise SystemExit(f"--{name.replace('_', '-')} is given no values; name at least one")
     if min(cfg.joint_strides) < 1:
         raise SystemExit(f"--joint-strides must be >= 1 (every k-th joint moves), got {cfg.joint_strides}")
+    if not all(math.isfinite(w) and w >= 0 for w in cfg.stop_weights):
+        raise SystemExit(f"--stop-weights must be finite and >= 0 (the weight of the return if the arm stopped), "
+                         f"got {cfg.stop_weights}")
     if cfg.out.exists() and not cfg.force:
         if set(read_csv_header(cfg.out) or ()) == set(FIELDS) - {"plan"}:
             raise SystemExit(f"{cfg.out} is a reference table from before its plan column; write to a new --out "
