@@ -100,5 +100,14 @@ def test_population_bench_times_both_learners_against_one_seed(tmp_path):
     assert all(r["wall_s"] > 0 and r["peak_rss_mib"] > 0 and r["threads"] == 1 for r in rows)
     assert [r["wall_over_one_seed"] for r in rows[:2]] == [1.0, 1.0] and rows[0]["rss_mib_per_extra_seed"] == ""
     assert read_csv(tmp_path / "population_cpu.csv")[3]["learner"] == "population"
+    table = (tmp_path / "population_cpu.md").read_text()
+    assert table.count("\n| dqn | ") == 4 and "| dqn | population | 2 |" in table
     with pytest.raises(ValueError, match=r"seeds=\[2, 2\]: a value is given twice"):
         PopulationBenchConfig(seeds=[2, 2])
+
+
+def test_the_published_population_bench_table_is_its_csv():
+    from ddpp_bench.bench.population import markdown
+
+    for csv_path in sorted((REPO / "results" / "bench").glob("population_*.csv")):
+        assert csv_path.with_suffix(".md").read_text() == markdown(read_csv(csv_path)), csv_path

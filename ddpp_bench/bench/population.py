@@ -25,12 +25,13 @@ from typing import Literal
 
 from ddpp_bench.choices import SimBackend, TaskId, TorchDevice
 from ddpp_bench.cli import check_counts
-from ddpp_bench.io import atomic_write_csv, check_replaceable, git_commit
+from ddpp_bench.io import atomic_write_csv, atomic_write_text, check_replaceable, git_commit, read_csv
 
 FIELDS = ["task", "algo", "device", "hardware", "threads", "iterations", "seeds", "learner", "wall_s", "last_iteration_s",
           "wall_over_one_seed", "last_iteration_over_one_seed", "peak_rss_mib", "rss_mib_per_extra_seed", "commit"]
 KEY = ("task", "algo", "device", "seeds", "learner")  # what a row measures: a rerun replaces only these
 Learner = Literal["per_seed", "population"]
+TABLE_HEADER = "| algo | learner | seeds |"
 LEARNERS: dict[str, bool] = {"per_seed": False, "population": True}  # -> RunConfig.population
 
 
@@ -118,9 +119,26 @@ def run(cfg: PopulationBenchConfig) -> list[dict]:
                 print(" ".join(f"{k}={rows[-1][k]}" for k in ("algo", "seeds", "learner", "wall_s", "last_iteration_s",
                                                              "last_iteration_over_one_seed", "peak_rss_mib")), flush=True)
     check_replaceable(path, rows, KEY)
+    markdown_path = path.with_suffix(".md")
+    if markdown_path.exists() and TABLE_HEADER not in markdown_path.read_text(errors="replace"):
+        raise SystemExit(f"{markdown_path} exists and is not this bench's table; choose another --out-dir or remove it")
     atomic_write_csv(path, rows, FIELDS)
-    print(f"wrote {path}")
+    atomic_write_text(markdown_path, markdown(read_csv(path)))
+    print(f"wrote {path} and {markdown_path}")
     return rows
+
+
+def markdown(rows: list[dict]) -> str:
+    """The CSV's rows for people (docs/benchmarks.md quotes it): a row per algorithm, learner and K."""
+    lines = [f"{rows[0]['task']}, {rows[0]['iterations']} iterations of the paper schedule, {rows[0]['hardware']}, "
+             f"{rows[0]['threads']} torch thread(s), at {rows[0]['commit']}:", "",
+             TABLE_HEADER + " wall (s) | last iteration (s) | wall / 1 seed | last iteration / 1 seed | "
+             "peak RSS (MiB) | MiB per extra seed |", "|---|---|---|---|---|---|---|---|---|"]
+    for r in rows:
+        lines.append(f"| {r['algo']} | {r['learner'].replace('_', '-')} | {r['seeds']} | {r['wall_s']} | "
+                     f"{r['last_iteration_s']} | {r['wall_over_one_seed']} | {r['last_iteration_over_one_seed']} | "
+                     f"{r['peak_rss_mib']} | {r['rss_mib_per_extra_seed'] or '–'} |")
+    return "\n".join(lines) + "\n"
 
 
 def main(cfg: PopulationBenchConfig) -> None:
