@@ -106,8 +106,17 @@ def test_population_bench_times_both_learners_against_one_seed(tmp_path):
         PopulationBenchConfig(seeds=[2, 2])
 
 
-def test_the_published_population_bench_table_is_its_csv():
+def test_the_published_population_bench_table_is_its_csv_and_says_what_docs_say():
     from ddpp_bench.bench.population import markdown
 
-    for csv_path in sorted((REPO / "results" / "bench").glob("population_*.csv")):
+    paths = sorted((REPO / "results" / "bench").glob("population_*.csv"))
+    assert paths
+    for csv_path in paths:
         assert csv_path.with_suffix(".md").read_text() == markdown(read_csv(csv_path)), csv_path
+    rows = read_csv(REPO / "results" / "bench" / "population_cpu.csv")
+    at = {(r["algo"], r["learner"], int(r["seeds"])): r for r in rows}
+    for algo, goal in (("dqn", 3), ("ddpp", 4)):  # docs/benchmarks.md, "Seeds as a population"
+        per_seed, population = at[(algo, "per_seed", 10)], at[(algo, "population", 10)]
+        assert float(population["last_iteration_s"]) > float(per_seed["last_iteration_s"])  # "slower ... for both"
+        assert float(population["rss_mib_per_extra_seed"]) > float(per_seed["rss_mib_per_extra_seed"])
+        assert min(float(per_seed["last_iteration_over_one_seed"]), float(population["last_iteration_over_one_seed"])) > goal

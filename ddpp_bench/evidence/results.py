@@ -57,7 +57,7 @@ BLOCK_BEGIN = "<!-- BEGIN {name}: ddpp-bench results writes this block -->"
 BLOCK_END = "<!-- END {name} -->"
 BLOCK_PATTERN = re.compile(r"<!-- BEGIN (\S+): ddpp-bench results writes this block -->\n(.*?)<!-- END \1 -->",
                            re.DOTALL)
-DOCS = ("README.md", "docs/results.md", "docs/history.md")
+DOCS = ("README.md", "docs/results.md", "docs/history.md", "docs/benchmarks.md")
 # The diagnosis of the reported runs: their folders (protocols) take the place of experiments.
 REPORTED_RUNS = "final"
 REPORTED_DIAGNOSIS = "final/diagnosis.csv"
