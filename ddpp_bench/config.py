@@ -252,8 +252,13 @@ class RunConfig(Schedule, AgentConfigGroups):
     def run_dir(self) -> Path:
         return self.out_root / self.run_subdir
 
+    @property
+    def agent_config_field(self) -> str:
+        """The field (and CLI group) holding the algorithm's settings: ddpp, dqn, ..."""
+        return CONFIG_FIELDS[config_type(self.algo)]
+
     def agent_config(self):
-        return getattr(self, CONFIG_FIELDS[config_type(self.algo)])
+        return getattr(self, self.agent_config_field)
 
     def identity(self) -> dict:
         """Settings that must match for a checkpoint to be resumed into this run."""

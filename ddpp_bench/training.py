@@ -53,7 +53,15 @@ class RunInterrupted(KeyboardInterrupt):
 
 class RunDiverged(SystemExit):
     """A run stopped because its agent's numbers are no longer finite (its last good checkpoint
-    is kept). A SystemExit, so the CLI prints the message and exits; the tuner scores it."""
+    is kept). A SystemExit, so the CLI prints the message and exits; the tuner prunes the trial
+    whose run it is (``run_dir``)."""
+
+    def __init__(self, message: str, run_dir: Path):
+        super().__init__(message)
+        self.run_dir = run_dir
+
+    def __reduce__(self):  # re-raised from a worker process with its run
+        return type(self), (self.code, self.run_dir)
 
 
 def train(cfg: RunConfig, progress: bool = True) -> list[dict]:
@@ -62,17 +70,21 @@ def train(cfg: RunConfig, progress: bool = True) -> list[dict]:
 
 
 def _check_lockstep(cfgs: list[RunConfig]) -> None:
+    """Runs trained together share one env and one schedule: they may differ in their seed, their
+    folder (out_root) and their algorithm's settings (a tuner's trials; a population checks which
+    of those it can batch), in nothing else."""
     if not cfgs:
         raise ValueError("train_seeds needs at least one RunConfig")
-    seeds = [c.seed for c in cfgs]
-    if len(set(seeds)) != len(seeds):
-        raise ValueError(f"seeds trained together must differ, got {seeds}")
-    first = dataclasses.replace(cfgs[0], seed=0)
+    dirs = [c.run_dir for c in cfgs]
+    if len(set(dirs)) != len(dirs):
+        raise ValueError(f"runs trained together need folders of their own, got {[str(d) for d in dirs]}")
+    own = {"seed", "out_root", cfgs[0].agent_config_field}
     for c in cfgs[1:]:
-        if dataclasses.replace(c, seed=0) != first:
-            diff = [f.name for f in dataclasses.fields(RunConfig)
-                    if f.name != "seed" and getattr(c, f.name) != getattr(cfgs[0], f.name)]
-            raise ValueError(f"runs trained together may differ only in seed; seed {c.seed} differs in {', '.join(diff)}")
+        diff = [f.name for f in dataclasses.fields(RunConfig)
+                if f.name not in own and getattr(c, f.name) != getattr(cfgs[0], f.name)]
+        if diff:
+            raise ValueError(f"runs trained together may differ only in {', '.join(sorted(own))}; {c.run_dir} "
+                             f"differs in {', '.join(diff)}")
 
 
 @dataclasses.dataclass
@@ -218,8 +230,9 @@ def _train_iteration(env, runs: list[SeedRun], learners: list, it: int, demo: tu
     evals = evaluate_greedy(env, agents, [evaluation_seed_base(run.cfg.seed, it, cfg.eval_episodes) for run in runs],
                             cfg.eval_episodes, T, task.episode_metrics)
     elapsed = time.perf_counter() - t0
-    for j, (run, (greedy, finals)) in enumerate(zip(runs, evals)):
+    for run in runs:  # all before any is saved: the others resume together from the same iteration
         _check(run.agent, run.folder, it)
+    for j, (run, (greedy, finals)) in enumerate(zip(runs, evals)):
         run.wall += elapsed
         best = (min if track[0][1] == "min" else max)(explored[j])
         run.rows.append(iteration_row(run, it, train_returns[j], greedy, finals, beliefs[j], best))
@@ -281,7 +294,7 @@ def _check(agent, folder: RunFolder, iteration: int):
     except DivergenceError as err:
         kept = (f"The last good checkpoint and metrics (iteration {iteration}) are kept in {folder.dir}"
                 if iteration else f"No iteration finished, so {folder.dir} holds no checkpoint")
-        raise RunDiverged(f"diverged in iteration {iteration + 1}: {err}. {kept}") from None
+        raise RunDiverged(f"diverged in iteration {iteration + 1}: {err}. {kept}", folder.dir) from None
 
 
 def run_job(cfgs: list[RunConfig], root: Path | None = None,

@@ -22,7 +22,8 @@ each failed trial whose run folder no other trial has finished (or is queued to 
 queued again with the same parameters and the same run folder. Its finished seeds are read back
 and its interrupted run continues from its checkpoint, so nothing is retrained. (Optuna's
 heartbeat retry would only fail a dead trial after a grace period, sampling new trials until
-then.) ``--trials N`` is the number of finished trials the study ends with: complete ones, and
+then.) With ``--trials-per-process K`` the study asks for K trials at a time and trains them in
+one lockstep (``train_trials``). ``--trials N`` is the number of finished trials the study ends with: complete ones, and
 pruned ones, which are trials with a diverged run (TPE ranks them below every complete trial).
 """
 
@@ -170,6 +171,15 @@ class TuneConfig(Schedule, AgentConfigGroups):
     """A run's score: its mean greedy return over this many last iterations."""
     workers: int = 1
     """Seeds of a trial trained at once, in worker processes (one torch thread each)."""
+    trials_per_process: int = 1
+    """Trials trained together, each with its seeds, in one lockstep in this process (the way to
+    fill a GPU's batch). Optuna is asked for that many at once, and TPE counts the unfinished ones
+    as the worst so far (its constant liar), so that a batch does not sample one spot twice.
+    Needs --workers 1."""
+    population: bool = False
+    """The lockstep's runs learn as one population (ddpp_bench.run --population); trials trained
+    together then need a search space of settings a member may hold on its own
+    (agents/population.py)."""
     sampler_seed: int = 0
     """Seed of the TPE sampler (plus the number of trials the study has, when it resumes)."""
     startup_trials: int = 5
@@ -186,9 +196,21 @@ class TuneConfig(Schedule, AgentConfigGroups):
         super().__post_init__()
         check_choice(self.task, TaskId, "task")
         config_type(self.algo)  # raises on an unknown algo
-        for name in ("trials", "workers"):
+        for name in ("trials", "workers", "trials_per_process"):
             if getattr(self, name) < 1:
                 raise ValueError(f"{name} must be >= 1, got {getattr(self, name)}")
+        if self.trials_per_process > 1 and self.workers > 1:
+            raise ValueError(f"trials_per_process={self.trials_per_process} trains its trials in this process; "
+                             f"give it with workers=1, not {self.workers}")
+        if self.population and self.trials_per_process > 1:
+            from ddpp_bench.agents import agent_class
+            from ddpp_bench.agents.population import members_agree_in
+
+            shared = [name for name in search_space(self.algo) if members_agree_in(agent_class(self.algo), name)]
+            if shared:
+                raise ValueError(f"population members of {self.algo} must agree in {', '.join(shared)}, which "
+                                 f"{'is' if len(shared) == 1 else 'are'} tuned: train its trials together "
+                                 "without population, or one at a time")
         if self.iterations is not None:
             self._check_objective()
         if self.objective_iterations < 1:
@@ -267,6 +289,7 @@ class TuneConfig(Schedule, AgentConfigGroups):
         return [with_threads(RunConfig(task=self.task, algo=self.algo, seed=seed, **self.schedule(),
                                        sim_backend="cpu" if self.workers > 1 else "auto", protocol=self.protocol,
                                        out_root=self.out_root / self.study_name / folder, resume=True,
+                                       population=self.population,
                                        allow_dirty=self.allow_dirty, **{self.config_group: self.agent_config(params)}),
                              self.workers)
                 for seed in self.seed_list]
@@ -316,26 +339,71 @@ def run_folder(trial: FrozenTrial | optuna.Trial) -> str:
     return trial.user_attrs.get("run_folder", f"trial_{trial.number}")
 
 
-def make_objective(cfg: TuneConfig):
-    from ddpp_bench.training import RunDiverged
+def train_trials(runs: dict[int, list[RunConfig]], cfg: TuneConfig) -> dict[int, str]:
+    """Train (or resume) the unfinished runs of the trials ``runs`` (by trial number); returns
+    the message of each trial with a diverged run. One trial at a time (its seeds in ``workers``
+    processes), or with trials_per_process > 1 all in one lockstep (one per iteration they
+    resume at): a diverged run ends its trial, and the others go on from the iteration it
+    diverged in."""
+    from ddpp_bench import training
+    from ddpp_bench.run_folder import finished_iterations
 
-    space = search_space(cfg.algo)
-
-    def objective(trial: optuna.Trial) -> float:
-        params = {name: param.suggest(trial, name) for name, param in space.items()}
-        trial.set_user_attr("run_folder", run_folder(trial))
-        runs = cfg.run_configs(params, run_folder(trial))
+    diverged = {}
+    if cfg.trials_per_process == 1:
+        for number, trial_runs in runs.items():
+            try:
+                train_runs(trial_runs, cfg.workers)
+            except training.RunDiverged as err:
+                diverged[number] = str(err)
+        return diverged
+    owner = {run.run_dir: number for number, trial_runs in runs.items() for run in trial_runs}
+    while True:
+        done = {run.run_dir: finished_iterations(run.run_dir) for number, trial_runs in runs.items()
+                if number not in diverged for run in trial_runs}
+        todo = [run for trial_runs in runs.values() for run in trial_runs
+                if run.run_dir in done and done[run.run_dir] < run.iterations]
+        if not todo:
+            return diverged
+        start = min(done[run.run_dir] for run in todo)
         try:
-            train_runs(runs, cfg.workers)
-        except RunDiverged as err:
-            trial.set_user_attr("diverged", str(err))
-            raise optuna.TrialPruned(str(err)) from None
-        scores = [run_score(run, cfg.objective_iterations) for run in runs]
-        for run, score in zip(runs, scores):
-            trial.set_user_attr(f"score_seed_{run.seed}", score)
-        return statistics.mean(scores)
+            training.train_seeds([run for run in todo if done[run.run_dir] == start], progress=False)
+        except training.RunDiverged as err:
+            diverged[owner[err.run_dir]] = str(err)
 
-    return objective
+
+def run_trials(study: optuna.Study, cfg: TuneConfig, n: int) -> None:
+    """Ask the study for ``n`` trials, trials_per_process at a time; train each batch's runs and
+    tell each trial its objective (the mean of its seeds' run_score), or pruned where a run
+    diverged. As under study.optimize, a crash or Ctrl-C leaves the batch's trials FAIL and a
+    killed process leaves them RUNNING: the next start continues them (recover_interrupted)."""
+    space = search_space(cfg.algo)
+    while n > 0:
+        batch = [study.ask() for _ in range(min(cfg.trials_per_process, n))]
+        told = set()
+        try:
+            runs = {}
+            for trial in batch:
+                params = {name: param.suggest(trial, name) for name, param in space.items()}
+                trial.set_user_attr("run_folder", run_folder(trial))
+                runs[trial.number] = cfg.run_configs(params, run_folder(trial))
+            diverged = train_trials(runs, cfg)
+            for trial in batch:
+                if trial.number in diverged:
+                    trial.set_user_attr("diverged", diverged[trial.number])
+                    study.tell(trial, state=TrialState.PRUNED)
+                else:
+                    scores = [run_score(run, cfg.objective_iterations) for run in runs[trial.number]]
+                    for run, score in zip(runs[trial.number], scores):
+                        trial.set_user_attr(f"score_seed_{run.seed}", score)
+                    study.tell(trial, statistics.mean(scores))
+                told.add(trial.number)
+        except (Exception, KeyboardInterrupt):
+            for trial in batch:
+                if trial.number not in told:
+                    study.tell(trial, state=TrialState.FAIL)
+            raise
+        export_trials(study, cfg)
+        n -= len(batch)
 
 
 def open_study(cfg: TuneConfig, storage: optuna.storages.BaseStorage) -> optuna.Study:
@@ -344,7 +412,8 @@ def open_study(cfg: TuneConfig, storage: optuna.storages.BaseStorage) -> optuna.
     # The sampler's seed moves on with the trials the study already has: seeded as at its start, a
     # resumed study would draw its random startup trials again, repeating trials it has run.
     study.sampler = optuna.samplers.TPESampler(seed=cfg.sampler_seed + len(study.trials),
-                                               n_startup_trials=cfg.startup_trials)
+                                               n_startup_trials=cfg.startup_trials,
+                                               constant_liar=cfg.trials_per_process > 1)
     recorded = study.user_attrs.get("settings")
     if recorded is None:  # a new study (or one whose creator stopped before recording its settings)
         if not study.trials:
@@ -433,8 +502,7 @@ def tune(cfg: TuneConfig) -> optuna.Study:
               f"{max(remaining, 0)} to run ({len(cfg.seed_list)} seeds x {cfg.iterations} iterations each)")
         try:
             if remaining > 0:
-                study.optimize(make_objective(cfg), n_trials=remaining,
-                               callbacks=[lambda s, _: export_trials(s, cfg)])
+                run_trials(study, cfg, remaining)
         finally:
             export_trials(study, cfg)
     if study.get_trials(deepcopy=False, states=(TrialState.COMPLETE,)):

@@ -6,8 +6,8 @@ import json
 import pytest
 import torch
 
-from ddpp_bench.agents import BootstrappedDQNConfig, DDPPConfig, DQNConfig, make_agent
-from ddpp_bench.agents.population import Population
+from ddpp_bench.agents import REGISTRY, BootstrappedDQNConfig, DDPPConfig, DQNConfig, MDQNConfig, make_agent
+from ddpp_bench.agents.population import PER_MEMBER, Population
 from ddpp_bench.config import RunConfig
 from ddpp_bench.training import train_seeds
 
@@ -107,6 +107,19 @@ def test_members_that_cannot_be_batched_are_refused_naming_the_difference(algo, 
 def test_members_may_differ_in_the_numbers_that_enter_them_alone():
     Population(agents("dqn", DQN, [0]) + [make_agent("dqn", OBS, 30, dataclasses.replace(DQN, lr=1e-3, gamma=0.9), "cpu", 1)])
     Population(agents("ddpp", DDPP, [0]) + [make_agent("ddpp", OBS, 30, dataclasses.replace(DDPP, eta=2.0), "cpu", 1)])
+    mdqn = MDQNConfig(learning_starts=8, batch_size=8)
+    Population(agents("mdqn", mdqn, [0]) + [make_agent("mdqn", OBS, 30, dataclasses.replace(mdqn, tau=0.1, alpha=0.5),
+                                                       "cpu", 1)])
+    ensemble = BootstrappedDQNConfig(learning_starts=8, batch_size=8, heads=2)
+    with pytest.raises(ValueError, match="differs in prior_scale"):  # it scales the network's output
+        Population(agents("bootstrapped_dqn", ensemble, [0])
+                   + [make_agent("bootstrapped_dqn", OBS, 30, dataclasses.replace(ensemble, prior_scale=3.0), "cpu", 1)])
+
+
+def test_every_per_member_setting_is_a_setting_of_some_agent():
+    """A misspelt name would let nothing through while claiming it does."""
+    fields = {f.name for entry in REGISTRY.values() for f in dataclasses.fields(entry.config)}
+    assert PER_MEMBER <= fields, sorted(PER_MEMBER - fields)
 
 
 @pytest.mark.slow

@@ -205,10 +205,10 @@ def test_seeds_in_lockstep_match_seeds_trained_alone(tmp_path, algo):
     assert together[0] != together[1], "the two seeds trained the same run"
 
 
-def test_lockstep_refuses_runs_that_differ_beyond_the_seed(tmp_path):
-    with pytest.raises(ValueError, match="differ only in seed; seed 1 differs in iterations"):
+def test_lockstep_refuses_runs_that_differ_beyond_seed_folder_and_agent_settings(tmp_path):
+    with pytest.raises(ValueError, match=r"differ only in ddpp, out_root, seed; \S+seed_1 differs in iterations"):
         train_seeds([tiny(tmp_path, seed=0, iterations=1), tiny(tmp_path, seed=1, iterations=2)])
-    with pytest.raises(ValueError, match="must differ"):
+    with pytest.raises(ValueError, match="need folders of their own"):
         train_seeds([tiny(tmp_path, seed=3), tiny(tmp_path, seed=3)])
 
 

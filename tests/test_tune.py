@@ -1,6 +1,7 @@
 """The Optuna tuner: search spaces, tiny studies, resuming killed and interrupted trials."""
 
 import dataclasses
+import json
 import shlex
 from pathlib import Path
 
@@ -144,7 +145,7 @@ def test_trial_interrupted_after_its_first_run_continues_with_its_parameters(tmp
 
 def test_diverged_trial_is_pruned_and_counts(tmp_path, monkeypatch):
     def diverge(run, progress):
-        raise RunDiverged("diverged in iteration 1: loss is nan")
+        raise RunDiverged("diverged in iteration 1: loss is nan", run.run_dir)
 
     monkeypatch.setattr(training_module, "train", diverge)
     cfg = tiny(tmp_path, trials=1)
@@ -156,6 +157,53 @@ def test_diverged_trial_is_pruned_and_counts(tmp_path, monkeypatch):
     assert len(load(cfg).trials) == 1
     with pytest.raises(SystemExit, match="no complete trial"):
         best_sweep_flags(cfg)
+
+
+def trial_values(cfg: TuneConfig) -> list[tuple]:
+    return [(t.state, t.params, t.value, {k: v for k, v in t.user_attrs.items() if k.startswith("score")})
+            for t in load(cfg).trials]
+
+
+def test_trials_trained_together_score_as_trained_one_at_a_time(tmp_path):
+    """The lockstep of per-seed learners is bit for bit what each run does alone, and the random
+    startup trials draw the same settings asked for in a batch."""
+    alone = tiny(tmp_path / "alone", trials=3, seeds="100-101")
+    together = tiny(tmp_path / "together", trials=3, seeds="100-101", trials_per_process=2)
+    tune(alone)
+    tune(together)
+    assert trial_values(together) == trial_values(alone)
+    for number, trials in ((0, 4), (1, 4), (2, 2)):  # a batch of 2 trials x 2 seeds, then the last trial
+        record = json.loads((tmp_path / "together" / "PlanarReach6-v1_dqn" / f"trial_{number}" / "PlanarReach6-v1" / "dqn"
+                             / "seed_101" / "config.json").read_text())
+        assert record["starts"][-1]["lockstep"]["seeds"] == trials
+    assert [r["state"] for r in read_csv(together.trials_csv)] == ["COMPLETE"] * 3
+
+
+def test_a_diverged_run_prunes_its_trial_and_the_batch_goes_on(tmp_path, monkeypatch):
+    real_train_seeds, calls = training_module.train_seeds, []
+
+    def second_trial_diverges_first(cfgs, progress):
+        calls.append([str(c.run_dir.relative_to(tmp_path)) for c in cfgs])
+        if len(calls) == 1:
+            raise RunDiverged("diverged in iteration 1: loss is nan", cfgs[-1].run_dir)
+        return real_train_seeds(cfgs, progress)
+
+    monkeypatch.setattr(training_module, "train_seeds", second_trial_diverges_first)
+    cfg = tiny(tmp_path, trials=2, seeds="100-101", trials_per_process=2)
+    tune(cfg)
+    first, second = load(cfg).trials
+    assert first.state == optuna.trial.TrialState.COMPLETE and second.state == optuna.trial.TrialState.PRUNED
+    assert "loss is nan" in second.user_attrs["diverged"]
+    assert len(calls[0]) == 4 and all("trial_0" in run for run in calls[1]) and len(calls[1]) == 2
+
+
+def test_trials_trained_as_a_population(tmp_path):
+    cfg = tiny(tmp_path, trials=2, trials_per_process=2, population=True)
+    tune(cfg)
+    assert [t.state for t in load(cfg).trials] == [optuna.trial.TrialState.COMPLETE] * 2
+    record = json.loads((tmp_path / "PlanarReach6-v1_dqn" / "trial_1" / "PlanarReach6-v1" / "dqn" / "seed_100"
+                         / "config.json").read_text())
+    assert record["starts"][-1]["lockstep"] == dict(seeds=2, index=1, population=True)
 
 
 def test_one_process_per_study(tmp_path):
@@ -173,6 +221,9 @@ def test_one_process_per_study(tmp_path):
     (dict(objective_iterations=2), r"objective_iterations must be in \[1, iterations=1\]"),
     (dict(study="../elsewhere"), "plain file name"),
     (dict(trials=0), "trials must be >= 1"),
+    (dict(trials_per_process=2, workers=2), "give it with workers=1, not 2"),
+    (dict(algo="bootstrapped_dqn", trials_per_process=2, population=True),
+     "bootstrapped_dqn must agree in prior_scale, which is tuned"),
 ])
 def test_bad_tune_settings(tmp_path, kw, match):
     with pytest.raises(ValueError, match=match):

@@ -27,12 +27,23 @@ from torch.func import functional_call, grad_and_value, stack_module_state, vmap
 from .base import Agent, action_values, draw_minibatch, regression_loss, sync_target
 from .ddpp import StoppingTest
 
-# Settings a member may hold on its own: numbers that enter its optimiser, its memory, its
-# teaching signal or its exploration, never the shapes or the code of the batched step.
-# (DDPP's eta also scales the Duel DDPP head's log-softmax, so there it must agree.)
-PER_MEMBER = frozenset({"lr", "gamma", "epsilon_start", "epsilon_end", "exploration_steps", "rnd_weight", "rnd_lr",
-                        "threshold", "eta", "memory_capacity", "learning_starts", "target_update_interval",
-                        "munchausen_alpha", "munchausen_tau", "munchausen_clip"})
+# Settings a member may hold on its own: numbers that enter its own optimiser, memory, teaching
+# signal, stopping test, update schedule or exploration, never the shapes or the code of the
+# batched step. (DDPP's eta also scales the Duel DDPP head's log-softmax, so there it must agree.)
+PER_MEMBER = frozenset({
+    "lr", "rms_alpha", "rms_eps", "adam_eps",  # its optimiser
+    "gamma", "memory_capacity", "memory_iterations", "n_step", "mask_prob",  # its memory
+    "eta", "tau", "alpha", "l0",  # its teaching signal
+    "num_subproblems", "threshold", "ratio", "min_steps", "max_steps",  # DDPP's sub-problems
+    "learning_starts", "replay_ratio", "target_update_interval",  # the DQN family's update schedule
+    "epsilon_start", "epsilon_end", "exploration_steps", "hold_mu", "hold_max",  # its exploration
+    "rnd_weight", "rnd_lr",  # its RND predictor
+})
+
+
+def members_agree_in(agent_class: type[Agent], field: str) -> bool:
+    """Whether population members of ``agent_class`` must agree in setting ``field``."""
+    return field not in PER_MEMBER or (field == "eta" and agent_class.dueling)
 
 
 def check_population(agents: list[Agent]) -> None:
@@ -51,8 +62,7 @@ def check_population(agents: list[Agent]) -> None:
                                  f"{mine}): members are batched, so they must agree")
         ours, theirs = dataclasses.asdict(first.config), dataclasses.asdict(agent.config)
         for field, value in ours.items():
-            shared = field not in PER_MEMBER or (field == "eta" and first.dueling)
-            if shared and theirs[field] != value:
+            if members_agree_in(type(first), field) and theirs[field] != value:
                 raise ValueError(f"population member {i} differs in {field} ({theirs[field]!r} against member 0's "
                                  f"{value!r}), which shapes the batched step; members may differ only in "
                                  f"{', '.join(sorted(PER_MEMBER))}")
