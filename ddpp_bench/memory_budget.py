@@ -8,7 +8,7 @@ from __future__ import annotations
 import os
 
 from ddpp_bench.agents.configs import DDPPConfig
-from ddpp_bench.config import CONFIG_FIELDS, RunConfig
+from ddpp_bench.config import RunConfig
 from ddpp_bench.task_env import resolve_backend
 from ddpp_bench.tasks import task_class
 
@@ -45,29 +45,32 @@ def check_memory(cfgs: list[RunConfig]) -> None:
     preallocation exceeds this machine's memory and swap, or whose samples and envs would fill
     more than is available now. The memories are preallocated at memory_capacity slots (pages
     count once written), and each run writes at most its samples and demonstrations."""
-    cfg, runs = cfgs[0], len(cfgs)
-    capacity = cfg.agent_config().memory_capacity
+    cfg, runs = cfgs[0], len(cfgs)  # the schedule and task are the lockstep's; the agents' settings each run's
     steps = cfg.iterations * cfg.steps_per_episode * (cfg.episodes_per_iteration + cfg.demos.episodes_per_iteration)
     per_slot = slot_bytes(cfg)
-    reserved, filled = runs * capacity * per_slot, runs * min(capacity, steps) * per_slot
-    group = f"--{CONFIG_FIELDS[type(cfg.agent_config())]}.memory-capacity"
-    if isinstance(cfg.agent_config(), DDPPConfig):  # its local memory holds E whole iterations, never overwritten
-        needed = cfg.agent_config().memory_iterations * cfg.steps_per_episode * (
-            cfg.episodes_per_iteration + cfg.demos.episodes_per_iteration)
-        if capacity < needed:
-            raise SystemExit(f"memory_capacity={capacity} is below the {needed} slots DDPP's local memory holds "
-                             f"(memory_iterations x (M + demonstrations) x T); raise {group}")
+    capacities = [c.agent_config().memory_capacity for c in cfgs]
+    capacity = (f"memory_capacity={capacities[0]}" if len(set(capacities)) == 1
+                else f"memory_capacity={min(capacities)}..{max(capacities)}")
+    reserved, filled = sum(capacities) * per_slot, sum(min(c, steps) for c in capacities) * per_slot
+    group = f"--{cfg.agent_config_field}.memory-capacity"
+    for c in cfgs:
+        agent = c.agent_config()
+        if isinstance(agent, DDPPConfig):  # its local memory holds E whole iterations, never overwritten
+            needed = agent.memory_iterations * cfg.steps_per_episode * (
+                cfg.episodes_per_iteration + cfg.demos.episodes_per_iteration)
+            if agent.memory_capacity < needed:
+                raise SystemExit(f"memory_capacity={agent.memory_capacity} is below the {needed} slots DDPP's local "
+                                 f"memory holds (memory_iterations x (M + demonstrations) x T); raise {group}")
     available, total = machine_memory()
     gib = lambda n: f"{n / 2**30:.3g} GiB"  # noqa: E731
     if reserved > total:
-        raise SystemExit(f"memory_capacity={capacity} preallocates {gib(reserved)} for {runs} run(s) "
+        raise SystemExit(f"{capacity} preallocates {gib(reserved)} for {runs} run(s) "
                          f"({per_slot} bytes a slot), more than this machine's memory and swap ({gib(total)}); "
                          f"lower {group} (the runs write at most {steps} slots each)")
     envs = runs * cfg.num_envs
     env_bytes = envs * CPU_ENV_BYTES if resolve_backend(cfg.sim_backend, envs) == "cpu" else 0
     if filled + env_bytes > available:
-        raise SystemExit(f"the replay memories of {runs} run(s) would fill {gib(filled)} ({min(capacity, steps)} "
-                         f"slots of {per_slot} bytes each)" + (f" and their {envs} CPU envs {gib(env_bytes)}"
-                                                              if env_bytes else "")
-                         + f", more than the {gib(available)} available now; lower {group} or --num-envs, "
-                           "or train fewer seeds at once")
+        envs_text = f" and their {envs} CPU envs {gib(env_bytes)}" if env_bytes else ""
+        raise SystemExit(f"the replay memories of {runs} run(s) would fill {gib(filled)} (up to "
+                         f"{min(max(capacities), steps)} slots of {per_slot} bytes each){envs_text}, more than the "
+                         f"{gib(available)} available now; lower {group} or --num-envs, or train fewer seeds at once")

@@ -50,18 +50,21 @@ class RunInterrupted(KeyboardInterrupt):
                          + (f"keep{'s' if len(run_dirs) == 1 else ''} {done} finished iteration(s) in the checkpoint"
                             if done else "had no finished iteration to keep, and nothing of it was left"))
 
+    def __reduce__(self):  # re-raised from a worker process with its runs
+        return type(self), (self.done, self.run_dirs)
+
 
 class RunDiverged(SystemExit):
-    """A run stopped because its agent's numbers are no longer finite (its last good checkpoint
-    is kept). A SystemExit, so the CLI prints the message and exits; the tuner prunes the trial
-    whose run it is (``run_dir``)."""
+    """Runs stopped because their agents' numbers are no longer finite (the last good
+    checkpoint of each is kept). A SystemExit, so the CLI prints the message and exits; the
+    tuner prunes the trials whose runs they are (``run_dirs``)."""
 
-    def __init__(self, message: str, run_dir: Path):
+    def __init__(self, message: str, run_dirs: list[Path]):
         super().__init__(message)
-        self.run_dir = run_dir
+        self.run_dirs = run_dirs
 
-    def __reduce__(self):  # re-raised from a worker process with its run
-        return type(self), (self.code, self.run_dir)
+    def __reduce__(self):  # re-raised from a worker process with its runs
+        return type(self), (self.code, self.run_dirs)
 
 
 def train(cfg: RunConfig, progress: bool = True) -> list[dict]:
@@ -69,13 +72,13 @@ def train(cfg: RunConfig, progress: bool = True) -> list[dict]:
     return train_seeds([cfg], progress)[0]
 
 
-def _check_lockstep(cfgs: list[RunConfig]) -> None:
+def _check_lockstep(cfgs: list[RunConfig], root: Path | None) -> None:
     """Runs trained together share one env and one schedule: they may differ in their seed, their
     folder (out_root) and their algorithm's settings (a tuner's trials; a population checks which
     of those it can batch), in nothing else."""
     if not cfgs:
         raise ValueError("train_seeds needs at least one RunConfig")
-    dirs = [c.run_dir for c in cfgs]
+    dirs = [c.run_dir if root is None else Path(root) / c.run_subdir for c in cfgs]
     if len(set(dirs)) != len(dirs):
         raise ValueError(f"runs trained together need folders of their own, got {[str(d) for d in dirs]}")
     own = {"seed", "out_root", cfgs[0].agent_config_field}
@@ -102,15 +105,16 @@ class SeedRun:
 
 def train_seeds(cfgs: list[RunConfig], progress: bool = True, root: Path | None = None,
                 on_saved: Callable[[], None] | None = None) -> list[list[dict]]:
-    """Train (or resume) runs that differ only in seed, in lockstep in this process: one env of
-    len(cfgs) x num_envs envs, each seed's agent driving its own num_envs of them. Every run
+    """Train (or resume) runs of one schedule (_check_lockstep) in lockstep in this process: one
+    env of len(cfgs) x num_envs envs, each run's agent driving its own num_envs of them. Every run
     gets its own folder and the metrics it would get trained alone (same episode seeds, same
     agent RNG; on CPU bit for bit, wall_seconds aside: each run is charged the lockstep time).
     ``root``: the run folders' root instead of out_root (see RunFolder); ``on_saved`` is called
     after every iteration's files are written. Returns the metric rows of each run."""
     cfgs = _lockstep_configs(cfgs, root)
     cfg = cfgs[0]
-    check_reportable(cfg.out_root, cfg.allow_dirty)
+    for out_root in dict.fromkeys(c.out_root for c in cfgs):
+        check_reportable(out_root, cfg.allow_dirty)
     # Every check before a folder is made: a named table missing or malformed, demonstrations
     # without a plan, memories that cannot fit.
     read_reference(cfg.reference)
@@ -159,10 +163,10 @@ def train_seeds(cfgs: list[RunConfig], progress: bool = True, root: Path | None 
 
 def _lockstep_configs(cfgs: list[RunConfig], root: Path | None) -> list[RunConfig]:
     """The runs' settings with one thread count for the lockstep (the first run's: given,
-    recorded, or this machine's cores), refused unless they differ only in seed."""
+    recorded, or this machine's cores), refused unless they may train together (_check_lockstep)."""
     threads = with_threads(cfgs[0], run_dir=None if root is None else Path(root) / cfgs[0].run_subdir).torch_threads
     cfgs = [dataclasses.replace(c, torch_threads=threads) for c in cfgs]
-    _check_lockstep(cfgs)
+    _check_lockstep(cfgs, root)
     return cfgs
 
 
@@ -174,9 +178,9 @@ def _open_seed_runs(cfgs: list[RunConfig], root: Path | None, device: torch.devi
     seeds' runs and the iteration they resume at (refused unless all resume at the same one)."""
     cfg = cfgs[0]
     folders = [RunFolder(c, None if root is None else Path(root) / c.run_subdir) for c in cfgs]
-    for folder in folders:
+    for c, folder in zip(cfgs, folders):
         cleanup.enter_context(exclusive_lock(folder.dir / "run.lock", f"another process is training {folder.dir}"))
-        cleanup.callback(folder.remove_if_unused, cfg.out_root if root is None else Path(root))
+        cleanup.callback(folder.remove_if_unused, c.out_root if root is None else Path(root))
     try:
         env = make_env(cfg.task, num_envs=len(cfgs) * cfg.num_envs, seed=cfg.seed, sim_backend=cfg.sim_backend,
                        agent_obs=cfg.agent_obs)
@@ -222,16 +226,14 @@ def _train_iteration(env, runs: list[SeedRun], learners: list, it: int, demo: tu
             explored[j] += episodes.best[track[0][0]][mine].tolist()
         for learner in learners:
             learner.on_episode_end(k)
-        for run in runs:
-            _check(run.agent, run.folder, it)
+        _check_finite(runs, it)
     for agent in agents:
         agent.on_iteration_end()
     beliefs = [agent.diagnose(torch.cat(obs)) for agent, obs in zip(agents, start_obs)]
     evals = evaluate_greedy(env, agents, [evaluation_seed_base(run.cfg.seed, it, cfg.eval_episodes) for run in runs],
                             cfg.eval_episodes, T, task.episode_metrics)
     elapsed = time.perf_counter() - t0
-    for run in runs:  # all before any is saved: the others resume together from the same iteration
-        _check(run.agent, run.folder, it)
+    _check_finite(runs, it)  # all before any is saved: the others resume together from the same iteration
     for j, (run, (greedy, finals)) in enumerate(zip(runs, evals)):
         run.wall += elapsed
         best = (min if track[0][1] == "min" else max)(explored[j])
@@ -288,13 +290,19 @@ def _metric_row(cfg: RunConfig, it: int, agent, train_returns: list[float], gree
     return row | {f"greedy_final_{m}": round(v, 6) for m, v in finals.items()}
 
 
-def _check(agent, folder: RunFolder, iteration: int):
-    try:
-        agent.check_finite()
-    except DivergenceError as err:
-        kept = (f"The last good checkpoint and metrics (iteration {iteration}) are kept in {folder.dir}"
-                if iteration else f"No iteration finished, so {folder.dir} holds no checkpoint")
-        raise RunDiverged(f"diverged in iteration {iteration + 1}: {err}. {kept}", folder.dir) from None
+def _check_finite(runs: list[SeedRun], iteration: int) -> None:
+    """Every run's agent checked for non-finite numbers; RunDiverged names each that diverged."""
+    diverged = []
+    for run in runs:
+        try:
+            run.agent.check_finite()
+        except DivergenceError as err:
+            kept = (f"The last good checkpoint and metrics (iteration {iteration}) are kept in {run.folder.dir}"
+                    if iteration else f"No iteration finished, so {run.folder.dir} holds no checkpoint")
+            diverged.append((run.folder.dir, f"{err}. {kept}"))
+    if diverged:
+        raise RunDiverged(f"diverged in iteration {iteration + 1}: " + "; ".join(why for _, why in diverged),
+                          [folder for folder, _ in diverged]) from None
 
 
 def run_job(cfgs: list[RunConfig], root: Path | None = None,

@@ -14,7 +14,7 @@ Files of study S (default ``<task>_<algo>``) under ``--out-root`` (runs/tuning):
 - ``S.db``: the Optuna study (SQLite);
 - ``S/trial_<k>/<task>/<algo>/seed_<s>/``: trial k's runs (ddpp_bench.run's folders);
 - ``S_trials.csv``: every trial with its parameters, score and the ddpp_bench.sweep flags that
-  reproduce it, rewritten atomically after every trial.
+  reproduce it, rewritten atomically after every trial (every batch of trials trained together).
 
 Resume: run the same command again. A lock file admits one tuning process per study, so a trial
 found RUNNING in the database at start belongs to a process that died: it is marked FAIL, and
@@ -177,9 +177,10 @@ class TuneConfig(Schedule, AgentConfigGroups):
     as the worst so far (its constant liar), so that a batch does not sample one spot twice.
     Needs --workers 1."""
     population: bool = False
-    """The lockstep's runs learn as one population (ddpp_bench.run --population); trials trained
-    together then need a search space of settings a member may hold on its own
-    (agents/population.py)."""
+    """A trial's seeds (and the trials trained together) train in one lockstep and learn as one
+    population (ddpp_bench.run --population; each run's record names the path, the study does
+    not); trials trained together then need a search space of settings a member may hold on its
+    own (agents/population.py). Needs --workers 1."""
     sampler_seed: int = 0
     """Seed of the TPE sampler (plus the number of trials the study has, when it resumes)."""
     startup_trials: int = 5
@@ -199,9 +200,9 @@ class TuneConfig(Schedule, AgentConfigGroups):
         for name in ("trials", "workers", "trials_per_process"):
             if getattr(self, name) < 1:
                 raise ValueError(f"{name} must be >= 1, got {getattr(self, name)}")
-        if self.trials_per_process > 1 and self.workers > 1:
-            raise ValueError(f"trials_per_process={self.trials_per_process} trains its trials in this process; "
-                             f"give it with workers=1, not {self.workers}")
+        if (self.trials_per_process > 1 or self.population) and self.workers > 1:
+            what = "population" if self.trials_per_process == 1 else f"trials_per_process={self.trials_per_process}"
+            raise ValueError(f"{what} trains its runs in this process; give it with workers=1, not {self.workers}")
         if self.population and self.trials_per_process > 1:
             from ddpp_bench.agents import agent_class
             from ddpp_bench.agents.population import members_agree_in
@@ -342,14 +343,14 @@ def run_folder(trial: FrozenTrial | optuna.Trial) -> str:
 def train_trials(runs: dict[int, list[RunConfig]], cfg: TuneConfig) -> dict[int, str]:
     """Train (or resume) the unfinished runs of the trials ``runs`` (by trial number); returns
     the message of each trial with a diverged run. One trial at a time (its seeds in ``workers``
-    processes), or with trials_per_process > 1 all in one lockstep (one per iteration they
-    resume at): a diverged run ends its trial, and the others go on from the iteration it
-    diverged in."""
+    processes), or with trials_per_process > 1 or a population all in one lockstep (one per
+    iteration they resume at): a diverged run ends its trial, and the others go on from the
+    iteration it diverged in."""
     from ddpp_bench import training
     from ddpp_bench.run_folder import finished_iterations
 
     diverged = {}
-    if cfg.trials_per_process == 1:
+    if cfg.trials_per_process == 1 and not cfg.population:
         for number, trial_runs in runs.items():
             try:
                 train_runs(trial_runs, cfg.workers)
@@ -368,7 +369,8 @@ def train_trials(runs: dict[int, list[RunConfig]], cfg: TuneConfig) -> dict[int,
         try:
             training.train_seeds([run for run in todo if done[run.run_dir] == start], progress=False)
         except training.RunDiverged as err:
-            diverged[owner[err.run_dir]] = str(err)
+            for run_dir in err.run_dirs:
+                diverged[owner[run_dir]] = str(err)
 
 
 def run_trials(study: optuna.Study, cfg: TuneConfig, n: int) -> None:
@@ -378,7 +380,11 @@ def run_trials(study: optuna.Study, cfg: TuneConfig, n: int) -> None:
     killed process leaves them RUNNING: the next start continues them (recover_interrupted)."""
     space = search_space(cfg.algo)
     while n > 0:
-        batch = [study.ask() for _ in range(min(cfg.trials_per_process, n))]
+        size = min(cfg.trials_per_process, n)
+        startup_left = cfg.startup_trials - len(finished_trials(study))
+        if startup_left > 0:  # TPE draws at random until startup_trials are finished: no more random ones in a batch
+            size = min(size, startup_left)
+        batch = [study.ask() for _ in range(size)]
         told = set()
         try:
             runs = {}
@@ -388,19 +394,24 @@ def run_trials(study: optuna.Study, cfg: TuneConfig, n: int) -> None:
                 runs[trial.number] = cfg.run_configs(params, run_folder(trial))
             diverged = train_trials(runs, cfg)
             for trial in batch:
+                told.add(trial.number)
                 if trial.number in diverged:
                     trial.set_user_attr("diverged", diverged[trial.number])
                     study.tell(trial, state=TrialState.PRUNED)
-                else:
-                    scores = [run_score(run, cfg.objective_iterations) for run in runs[trial.number]]
-                    for run, score in zip(runs[trial.number], scores):
-                        trial.set_user_attr(f"score_seed_{run.seed}", score)
-                    study.tell(trial, statistics.mean(scores))
-                told.add(trial.number)
+                    print(f"trial {trial.number} pruned: {diverged[trial.number]}", flush=True)
+                    continue
+                scores = [run_score(run, cfg.objective_iterations) for run in runs[trial.number]]
+                for run, score in zip(runs[trial.number], scores):
+                    trial.set_user_attr(f"score_seed_{run.seed}", score)
+                study.tell(trial, statistics.mean(scores))
+                print(f"trial {trial.number}: objective {statistics.mean(scores):.4f} (best: trial "
+                      f"{study.best_trial.number}, {study.best_value:.4f})", flush=True)
         except (Exception, KeyboardInterrupt):
-            for trial in batch:
-                if trial.number not in told:
-                    study.tell(trial, state=TrialState.FAIL)
+            for trial in batch:  # one told already (or being told when this came) is left as it is
+                try:
+                    study.tell(trial, state=TrialState.FAIL, skip_if_finished=True)
+                except Exception:  # the storage itself failing: the next start fails what is left RUNNING
+                    pass
             raise
         export_trials(study, cfg)
         n -= len(batch)

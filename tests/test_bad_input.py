@@ -130,7 +130,7 @@ FLAG_CASES = [
         ("--torch-threads", "10000", "torch_threads must be at most 1024, got 10000"),
         ("--iterations", "99999999999999999999", "iterations x episodes_per_iteration = 99999999999999999999 x 2 is "
                                                  "above 100003"),
-        ("--eval-episodes", "60000", "iterations x eval_episodes = 2 x 60000 is above 100003"),
+        ("--eval-episodes", "200000", "iterations x eval_episodes = 1 x 200000 is above 100003"),
         ("--task", "PlanarReach7-v1", "--task"), ("--algo", "ppo", "--algo"), ("--protocol", "mine", "--protocol"),
         ("--device", "tpu", "--device"), ("--sim-backend", "physx", "--sim-backend"),
         ("--agent-obs", "depth", "--agent-obs")]],

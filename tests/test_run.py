@@ -212,6 +212,39 @@ def test_lockstep_refuses_runs_that_differ_beyond_seed_folder_and_agent_settings
         train_seeds([tiny(tmp_path, seed=3), tiny(tmp_path, seed=3)])
 
 
+def test_a_run_diverging_in_a_lockstep_is_named_and_the_others_keep_the_same_iteration(tmp_path, monkeypatch):
+    """Every run is checked before any is saved, so the lockstep's other runs resume together."""
+    from ddpp_bench.agents.base import DivergenceError
+    from ddpp_bench.agents.dqn import DQNAgent
+    from ddpp_bench.training import RunDiverged
+
+    def second_diverges_in_iteration_2(agent):
+        if agent.config.lr == 1e-3 and agent.env_steps > 20:  # 2 episodes x 10 steps an iteration
+            raise DivergenceError("loss is nan")
+
+    monkeypatch.setattr(DQNAgent, "check_finite", second_diverges_in_iteration_2)
+    runs = [tiny(tmp_path, algo="dqn", seed=0, iterations=2),
+            tiny(tmp_path, algo="dqn", seed=1, iterations=2, dqn=DQNConfig(learning_starts=8, batch_size=8, lr=1e-3))]
+    with pytest.raises(RunDiverged, match="diverged in iteration 2: loss is nan") as err:
+        train_seeds(runs, progress=False)
+    assert err.value.run_dirs == [runs[1].run_dir]
+    for run in runs:
+        assert len(read_rows(run.run_dir / "metrics.csv")) == 1
+
+
+def test_run_stops_survive_a_worker_process():
+    """A sweep's or a study's worker re-raises them in the parent (pickled) with their runs."""
+    import pickle
+
+    from ddpp_bench.training import RunDiverged, RunInterrupted
+
+    diverged = pickle.loads(pickle.dumps(RunDiverged("diverged in iteration 2: loss is nan", [Path("a")])))
+    assert (str(diverged), diverged.run_dirs) == ("diverged in iteration 2: loss is nan", [Path("a")])
+    interrupted = pickle.loads(pickle.dumps(RunInterrupted(3, [Path("a"), Path("b")])))
+    assert (interrupted.done, interrupted.run_dirs, str(interrupted)) == (3, [Path("a"), Path("b")],
+                                                                          str(RunInterrupted(3, [Path("a"), Path("b")])))
+
+
 def test_corrupt_and_mismatched_checkpoints_get_clear_errors(tmp_path):
     train(tiny(tmp_path, algo="dqn", iterations=1), progress=False)
     with pytest.raises(SystemExit, match="other settings.*agent"):

@@ -145,7 +145,7 @@ def test_trial_interrupted_after_its_first_run_continues_with_its_parameters(tmp
 
 def test_diverged_trial_is_pruned_and_counts(tmp_path, monkeypatch):
     def diverge(run, progress):
-        raise RunDiverged("diverged in iteration 1: loss is nan", run.run_dir)
+        raise RunDiverged("diverged in iteration 1: loss is nan", [run.run_dir])
 
     monkeypatch.setattr(training_module, "train", diverge)
     cfg = tiny(tmp_path, trials=1)
@@ -180,21 +180,43 @@ def test_trials_trained_together_score_as_trained_one_at_a_time(tmp_path):
 
 
 def test_a_diverged_run_prunes_its_trial_and_the_batch_goes_on(tmp_path, monkeypatch):
-    real_train_seeds, calls = training_module.train_seeds, []
+    """Trial 1 diverges in iteration 2; trial 0 goes on from iteration 1 and scores as alone."""
+    from ddpp_bench.agents.base import DivergenceError
+    from ddpp_bench.agents.dqn import DQNAgent
 
-    def second_trial_diverges_first(cfgs, progress):
-        calls.append([str(c.run_dir.relative_to(tmp_path)) for c in cfgs])
-        if len(calls) == 1:
-            raise RunDiverged("diverged in iteration 1: loss is nan", cfgs[-1].run_dir)
-        return real_train_seeds(cfgs, progress)
+    tune(tiny(tmp_path / "alone", trials=1, seeds="100-101", iterations=2))
+    default_lr = DQNConfig().lr
 
-    monkeypatch.setattr(training_module, "train_seeds", second_trial_diverges_first)
-    cfg = tiny(tmp_path, trials=2, seeds="100-101", trials_per_process=2)
+    def other_settings_diverge_in_iteration_2(agent):
+        if agent.config.lr != default_lr and agent.env_steps > 20:  # 2 episodes x 10 steps an iteration
+            raise DivergenceError("loss is nan")
+
+    monkeypatch.setattr(DQNAgent, "check_finite", other_settings_diverge_in_iteration_2)
+    cfg = tiny(tmp_path / "together", trials=2, seeds="100-101", iterations=2, trials_per_process=2)
     tune(cfg)
     first, second = load(cfg).trials
     assert first.state == optuna.trial.TrialState.COMPLETE and second.state == optuna.trial.TrialState.PRUNED
-    assert "loss is nan" in second.user_attrs["diverged"]
-    assert len(calls[0]) == 4 and all("trial_0" in run for run in calls[1]) and len(calls[1]) == 2
+    assert second.user_attrs["diverged"].startswith("diverged in iteration 2: loss is nan")
+    assert trial_values(cfg)[0] == trial_values(tiny(tmp_path / "alone"))[0]
+    pruned = tmp_path / "together" / "PlanarReach6-v1_dqn" / "trial_1" / "PlanarReach6-v1" / "dqn"
+    assert [len(read_csv(pruned / f"seed_{s}" / "metrics.csv")) for s in (100, 101)] == [1, 1]
+
+
+def test_a_crashed_batch_fails_its_trials_and_the_next_start_continues_them(tmp_path, monkeypatch):
+    def crash(cfgs, progress):
+        raise RuntimeError("crashed")
+
+    cfg = tiny(tmp_path, trials=2, trials_per_process=2)
+    monkeypatch.setattr(training_module, "train_seeds", crash)
+    with pytest.raises(RuntimeError, match="crashed"):
+        tune(cfg)
+    assert [t.state for t in load(cfg).trials] == [optuna.trial.TrialState.FAIL] * 2
+    monkeypatch.undo()
+    tune(cfg)
+    failed_0, failed_1, resumed_0, resumed_1 = load(cfg).trials
+    assert [t.state for t in (resumed_0, resumed_1)] == [optuna.trial.TrialState.COMPLETE] * 2
+    assert [(t.params, t.user_attrs["run_folder"]) for t in (resumed_0, resumed_1)] == \
+        [(t.params, f"trial_{t.number}") for t in (failed_0, failed_1)]
 
 
 def test_trials_trained_as_a_population(tmp_path):
@@ -222,6 +244,7 @@ def test_one_process_per_study(tmp_path):
     (dict(study="../elsewhere"), "plain file name"),
     (dict(trials=0), "trials must be >= 1"),
     (dict(trials_per_process=2, workers=2), "give it with workers=1, not 2"),
+    (dict(population=True, workers=2), "population trains its runs in this process"),
     (dict(algo="bootstrapped_dqn", trials_per_process=2, population=True),
      "bootstrapped_dqn must agree in prior_scale, which is tuned"),
 ])
