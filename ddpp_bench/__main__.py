@@ -7,6 +7,8 @@ from __future__ import annotations
 import importlib
 import sys
 
+from ddpp_bench.cli import INTERRUPTED
+
 # command -> (module, its entry point, what it does)
 COMMANDS = {
     "run": ("ddpp_bench.run", "main", "train (or resume) one run"),
@@ -41,7 +43,12 @@ def main(argv: list[str] | None = None) -> None:
         raise SystemExit(f"ddpp-bench: unknown command {name!r}; valid: {', '.join(COMMANDS)}")
     module, entry, _ = COMMANDS[name]
     sys.argv = [f"ddpp-bench {name}", *rest]  # what tyro shows in the command's usage line
-    getattr(importlib.import_module(module), entry)()
+    try:
+        command = getattr(importlib.import_module(module), entry)
+    except KeyboardInterrupt:  # Ctrl-C while the command's libraries load, before its own handler
+        print(f"ddpp-bench {name}: interrupted", file=sys.stderr)
+        raise SystemExit(INTERRUPTED) from None
+    command()
 
 
 if __name__ == "__main__":

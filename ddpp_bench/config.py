@@ -227,6 +227,10 @@ class RunConfig(Schedule, AgentConfigGroups):
                              f"ManiSkill's, takes), got {self.seed}")
         if self.protocol != "custom":
             self._apply_protocol(PROTOCOLS[self.protocol])
+        n_step = getattr(self.agent_config(), "n_step", 1)
+        if n_step > self.steps_per_episode:  # an episode would end before its first n-step transition
+            raise ValueError(f"{self.agent_config_field}.n_step={n_step} is above steps_per_episode="
+                             f"{self.steps_per_episode}: no transition would ever reach the memory")
         if self.episodes_per_iteration % self.num_envs:
             raise ValueError(f"num_envs={self.num_envs} must divide episodes_per_iteration="
                              f"{self.episodes_per_iteration}")

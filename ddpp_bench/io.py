@@ -10,6 +10,7 @@ import io
 import json
 import os
 import platform
+import stat
 import subprocess
 import tempfile
 from contextlib import contextmanager
@@ -75,11 +76,39 @@ def atomic_write_csv(path: Path, rows: Iterable[dict], fieldnames: list[str]) ->
     atomic_write_text(path, buf.getvalue())
 
 
+def not_a_file(path: Path) -> str | None:
+    """What ``path`` is when it exists and is no regular file (a folder, a pipe, a device: reading
+    one may never end), else None."""
+    try:
+        mode = os.stat(path).st_mode
+    except OSError:
+        return None
+    if stat.S_ISREG(mode):
+        return None
+    return ("a folder" if stat.S_ISDIR(mode) else "a named pipe" if stat.S_ISFIFO(mode)
+            else "a device" if stat.S_ISCHR(mode) or stat.S_ISBLK(mode) else "a socket" if stat.S_ISSOCK(mode)
+            else "not a regular file")
+
+
+def check_file(path: Path) -> None:
+    """Refuse (an OSError naming the file, which the CLIs print in one line) to read what is not
+    a regular file."""
+    if kind := not_a_file(path):
+        raise OSError(errno.EINVAL, f"is {kind}, not a file", str(path))
+
+
+def check_output_file(path: Path) -> None:
+    """Refuse (SystemExit naming it) an output path that exists as something other than a file."""
+    if kind := not_a_file(path):
+        raise SystemExit(f"{path} is {kind}; name a file to write")
+
+
 def check_replaceable(path: Path, rows: Iterable[dict], key: Iterable[str]) -> None:
     """Refuse (SystemExit naming the file) to replace a table holding rows, by ``key``, that are
     not among ``rows``: a command only rewrites what it computed, so a narrower rerun (fewer
     tasks, another runs folder) never deletes published rows."""
     path, key = Path(path), tuple(key)
+    check_output_file(path)
     if not path.exists():
         return
     if missing := [k for k in key if k not in (read_csv_header(path) or [])]:
@@ -101,6 +130,7 @@ def check_own_table(path: Path, fieldnames: list[str], force: bool = False) -> N
     this kind (its header is ``fieldnames``) or ``force``: a command overwrites only its own
     outputs, never a file that it did not write."""
     path = Path(path)
+    check_output_file(path)
     if force or not path.exists():
         return
     if read_csv_header(path) != list(fieldnames):
@@ -111,6 +141,7 @@ def check_own_table(path: Path, fieldnames: list[str], force: bool = False) -> N
 def read_csv_header(path: Path) -> list[str] | None:
     """A CSV file's first line as column names; None if it is not a readable text table."""
     try:
+        check_file(path)
         with open(path, newline="") as f:
             return next(csv.reader(f), None)
     except (OSError, UnicodeDecodeError, csv.Error):
@@ -122,6 +153,7 @@ def read_csv(path: Path, missing_ok: bool = False) -> list[dict[str, str]]:
     command appends to)."""
     if missing_ok and not Path(path).exists():
         return []
+    check_file(path)
     with open(path, newline="") as f:
         return list(csv.DictReader(f))
 

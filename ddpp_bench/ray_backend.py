@@ -30,6 +30,7 @@ from typing import Iterator
 import ray
 from ray.util.scheduling_strategies import NodeAffinitySchedulingStrategy
 
+from ddpp_bench.cli import one_line
 from ddpp_bench.config import RayConfig, RunConfig
 from ddpp_bench.io import atomic_write_bytes
 from ddpp_bench.training import run_job
@@ -96,7 +97,10 @@ def run_on_ray(groups: list[list[RunConfig]], cfg: RayConfig, workers: int,
     ``workers`` CPUs; results go to ``out_root`` (see the module docstring)."""
     started = not ray.is_initialized()
     if started:
-        ray.init(address=cfg.ray_address, num_cpus=workers if cfg.ray_address is None else None)
+        try:
+            ray.init(address=cfg.ray_address, num_cpus=workers if cfg.ray_address is None else None)
+        except ConnectionError as err:
+            raise SystemExit(f"--ray-address {cfg.ray_address}: no Ray cluster answers there ({one_line(err)})") from None
     try:
         resources = ray.cluster_resources()
         gpus = cfg.ray_gpus_per_run

@@ -25,8 +25,9 @@ REFERENCE_POLICIES: tuple[str, ...] = get_args(Policy)
 def read_reference(path: Path | None = None) -> list[dict[str, str]]:
     """The reference table's rows (default: the one shipped with the package), refused
     (SystemExit naming the file and what a reference table holds) if a named file is missing,
-    unreadable, lacks the columns, or holds a row whose policy is unknown or whose return is not
-    a finite number: a table given by name is never silently ignored."""
+    unreadable, lacks the columns, or holds a row whose policy is unknown, whose return is not a
+    finite number, or of a task and policy another row has: a table given by name is never
+    silently ignored."""
     path = REFERENCE_RETURNS if path is None else Path(path)
     expected = f"a reference table (ddpp-bench reference: the columns {','.join(FIELDS)})"
     try:
@@ -39,7 +40,12 @@ def read_reference(path: Path | None = None) -> list[dict[str, str]]:
         raise SystemExit(f"reference table {path} is unreadable ({type(err).__name__}: {err}); give {expected}") from None
     if missing := [c for c in ("task", "policy", "return_mean") if c not in header]:
         raise SystemExit(f"{path} is not {expected}: no {', '.join(missing)} column")
+    seen = {}
     for line, row in enumerate(rows, start=2):
+        if (row["task"], row["policy"]) in seen:  # which of two returns would count is anyone's guess
+            raise SystemExit(f"{path}, line {line}: a second row of {row['task']} {row['policy']} (the first on line "
+                             f"{seen[row['task'], row['policy']]}); a reference table holds one per task and policy")
+        seen[row["task"], row["policy"]] = line
         if row["policy"] not in REFERENCE_POLICIES:
             raise SystemExit(f"{path}, line {line}: policy {row['policy']!r} is none of {', '.join(REFERENCE_POLICIES)}")
         try:

@@ -24,7 +24,8 @@ def main() -> None:
         again = sys.argv[1:] + ([] if cfg.resume or not stop.done else ["--resume"])
         raise KeyboardInterrupt(f"{stop}; {'resume' if stop.done else 'start again'} with: "
                                 f"ddpp-bench run {shlex.join(again)}") from None
-    print(f"run folder: {cfg.run_dir}\nevaluate it: ddpp-bench evaluate --run {cfg.run_dir} --episodes 5 --video")
+    print(f"run folder: {cfg.run_dir}\nevaluate it: ddpp-bench evaluate --run {shlex.quote(str(cfg.run_dir))} "
+          "--episodes 5 --video")
 
 
 if __name__ == "__main__":

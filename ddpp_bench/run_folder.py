@@ -22,8 +22,8 @@ from ddpp_bench.agents import config_type
 from ddpp_bench.agents.configs import completed_config
 from ddpp_bench.cli import one_line
 from ddpp_bench.config import CONFIG_FIELDS, DemoConfig, RunConfig
-from ddpp_bench.io import (atomic_write_bytes, atomic_write_csv, atomic_write_json, code_state, commit_label,
-                           package_versions, publishes, read_csv)
+from ddpp_bench.io import (atomic_write_bytes, atomic_write_csv, atomic_write_json, check_file, code_state,
+                           commit_label, package_versions, publishes, read_csv)
 from ddpp_bench.machine import device_name, machine
 from ddpp_bench.run_record import InvalidRun, differing_settings, read_metrics, read_run_record
 from ddpp_bench.tasks import task_class
@@ -75,7 +75,8 @@ def read_checkpoint(path: Path) -> dict:
     state must stay a CPU tensor). Raises SystemExit naming the file if it is not a readable
     ddpp-bench checkpoint."""
     try:
-        state = torch.load(path, map_location="cpu", weights_only=False)
+        check_file(path)
+        state = torch.load(path, map_location="cpu", weights_only=True)  # tensors and plain data: a checkpoint runs no code
         fault = checkpoint_fault(state)
     except Exception as err:
         fault = f"{type(err).__name__}: {one_line(err)}"

@@ -17,7 +17,8 @@ from typing import get_args
 from ddpp_bench.agents import REGISTRY
 from ddpp_bench.choices import STEP_REWARD_BOUNDS, TaskId
 from ddpp_bench.config import CONFIG_FIELDS, PROTOCOLS, DemoConfig, ProtocolName, RunConfig
-from ddpp_bench.io import code_state, publishes
+from ddpp_bench.cli import one_line
+from ddpp_bench.io import check_file, code_state, publishes
 
 # Where runs made before the reference table moved into the package recorded it.
 LEGACY_REFERENCE = "runs/reference_returns.csv"
@@ -87,6 +88,7 @@ def read_metrics(path: Path) -> list[dict[str, str]]:
         raise InvalidRun(path, f"{why}; the file is not a ddpp-bench run's metrics")
 
     try:
+        check_file(path)
         with open(path, newline="") as f:
             reader = csv.DictReader(f)
             header, rows = reader.fieldnames, list(reader)
@@ -186,19 +188,25 @@ RECORD_TYPES = {"commit": str, "hardware": str, "machine": dict, "starts": list,
 RECORD_TYPE_NAMES = {str: "text", dict: "JSON object", list: "JSON list"}
 
 
+def _no_constant(name: str):
+    """A record holds finite numbers: JSON's NaN and Infinity are refused (json reads them)."""
+    raise ValueError(f"{name} is not a number a run records")
+
+
 def read_run_record(run_dir: Path) -> dict:
     """A run folder's config.json as recorded, refused (InvalidRun naming the file) if it is
     missing, not JSON, or lacks the task, the algorithm or a whole number of iterations."""
     path = Path(run_dir) / "config.json"
     try:
-        record = json.loads(path.read_text())
+        check_file(path)
+        record = json.loads(path.read_text(), parse_constant=_no_constant)
         if not isinstance(record, dict):
             raise TypeError(f"a JSON {type(record).__name__}, not an object")
         missing = [key for key in ("task", "algo", "iterations") if key not in record]
     except FileNotFoundError:
         raise InvalidRun(path, "no such file: the folder is not a run folder") from None
-    except (OSError, ValueError, TypeError) as err:
-        raise InvalidRun(path, f"not a run's record ({type(err).__name__}: {err})") from None
+    except (OSError, ValueError, TypeError, RecursionError) as err:  # RecursionError: JSON nested too deep
+        raise InvalidRun(path, f"not a run's record ({type(err).__name__}: {one_line(err)})") from None
     if missing:
         raise InvalidRun(path, f"not a run's record (no {', '.join(missing)})")
     for key, names, what in (("task", get_args(TaskId), "task"), ("algo", REGISTRY, "algorithm")):

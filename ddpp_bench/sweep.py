@@ -34,7 +34,7 @@ from ddpp_bench.config import (CONFIG_FIELDS, AgentConfigGroups, DemoConfig, Pro
                                Schedule, parse_seeds)
 from ddpp_bench.run_record import available_cores, check_reportable, differing_settings, load_run_config, with_threads
 from ddpp_bench.choices import AgentObs, TaskId
-from ddpp_bench.cli import check_nonempty
+from ddpp_bench.cli import check_values
 from ddpp_bench.cli import command
 
 
@@ -71,7 +71,7 @@ class SweepConfig(Schedule, AgentConfigGroups):
     def __post_init__(self) -> None:
         """Every setting checked before anything runs (tyro reports a ValueError in one line)."""
         super().__post_init__()
-        check_nonempty(self, "tasks", "algos")
+        check_values(self, "tasks", "algos")
         first_seed = parse_seeds(self.seeds)[0]
         for name in ("workers", "seeds_per_process", "num_envs"):
             if getattr(self, name) < 1:
@@ -199,7 +199,11 @@ def sweep(cfg: SweepConfig) -> dict[str, str]:
     if others := made_otherwise(jobs):
         raise SystemExit(f"{len(others)} run folder(s) hold runs made with other settings than this sweep's: "
                          + "; ".join(others) + ". Move them away, or choose another --out-root")
-    todo = [job for job in jobs if finished_iterations(job.run_dir) < job.iterations]
+    done = {job.run_dir: finished_iterations(job.run_dir) for job in jobs}
+    if longer := [f"{job.run_dir} ({done[job.run_dir]})" for job in jobs if done[job.run_dir] > job.iterations]:
+        raise SystemExit(f"{len(longer)} run folder(s) hold more iterations than this sweep's {jobs[0].iterations}: "
+                         + "; ".join(longer) + ". Ask for as many, or choose another --out-root")
+    todo = [job for job in jobs if done[job.run_dir] < job.iterations]
     total = len(jobs)
     groups = cfg.groups(todo)
     print(f"{total} runs in the grid, {total - len(todo)} finished, {len(todo)} to run "

@@ -125,8 +125,14 @@ def train_seeds(cfgs: list[RunConfig], progress: bool = True, root: Path | None 
     check_memory(cfgs)
     torch.set_num_threads(cfg.torch_threads)
     device = resolve_device(cfg.device)
+    name = f"s{cfg.seed}" if len(cfgs) == 1 else f"seeds {','.join(str(c.seed) for c in cfgs)}"
+    if progress:  # making the env can take minutes (the cloth's first build compiles its kernels)
+        print(f"{cfg.task} {cfg.algo} {name}: making the env and the agent(s)", flush=True)
     with ExitStack() as cleanup:
         env, runs, start = _open_seed_runs(cfgs, root, device, cleanup)
+        if start > cfg.iterations:  # its result would stand for a run of another schedule
+            raise SystemExit(f"{', '.join(str(r.folder.dir) for r in runs)} already hold {start} iterations, more "
+                             f"than the {cfg.iterations} asked for; ask for {start}, or choose another --out-root")
         if start >= cfg.iterations:
             for run in runs:
                 run.folder.keep_finished_record()
@@ -137,7 +143,6 @@ def train_seeds(cfgs: list[RunConfig], progress: bool = True, root: Path | None 
             run.planner_value = planner_start_value(run.cfg)
         learners = [Population([run.agent for run in runs])] if cfg.population else [run.agent for run in runs]
         demo = demonstration(env, cfg) if cfg.demos.episodes_per_iteration else None
-        name = f"s{cfg.seed}" if len(cfgs) == 1 else f"seeds {','.join(str(c.seed) for c in cfgs)}"
         bar = tqdm(range(start, cfg.iterations), initial=start, total=cfg.iterations,
                    desc=f"{cfg.task} {cfg.algo} {name}", disable=not progress)
         try:

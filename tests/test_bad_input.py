@@ -9,6 +9,7 @@ from __future__ import annotations
 
 import csv
 import json
+import os
 import re
 import shutil
 import sys
@@ -107,6 +108,8 @@ def workspace(tmp_path_factory) -> Path:
     (ws / "reference_bad_plan.csv").write_text("task,policy,episodes,return_mean,return_std,settings,plan\n"
                                                "PlanarReach6-v1,planner,1,1.0,0.0,,up up\n")
     (ws / "empty.csv").write_text("")
+    (ws / "reference_twice.csv").write_text("task,policy,episodes,return_mean,return_std,settings,plan\n"
+                                            "PlanarReach6-v1,random,1,-12.2,0.0,,\nPlanarReach6-v1,random,1,-1.0,0.0,,\n")
     (ws / "a_folder.csv").mkdir()
     return ws
 
@@ -242,7 +245,7 @@ FLAG_CASES = [
     (["leaderboard", "--runs", "runs", "--algos", "ppo"], TYRO, "--algos"),
     (["leaderboard", "--runs", "runs", "--tasks"], TYRO, "--tasks is given no values"),
     (["leaderboard", "--runs", "runs", "--out", "notes.txt"], TYRO, "--out notes.txt is a file, not a folder"),
-    (["sweep", "--seeds", "\u0663", "--out-root", "out"], TYRO, "is not a seed"),
+    (["sweep", "--seeds", "\u0663", "--out-root", "out"], OURS, "is written with digits other than 0-9"),
     (["reference", "--stop-weights", "nan", "--out", "out/ref.csv"], OURS, "--stop-weights must be finite and >= 0"),
     # rerun: every original checked before anything trains
     (["rerun", "missing", "--out-root", "out"], OURS, "missing/config.json: no such file"),
@@ -257,11 +260,12 @@ FLAG_CASES = [
      "missing.csv does not exist"),
     (["diagnosis", "--runs", "diag", "--out", "notes.txt"], OURS, "notes.txt exists and is not a readable table"),
     (["results", "--bootstrap-reps", "0"], TYRO, "bootstrap_reps must be in [100, 1000000]"),
-    (["results", "--root", "missing", "--docs-root", "out"], OURS, "no results folder missing"),
+    (["results", "--root", "missing", "--docs-root", "None"], OURS, "no results folder missing"),
+    (["results", "--root", "missing", "--docs-root", "out"], TYRO, "--docs-root out holds none of README.md"),
     # reference: refused before anything is computed, nothing replaced
     (["reference", "--tasks", REACH, "--out", "notes.txt"], OURS, "notes.txt exists and is not this command's table"),
     (["reference", "--tasks", REACH, "--out", "table.csv"], OURS, "table.csv exists and is not this command's table"),
-    (["reference", "--tasks", REACH, "--out", "a_folder.csv"], OURS, "a_folder.csv exists and is not"),
+    (["reference", "--tasks", REACH, "--out", "a_folder.csv"], OURS, "a_folder.csv is a folder; name a file to write"),
     (["reference", "--tasks", REACH, "--out", "out/r.csv", "--random-episodes", "0"], OURS, "random_episodes"),
     (["reference", "--tasks", REACH, "--out", "out/r.csv", "--beam-width", "0"], OURS, "beam_width"),
     (["reference", "--tasks", "Nope", "--out", "out/r.csv"], TYRO, "--tasks"),
@@ -270,7 +274,7 @@ FLAG_CASES = [
      "'0-' is not a seed"),
     (["verdict-check", "--runs", "runs", "--task", REACH, "--better", "dqn"], OURS, "--worse, --seeds missing"),
     (["verdict-check", "--runs", "runs", "--task", REACH, "--better", "dqn", "--worse", "ddpp", "--seeds", "0-1",
-      "--out-root", "out"], OURS, "no finished run in"),
+      "--out-root", "out"], OURS, "the check needs every run of the claim finished and intact"),
     # found by an independent trial of 358 cases
     (["run", *TRAIN[:3], "ddpp", *TRAIN[4:], "--ddpp.memory-capacity", "5"], OURS,
      "below the 60 slots DDPP's local memory holds"),
@@ -305,7 +309,7 @@ FLAG_CASES = [
     (["exploration-probe", "--tasks", "--out", "out/p.csv"], TYRO, "--tasks is given no values"),
     (["exploration-probe", "--episodes", "1", "--seeds", "0", "--out", "notes.txt"], OURS,
      "notes.txt exists and is not this command's table"),
-    (["exploration-probe", "--episodes", "1", "--seeds", "0", "--out", "a_folder.csv"], OURS, "a_folder.csv exists"),
+    (["exploration-probe", "--episodes", "1", "--seeds", "0", "--out", "a_folder.csv"], OURS, "a_folder.csv is a folder; name a file to write"),
     (["diagnosis", "--runs", "runs", "--out", "out/summary.csv"], OURS, "no runs under runs"),
     (["evaluate", "--run", "trained/PlanarReach6-v1/dqn/seed_0", "--episodes", str(10**23)], OURS,
      "would pass 2**32"),
@@ -317,6 +321,25 @@ FLAG_CASES = [
     (["bench", "collect", "--episodes", "1", "--out-dir", "out"], TYRO, "num_envs=5 must divide episodes=1"),
     # the dispatcher
     (["trian"], OURS, "unknown command 'trian'"),
+    # found by a second independent trial (417 cases)
+    (["run", *TRAIN, "--seed", "\uff13"], OURS, "'\uff13' is written with digits other than 0-9"),
+    (["run", *TRAIN, "--seed", "\u0663"], OURS, "'\u0663' is written with digits other than 0-9"),
+    (["run", *TRAIN, "--dqn.n-step", "100"], TYRO, "dqn.n_step=100 is above steps_per_episode=10"),
+    (["run", *TRAIN, "--reference", "reference_twice.csv"], OURS,
+     "line 3: a second row of PlanarReach6-v1 random (the first on line 2)"),
+    (["reference", "--tasks", REACH, "--policies", "random", "--random-episodes", "2", "--seed", "-1", "--out",
+      "out/r.csv"], OURS, "seed=-1 with 5 episodes: the episode seeds must lie in [0, 2**32)"),
+    (["reference", "--tasks", REACH, "--policies", "random", "--random-episodes", str(10**12), "--out", "out/r.csv"],
+     OURS, "seed=0 with 1000000000000 episodes"),
+    (["reference", "--tasks", REACH, "--policies", "random", "--out", "/dev/full"], OURS,
+     "/dev/full is a device; name a file to write"),
+    (["sweep", "--tasks", REACH, REACH, "--algos", "dqn", "--seeds", "0", "--out-root", "out"], TYRO,
+     "--tasks names PlanarReach6-v1 more than once"),
+    (["sweep", "--tasks", REACH, "--algos", "dqn", "dqn", "--seeds", "0", "--out-root", "out"], TYRO,
+     "--algos names dqn more than once"),
+    (["tune", "--algo", "dqn", "--trials", "1", "--iterations", "1", "--objective-iterations", "1", "--out-root",
+      "notes.txt"], OURS,
+     "notes.txt: a file is in the way of a folder this command makes there"),
     (["bench", "env", "--num-envs", "1", "0", "--out-dir", "out"], TYRO, "EnvBenchConfig.num_envs=[1, 0]: must be >= 1"),
     (["bench", "env", "--steps", "0", "--out-dir", "out"], TYRO, "EnvBenchConfig.steps=0: must be >= 1"),
     (["bench", "collect", "--repeats", "0", "--out-dir", "out"], TYRO, "CollectBenchConfig.repeats=0"),
@@ -437,6 +460,14 @@ CORRUPTIONS = {  # name -> (what it does to a run folder, the file at fault, wha
     "a success rate of 7": (_cell("greedy_final_success", "7"), "metrics.csv", "greedy_final_success is 7, outside [0, 1]"),
     "samples beyond the schedule": (_cell("samples", "99999"), "metrics.csv",
                                     "samples 99999 are more than 2 iteration(s) of 150 steps"),
+    "JSON nested too deep": (_record(lambda text: "[" * 100_000 + "]" * 100_000), "config.json",
+                             "not a run's record (RecursionError"),
+    "NaN in the record": (_record(lambda text: text[:-1] + ', "dqn": {"gamma": NaN}}'), "config.json",
+                          "NaN is not a number a run records"),
+    "a pipe for metrics.csv": (lambda run: ((run / "metrics.csv").unlink(), os.mkfifo(run / "metrics.csv")),
+                               "metrics.csv", "is a named pipe, not a file"),
+    "a pipe for config.json": (lambda run: ((run / "config.json").unlink(), os.mkfifo(run / "config.json")),
+                               "config.json", "is a named pipe, not a file"),
 }
 
 

@@ -232,6 +232,27 @@ def test_a_run_diverging_in_a_lockstep_is_named_and_the_others_keep_the_same_ite
         assert len(read_rows(run.run_dir / "metrics.csv")) == 1
 
 
+def test_a_folder_holding_a_longer_run_is_refused_not_counted_as_finished(tmp_path):
+    train(tiny(tmp_path, algo="dqn", iterations=2), progress=False)
+    with pytest.raises(SystemExit, match="already hold 2 iterations, more than the 1 asked for"):
+        train(tiny(tmp_path, algo="dqn", iterations=1, resume=True), progress=False)
+
+
+def test_a_checkpoint_runs_no_code(tmp_path):
+    """torch.load reads tensors and plain data only: a pickle that would run code is refused."""
+    from ddpp_bench.run_folder import read_checkpoint
+
+    class RunsCode:
+        def __reduce__(self):
+            return (os.mkdir, (str(tmp_path / "ran"),))
+
+    import pickle
+    (tmp_path / "checkpoint.pt").write_bytes(pickle.dumps({"format": RunsCode()}))
+    with pytest.raises(SystemExit, match="is corrupt or not a ddpp-bench checkpoint"):
+        read_checkpoint(tmp_path / "checkpoint.pt")
+    assert not (tmp_path / "ran").exists()
+
+
 def test_run_stops_survive_a_worker_process():
     """A sweep's or a study's worker re-raises them in the parent (pickled) with their runs."""
     import pickle

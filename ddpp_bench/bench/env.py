@@ -23,7 +23,7 @@ from ddpp_bench.task_env import SimBackend, render_backend, resolve_backend
 from ddpp_bench.tasks import TaskId, task_class
 from ddpp_bench.io import atomic_write_csv, check_replaceable, git_commit
 from ddpp_bench.machine import device_name
-from ddpp_bench.cli import check_counts, check_nonempty
+from ddpp_bench.cli import check_counts, check_values
 
 FIELDS = ["task", "num_envs", "sim_backend", "device", "repeats", "steps_per_repeat",
           "median_steps_per_s", "min_steps_per_s", "max_steps_per_s", "median_steps_per_cpu_s", "median_ms_per_step",
@@ -48,7 +48,7 @@ class EnvBenchConfig:
     out_dir: Path = Path("runs/bench")
 
     def __post_init__(self) -> None:
-        check_nonempty(self, "num_envs")
+        check_values(self, "num_envs")
         check_counts(self, "num_envs", "repeats", "steps")
         if self.anchor not in (None, "none") and self.anchor not in gym.registry:
             raise ValueError(f"--anchor {self.anchor!r} is no registered ManiSkill task (e.g. PushCube-v1), or 'none'")

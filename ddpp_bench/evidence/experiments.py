@@ -26,7 +26,7 @@ from ddpp_bench.config import CONFIG_FIELDS
 from ddpp_bench.evidence.stages import FINAL_ROOT, REPORTED, STAGES, TUNED_ON, TUNING_ROOT, Stage, StageName
 from ddpp_bench.sweep import SweepConfig, sweep
 from ddpp_bench.tune import TuneConfig, best_agent_config
-from ddpp_bench.cli import check_counts, check_nonempty, command
+from ddpp_bench.cli import check_counts, check_values, command
 
 @dataclass
 class ExperimentsConfig:
@@ -45,7 +45,7 @@ class ExperimentsConfig:
     """Print each sweep's task, protocol, folder, algorithms and settings; train nothing."""
 
     def __post_init__(self):
-        check_nonempty(self, "stages", "algos")
+        check_values(self, "stages", "algos")
         check_counts(self, "workers")
 
 

@@ -40,7 +40,7 @@ from ddpp_bench.machine import device_name
 from ddpp_bench.run_record import check_reportable
 from ddpp_bench.config import parse_seeds
 from ddpp_bench.tasks.planar_reach import EPISODE_STEPS, PlanarReachEnv
-from ddpp_bench.cli import check_counts, check_nonempty, command
+from ddpp_bench.cli import check_counts, check_values, command
 
 BASELINES = ("uniform", "one_action")
 FIELDS = ["task", "policy", "settings", "episodes", "start_l1_dist", "closest_mean", "closest_p10", "closest_min",
@@ -67,7 +67,7 @@ class ProbeConfig(AgentConfigGroups):
     default: a published row names the code that made it)."""
 
     def __post_init__(self):
-        check_nonempty(self, "tasks")
+        check_values(self, "tasks")
         check_counts(self, "episodes")
         parse_seeds(self.seeds)
 

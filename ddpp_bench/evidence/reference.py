@@ -337,6 +337,11 @@ def check_config(cfg: ReferenceConfig) -> None:
         task_class(task)  # raises on an unknown task
     if cfg.random_episodes < 1 or cfg.beam_width < 1 or cfg.torch_threads < 1:
         raise SystemExit("random_episodes, beam_width and torch_threads must be >= 1")
+    episodes = max(cfg.random_episodes, cfg.cloth_planner_episodes)  # episode seeds seed .. seed + episodes - 1
+    if not 0 <= cfg.seed <= 2**32 - episodes:
+        raise SystemExit(f"seed={cfg.seed} with {episodes} episodes: the episode seeds must lie in [0, 2**32) "
+                         "(numpy's RandomState, ManiSkill's, takes no others); seed must be >= 0, and seed + episodes "
+                         "at most 2**32")
     cloth = ("cloth_planner_episodes", "cloth_lookahead_depth", "cloth_lookahead_width", "cloth_planner_workers")
     if any(getattr(cfg, name) < 1 for name in cloth):
         raise SystemExit(f"{', '.join(cloth)} must be >= 1")

@@ -12,6 +12,7 @@ from rliable import library, plot_utils
 
 from ddpp_bench.evidence import stats
 from ddpp_bench.evidence.collect import CLAIM_SCORES
+from ddpp_bench.io import check_output_file
 from ddpp_bench.reference_table import REFERENCE_POLICIES
 from ddpp_bench.run_record import short_machine
 
@@ -46,6 +47,7 @@ TABLE_HEADER = ("| algo | seeds | final greedy IQM [95% CI] | normalized IQM [CI
 def check_own_markdown(path: Path) -> None:
     """Refuse (SystemExit naming the file) to replace a leaderboard.md that markdown_tables did
     not write (it holds none of its tables)."""
+    check_output_file(path)
     try:
         ours = not path.exists() or TABLE_HEADER in path.read_text()
     except (OSError, UnicodeDecodeError):

@@ -76,6 +76,9 @@ class ResultsConfig:
 
     def __post_init__(self):
         stats.check_draws("bootstrap_reps", self.bootstrap_reps)
+        if self.docs_root is not None and not any((self.docs_root / d).is_file() for d in DOCS):
+            raise ValueError(f"--docs-root {self.docs_root} holds none of {', '.join(DOCS)} (the docs whose "
+                             "generated blocks are rewritten); name the checkout's root, or --docs-root None")
 
 
 def _label(claim) -> str:

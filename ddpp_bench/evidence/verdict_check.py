@@ -112,8 +112,10 @@ def _require_finished(dirs: list[Path]) -> None:
                 problems.append(f"{d} (unfinished)")
         except InvalidRun as err:
             problems.append(str(err))
-    if problems:
-        raise SystemExit(f"no finished run in: {'; '.join(problems)}")
+    if problems:  # a verdict over fewer seeds would be another claim's
+        shown = "; ".join(problems[:5]) + (f"; and {len(problems) - 5} more" if len(problems) > 5 else "")
+        raise SystemExit(f"the check needs every run of the claim finished and intact, and {len(problems)} of "
+                         f"{len(dirs)} are not: {shown}")
 
 
 def trained_by(dirs: list[Path]) -> list[dict]:
