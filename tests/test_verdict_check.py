@@ -50,7 +50,9 @@ def test_verdict_check_on_this_machine(tmp_path):
         check(VerdictCheckConfig(runs=published, task="PlanarReach6-v1", better="ddpp", worse="dqn", seeds="5",
                                  out_root=tmp_path / "check"))
     # the fixed subset's cloth runs are not in this folder: nothing is trained before that is said
-    with pytest.raises(SystemExit, match="no finished run.*FlipCloth-v0"):
+    # the default subset's 12 runs: DDPP > DQN's 6 on PlanarReach6-v1 and Duel DDPP > Duel DQN's 6 on the cloth
+    with pytest.raises(SystemExit, match=r"finished and intact, and 12 of 12 are not: \S+PlanarReach6-v1/ddpp/seed_2"
+                                         r".*; and 7 more$"):
         check(VerdictCheckConfig(runs=published, out_root=tmp_path / "subset"))
     assert not (tmp_path / "subset").exists()
 
