@@ -23,8 +23,9 @@ queued again with the same parameters and the same run folder. Its finished seed
 and its interrupted run continues from its checkpoint, so nothing is retrained. (Optuna's
 heartbeat retry would only fail a dead trial after a grace period, sampling new trials until
 then.) With ``--trials-per-process K`` the study asks for K trials at a time and trains them in
-one lockstep (``train_trials``). ``--trials N`` is the number of finished trials the study ends with: complete ones, and
-pruned ones, which are trials with a diverged run (TPE ranks them below every complete trial).
+one lockstep (``train_trials``). ``--trials N`` is the number of finished trials the study ends
+with: complete ones, and pruned ones, which are trials with a diverged run (TPE ranks them below
+every complete trial).
 """
 
 from __future__ import annotations
@@ -382,10 +383,9 @@ def run_trials(study: optuna.Study, cfg: TuneConfig, n: int) -> None:
     while n > 0:
         size = min(cfg.trials_per_process, n)
         startup_left = cfg.startup_trials - len(finished_trials(study))
-        if startup_left > 0:  # TPE draws at random until startup_trials are finished: no more random ones in a batch
+        if startup_left > 0:  # TPE draws at random until startup_trials are finished: no extra random ones
             size = min(size, startup_left)
         batch = [study.ask() for _ in range(size)]
-        told = set()
         try:
             runs = {}
             for trial in batch:
@@ -394,7 +394,6 @@ def run_trials(study: optuna.Study, cfg: TuneConfig, n: int) -> None:
                 runs[trial.number] = cfg.run_configs(params, run_folder(trial))
             diverged = train_trials(runs, cfg)
             for trial in batch:
-                told.add(trial.number)
                 if trial.number in diverged:
                     trial.set_user_attr("diverged", diverged[trial.number])
                     study.tell(trial, state=TrialState.PRUNED)
